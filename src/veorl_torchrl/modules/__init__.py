@@ -1,0 +1,36 @@
+"""nn.Modules and TensorDictModules of VeoRL's world model."""
+
+from veorl_torchrl.modules.behavior import BehaviorAbstractionNet
+from veorl_torchrl.modules.encoders import (
+    MLP,
+    ConvDecoder,
+    ConvEncoder,
+    MLPDecoder,
+    MLPEncoder,
+    preprocess_pixels,
+)
+from veorl_torchrl.modules.heads import BehaviorCloningHead, DiscountHead, RewardHead
+from veorl_torchrl.modules.quantizer import QuantizerOutput, VectorQuantizer
+from veorl_torchrl.modules.rssm import RSSM, LayerNormGRUCell, RSSMObserver
+from veorl_torchrl.modules.world_model import VeoRLWorldModel, make_rssm, make_world_model
+
+__all__ = [
+    "BehaviorAbstractionNet",
+    "BehaviorCloningHead",
+    "ConvDecoder",
+    "ConvEncoder",
+    "DiscountHead",
+    "LayerNormGRUCell",
+    "MLP",
+    "MLPDecoder",
+    "MLPEncoder",
+    "QuantizerOutput",
+    "RSSM",
+    "RSSMObserver",
+    "RewardHead",
+    "VectorQuantizer",
+    "VeoRLWorldModel",
+    "make_rssm",
+    "make_world_model",
+    "preprocess_pixels",
+]

@@ -1,0 +1,111 @@
+"""Behaviour abstraction network (BAN): frame-pair embeddings -> discrete latent behaviours.
+
+Reference: VeoRL paper Section 3.1 ("Latent Behavior Abstraction") and Figure 2a.
+"""
+
+from __future__ import annotations
+
+from typing import Literal
+
+import torch
+from tensordict import TensorDict
+from torch import Tensor, nn
+
+from veorl_torchrl.modules.quantizer import VectorQuantizer
+
+__all__ = ["BehaviorAbstractionNet"]
+
+
+class BehaviorAbstractionNet(nn.Module):
+    """Quantize the transition between consecutive frame embeddings into one of ``K`` latent behaviours.
+
+    For a sequence of embeddings ``e_0..e_N`` the pair ``[e_{k}, e_{k+1}]`` is projected and quantized, giving
+    the latent behaviour ``a_bar_k`` of the transition ``o_k -> o_{k+1}`` (``N`` transitions).
+
+    Args:
+        embed_dim: size of one frame embedding ``E``.
+        num_codes: number of latent behaviours ``K`` (50).
+        projection: ``"identity"`` (the paper: quantize the concatenation ``[e_{t-1}, e_t]`` itself, codes of
+            size ``2E``) or ``"mlp"`` (the reference code: ``Linear(2E -> hidden)``, ReLU,
+            ``Linear(hidden -> code_dim)``).
+        code_dim: code size for ``projection="mlp"`` (8); ignored for ``"identity"``.
+        hidden_dim: MLP width for ``projection="mlp"`` (128).
+        dead_code_steps: passed to :class:`VectorQuantizer` (0 disables dead-code restarts).
+
+    Examples:
+        >>> ban = BehaviorAbstractionNet(embed_dim=16, num_codes=5, projection="mlp")
+        >>> out = ban(torch.randn(2, 6, 16))
+        >>> out["quantized"].shape, out["index"].shape
+        (torch.Size([2, 5, 8]), torch.Size([2, 5]))
+    """
+
+    def __init__(
+        self,
+        *,
+        embed_dim: int,
+        num_codes: int = 50,
+        projection: Literal["identity", "mlp"] = "identity",
+        code_dim: int = 8,
+        hidden_dim: int = 128,
+        dead_code_steps: int = 0,
+    ) -> None:
+        super().__init__()
+        if projection == "identity":
+            self.project: nn.Module = nn.Identity()
+            dim = 2 * embed_dim
+        elif projection == "mlp":
+            self.project = nn.Sequential(
+                nn.Linear(2 * embed_dim, hidden_dim), nn.ReLU(), nn.Linear(hidden_dim, code_dim)
+            )
+            dim = code_dim
+        else:
+            raise ValueError(f"BehaviorAbstractionNet: projection={projection!r}; expected one of ['identity', 'mlp'].")
+        self.embed_dim, self.projection = embed_dim, projection
+        self.quantizer = VectorQuantizer(num_codes=num_codes, code_dim=dim, dead_code_steps=dead_code_steps)
+
+    @property
+    def code_dim(self) -> int:
+        """Size of a latent-behaviour vector (the plan net's action size)."""
+        return self.quantizer.code_dim
+
+    @property
+    def num_codes(self) -> int:
+        return self.quantizer.num_codes
+
+    @property
+    def codebook(self) -> Tensor:
+        return self.quantizer.codebook
+
+    def pair_inputs(self, embed: Tensor) -> Tensor:
+        """``[*, T, E] -> [*, T-1, 2E]`` concatenations ``[e_{t-1}, e_t]``."""
+        if embed.dim() < 2 or embed.shape[-1] != self.embed_dim:
+            raise ValueError(
+                f"BehaviorAbstractionNet: expected embeddings [*, time, {self.embed_dim}], got {tuple(embed.shape)}."
+            )
+        if embed.shape[-2] < 2:
+            raise ValueError(
+                f"BehaviorAbstractionNet: a latent behaviour needs a window of at least two frames, got "
+                f"{embed.shape[-2]} along the time dim (shape {tuple(embed.shape)})."
+            )
+        return torch.cat([embed[..., :-1, :], embed[..., 1:, :]], -1)
+
+    @torch.no_grad()
+    def label(self, embed: Tensor) -> Tensor:
+        """Code indices ``[*, T-1]`` of all transitions, without gradients or usage tracking (for labelling)."""
+        return self.quantizer.nearest(self.project(self.pair_inputs(embed)))
+
+    def forward(self, embed: Tensor) -> TensorDict:
+        """Latent behaviours of all transitions of an embedding sequence ``[B, T, E]``.
+
+        Returns a TensorDict ``[B, T-1]`` with ``inputs`` (``z_e``), ``quantized`` (straight-through ``z_q``),
+        ``codes`` (``c_i`` with codebook gradient) and ``index``.
+        """
+        inputs = self.project(self.pair_inputs(embed))
+        out = self.quantizer(inputs)
+        return TensorDict(
+            inputs=inputs,
+            quantized=out.quantized,
+            codes=out.codes,
+            index=out.index,
+            batch_size=inputs.shape[:-1],
+        )

@@ -1,0 +1,224 @@
+"""Observation encoders and decoders: the DreamerV2 conv pair used by VeoRL, and MLPs for vector observations.
+
+Reference: paper Appendix Table "hyperparameters" (image encoder depth 32, 64x64 images) and the DreamerV2
+architecture the authors' code uses (4 convs, kernel 4, stride 2, ELU; decoder transposed kernels 5,5,6,6).
+"""
+
+from __future__ import annotations
+
+import itertools
+import math
+from collections.abc import Sequence
+
+import torch
+from torch import Tensor, nn
+
+__all__ = ["ConvDecoder", "ConvEncoder", "MLP", "MLPDecoder", "MLPEncoder", "preprocess_pixels"]
+
+
+def preprocess_pixels(pixels: Tensor) -> Tensor:
+    """Map images to the model's input range ``[-0.5, 0.5]``.
+
+    uint8 images are scaled as ``x / 255 - 0.5``; floating images are taken to be already in that range.
+    """
+    if pixels.dtype == torch.uint8:
+        return pixels.float().div_(255.0).sub_(0.5)
+    if not pixels.is_floating_point():
+        raise TypeError(f"pixels must be uint8 or floating point, got dtype {pixels.dtype}.")
+    return pixels
+
+
+def _conv_out(size: int, kernel: int, stride: int) -> int:
+    return (size - kernel) // stride + 1
+
+
+class ConvEncoder(nn.Module):
+    """Conv image encoder: ``num_layers`` convs of kernel 4 and stride 2, widths ``depth * 2**i``, ELU, flatten.
+
+    Args:
+        image_size: input height and width (int for square images, or ``(H, W)``).
+        in_channels: image channels (3 for RGB).
+        depth: width of the first conv (32 in the paper; 96 for MineDojo).
+        num_layers: number of convs (4).
+        kernel_size: conv kernel (4).
+        stride: conv stride (2).
+        channels_last: run the convs in channels-last memory format (faster on CPU and GPU).
+
+    Inputs are ``[*, C, H, W]`` images, uint8 (scaled by :func:`preprocess_pixels`) or float in
+    ``[-0.5, 0.5]``; the output is ``[*, out_features]`` (1024 for 64x64 with depth 32).
+
+    Examples:
+        >>> enc = ConvEncoder(image_size=64)
+        >>> enc(torch.zeros(2, 5, 3, 64, 64, dtype=torch.uint8)).shape
+        torch.Size([2, 5, 1024])
+    """
+
+    def __init__(
+        self,
+        *,
+        image_size: int | Sequence[int] = 64,
+        in_channels: int = 3,
+        depth: int = 32,
+        num_layers: int = 4,
+        kernel_size: int = 4,
+        stride: int = 2,
+        channels_last: bool = True,
+    ) -> None:
+        super().__init__()
+        height, width = (image_size, image_size) if isinstance(image_size, int) else tuple(image_size)
+        self.image_shape = (in_channels, height, width)
+        layers: list[nn.Module] = []
+        channels, h, w = in_channels, height, width
+        for i in range(num_layers):
+            out = depth * 2**i
+            h, w = _conv_out(h, kernel_size, stride), _conv_out(w, kernel_size, stride)
+            if h < 1 or w < 1:
+                raise ValueError(
+                    f"ConvEncoder: image_size {(height, width)} is too small for {num_layers} convs of kernel "
+                    f"{kernel_size} and stride {stride} (layer {i + 1} would have no pixels); use fewer "
+                    "layers (num_layers) or larger images."
+                )
+            layers += [nn.Conv2d(channels, out, kernel_size, stride), nn.ELU()]
+            channels = out
+        self.net = nn.Sequential(*layers)
+        self.out_features = channels * h * w
+        self.channels_last = channels_last
+
+    def forward(self, pixels: Tensor) -> Tensor:
+        if pixels.dim() < 3 or tuple(pixels.shape[-3:]) != self.image_shape:
+            raise ValueError(
+                f"ConvEncoder: expected images of shape [*, {', '.join(map(str, self.image_shape))}] "
+                f"(channels first), got {tuple(pixels.shape)}. Resize the data or build the encoder with "
+                "the matching image_size / in_channels."
+            )
+        lead = pixels.shape[:-3]
+        x = preprocess_pixels(pixels).reshape(-1, *self.image_shape)
+        if self.channels_last:
+            x = x.contiguous(memory_format=torch.channels_last)
+        return self.net(x).reshape(*lead, self.out_features)
+
+
+def decoder_kernel_sizes(image_size: int) -> tuple[int, ...]:
+    """Transposed-conv kernels (stride 2, from a 1x1 map) that produce ``image_size`` pixels.
+
+    64 gives DreamerV2's ``(5, 5, 6, 6)``; other sizes take the fewest layers of kernels 5 and 6,
+    in non-decreasing order.
+    """
+    for num in range(1, 8):
+        for kernels in itertools.combinations_with_replacement((5, 6), num):
+            size = 1
+            for k in kernels:
+                size = (size - 1) * 2 + k
+            if size == image_size:
+                return kernels
+    raise ValueError(
+        f"decoder_kernel_sizes: no stack of stride-2 transposed convs with kernels 5/6 gives {image_size} "
+        "pixels; pass kernel_sizes explicitly or use an image size such as 32, 64 or 128."
+    )
+
+
+class ConvDecoder(nn.Module):
+    """Transposed-conv image decoder: features -> mean image of a unit-variance Gaussian.
+
+    ``Linear(features -> 32 * depth)``, then a stack of stride-2 transposed convs (DreamerV2: kernels 5,5,6,6,
+    widths ``4d, 2d, d, C``, ELU between). The first transposed conv acts on a 1x1 map, so it is computed as
+    the equivalent Linear layer (``32d -> 4d * k * k`` with one bias per channel), which is several times
+    faster than a transposed conv on a 1x1 input and gives identical outputs.
+
+    Args:
+        in_features: size of the model state features.
+        image_size: output height and width (square).
+        out_channels: image channels.
+        depth: decoder width (32).
+        kernel_sizes: transposed-conv kernels; by default :func:`decoder_kernel_sizes` of ``image_size``.
+        channels_last: run the convs in channels-last memory format.
+
+    Inputs ``[*, in_features]``; outputs ``[*, C, H, W]`` means in the ``[-0.5, 0.5]`` pixel range.
+    """
+
+    def __init__(
+        self,
+        in_features: int,
+        *,
+        image_size: int = 64,
+        out_channels: int = 3,
+        depth: int = 32,
+        kernel_sizes: Sequence[int] | None = None,
+        channels_last: bool = True,
+    ) -> None:
+        super().__init__()
+        kernels = tuple(kernel_sizes) if kernel_sizes is not None else decoder_kernel_sizes(image_size)
+        size = 1
+        for k in kernels:
+            size = (size - 1) * 2 + k
+        if size != image_size:
+            raise ValueError(f"ConvDecoder: kernel_sizes {kernels} give {size} pixels, not image_size {image_size}.")
+        n = len(kernels)
+        widths = [depth * 2 ** (n - 2 - i) for i in range(n - 1)] + [out_channels]
+        self.image_shape = (out_channels, image_size, image_size)
+        self.linear = nn.Linear(in_features, 32 * depth)
+        first_k = kernels[0]
+        self._first_shape = (widths[0], first_k, first_k)
+        # equivalent to ConvTranspose2d(32d, widths[0], first_k, 2) applied to a 1x1 map
+        self.first = nn.Linear(32 * depth, widths[0] * first_k * first_k, bias=False)
+        self.first_bias = nn.Parameter(torch.zeros(widths[0]))
+        bound = 1.0 / math.sqrt(widths[0] * first_k * first_k)  # ConvTranspose2d's default fan-in
+        nn.init.uniform_(self.first.weight, -bound, bound)
+        nn.init.uniform_(self.first_bias, -bound, bound)
+        layers: list[nn.Module] = []
+        for i, k in enumerate(kernels[1:]):
+            layers.append(nn.ELU())
+            layers.append(nn.ConvTranspose2d(widths[i], widths[i + 1], k, 2))
+        self.net = nn.Sequential(*layers)
+        self.channels_last = channels_last
+
+    def forward(self, features: Tensor) -> Tensor:
+        lead = features.shape[:-1]
+        x = self.first(self.linear(features.reshape(-1, features.shape[-1])))
+        x = x.view(-1, *self._first_shape) + self.first_bias[:, None, None]
+        if self.channels_last:
+            x = x.contiguous(memory_format=torch.channels_last)
+        x = self.net(x)
+        return x.reshape(*lead, *self.image_shape)
+
+
+class MLP(nn.Module):
+    """``num_layers`` hidden Linear+activation layers, then a Linear output (``num_layers=0``: one Linear)."""
+
+    def __init__(
+        self,
+        in_features: int,
+        out_features: int,
+        *,
+        hidden: int = 400,
+        num_layers: int = 2,
+        activation: type[nn.Module] = nn.ELU,
+    ) -> None:
+        super().__init__()
+        layers: list[nn.Module] = []
+        size = in_features
+        for _ in range(num_layers):
+            layers += [nn.Linear(size, hidden), activation()]
+            size = hidden
+        layers.append(nn.Linear(size, out_features))
+        self.net = nn.Sequential(*layers)
+        self.in_features, self.out_features = in_features, out_features
+
+    def forward(self, x: Tensor) -> Tensor:
+        if x.shape[-1] != self.in_features:
+            raise ValueError(f"MLP: expected inputs of size {self.in_features} in the last dim, got {tuple(x.shape)}.")
+        return self.net(x)
+
+
+class MLPEncoder(MLP):
+    """Encoder for vector observations ``[*, obs_dim] -> [*, out_features]`` (ELU MLP)."""
+
+    def __init__(self, obs_dim: int, *, out_features: int = 400, hidden: int = 400, num_layers: int = 2) -> None:
+        super().__init__(obs_dim, out_features, hidden=hidden, num_layers=num_layers)
+
+
+class MLPDecoder(MLP):
+    """Decoder for vector observations ``[*, in_features] -> [*, obs_dim]`` (mean of a unit Gaussian)."""
+
+    def __init__(self, in_features: int, obs_dim: int, *, hidden: int = 400, num_layers: int = 2) -> None:
+        super().__init__(in_features, obs_dim, hidden=hidden, num_layers=num_layers)

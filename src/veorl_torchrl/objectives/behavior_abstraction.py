@@ -1,0 +1,136 @@
+"""Stage-1 loss: the behaviour abstraction network trained through one-step plan-net prediction, plus MMD.
+
+``l_BAN = l_VQ + alpha * l_plan`` (paper Section 3.1), with ``l_MMD`` aligning source and target embeddings
+(Algorithm 1, lines 4-5).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Literal
+
+import torch
+from tensordict import TensorDictBase
+from tensordict.utils import NestedKey
+
+from veorl_torchrl.data import keys
+from veorl_torchrl.modules.world_model import VeoRLWorldModel
+from veorl_torchrl.objectives.keyed_loss import KeyedLoss
+from veorl_torchrl.objectives.mmd import _KINDS, mmd
+from veorl_torchrl.objectives.sequence_terms import PlanSequence, plan_sequence_terms
+from veorl_torchrl.objectives.vq import _DISTANCES, vq_terms
+
+__all__ = ["BehaviorAbstractionLoss"]
+
+
+class BehaviorAbstractionLoss(KeyedLoss):
+    """VQ loss + ``alpha`` x one-step plan-net loss (+ ``mmd_weight`` x MMD) on target frame sequences.
+
+    The BAN labels every transition ``o_{t-1} -> o_t`` of a target sequence; its straight-through vector
+    drives the plan RSSM, which observes ``o_t`` (the one-step plan sequence: every position is a behaviour
+    change). The plan net's image and KL gradients (and the behaviour-cloning gradient, unless detached) reach
+    the BAN and the encoder through the straight-through estimator; the codebook moves only through the VQ
+    codebook term.
+
+    Args:
+        world_model: uses ``ban_encoder``, ``ban``, ``plan``, ``plan_decoder``, ``behavior_head``.
+        alpha: weight of the plan loss (1.0).
+        beta: commitment weight (1.0).
+        vq_distance: ``"l2"`` (paper) or ``"squared"`` (reference code).
+        mmd_weight: MMD weight (5.0, the reference code's; the paper gives none); 0 disables MMD and makes the
+            source key optional.
+        mmd_kind: ``"linear"`` (paper) or ``"kernel"``.
+        behavior_cloning: include F_BC's ``-ln p(a_bar_t | s_bar_t)`` in ``l_plan`` (paper); False as the
+            reference code, which has no behaviour cloning in this stage.
+        bc_weight: behaviour-cloning weight inside ``l_plan`` (1.0).
+        bc_detach_input: stop the behaviour-cloning gradient at F_BC's input.
+        kl_balance, free_nats, kl_scale: plan-net KL settings (0.8, 1.0, 1.0).
+
+    Reads ``target_pixels`` ``[B, T, C, H, W]`` (``("target", "pixels")``) and ``source_pixels``
+    (``("source", "pixels")``). Returns ``loss_vq_codebook``, ``loss_vq_commitment``, ``loss_plan_image``,
+    ``loss_plan_kl``, ``loss_plan_bc``, ``loss_mmd`` and diagnostics ``perplexity``, ``codes_in_use``,
+    ``plan_kl``, ``plan_bc_accuracy``, ``mmd``.
+    """
+
+    @dataclass
+    class _AcceptedKeys:
+        target_pixels: NestedKey = (keys.TARGET, keys.PIXELS)
+        source_pixels: NestedKey = (keys.SOURCE, keys.PIXELS)
+
+    default_keys = _AcceptedKeys
+
+    def __init__(
+        self,
+        world_model: VeoRLWorldModel,
+        *,
+        alpha: float = 1.0,
+        beta: float = 1.0,
+        vq_distance: Literal["l2", "squared"] = "l2",
+        mmd_weight: float = 5.0,
+        mmd_kind: Literal["linear", "kernel"] = "linear",
+        behavior_cloning: bool = True,
+        bc_weight: float = 1.0,
+        bc_detach_input: bool = False,
+        kl_balance: float = 0.8,
+        free_nats: float = 1.0,
+        kl_scale: float = 1.0,
+    ) -> None:
+        if vq_distance not in _DISTANCES:
+            raise ValueError(
+                f"BehaviorAbstractionLoss: vq_distance={vq_distance!r}; expected one of {sorted(_DISTANCES)}."
+            )
+        if mmd_kind not in _KINDS:
+            raise ValueError(f"BehaviorAbstractionLoss: mmd_kind={mmd_kind!r}; expected one of {sorted(_KINDS)}.")
+        self._optional_keys = frozenset() if mmd_weight > 0 else frozenset({"source_pixels"})
+        super().__init__()
+        self.world_model = world_model
+        self.alpha, self.beta, self.vq_distance = alpha, beta, vq_distance
+        self.mmd_weight, self.mmd_kind = mmd_weight, mmd_kind
+        self.behavior_cloning, self.bc_weight, self.bc_detach_input = (
+            behavior_cloning,
+            bc_weight,
+            bc_detach_input,
+        )
+        self.kl_balance, self.free_nats, self.kl_scale = kl_balance, free_nats, kl_scale
+
+    def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
+        wm = self.world_model
+        pixels = self._read(tensordict, "target_pixels")
+        embed = wm.ban_encoder(pixels)
+        ban_out, out = vq_terms(wm.ban, embed, beta=self.beta, distance=self.vq_distance)
+        index = ban_out["index"]
+        batch, steps = index.shape
+        next_mask = torch.ones_like(index, dtype=torch.bool)
+        next_mask[:, -1] = False
+        next_index = torch.cat([index[:, 1:], index[:, :1]], 1)
+        seq = PlanSequence(
+            embed=embed[:, 1:],
+            behavior=ban_out["quantized"],
+            pixels=pixels[:, 1:],
+            mask=torch.ones_like(next_mask),
+            next_index=next_index,
+            next_codes=wm.ban.codebook.detach()[next_index],
+            next_mask=next_mask,
+        )
+        terms = plan_sequence_terms(
+            wm.plan,
+            wm.plan_decoder,
+            wm.behavior_head,
+            seq,
+            wm.ban.codebook,
+            kl_balance=self.kl_balance,
+            free_nats=self.free_nats,
+            bc_detach_input=self.bc_detach_input,
+        )
+        out["loss_plan_image"] = self.alpha * terms.image
+        out["loss_plan_kl"] = self.alpha * self.kl_scale * terms.kl_loss
+        if self.behavior_cloning:
+            out["loss_plan_bc"] = self.alpha * self.bc_weight * terms.bc
+        out["plan_kl"] = terms.kl
+        out["plan_bc_accuracy"] = terms.bc_accuracy
+        if self.mmd_weight > 0:
+            source = wm.ban_encoder(self._read(tensordict, "source_pixels"))
+            value = mmd(source, embed, self.mmd_kind)
+            out["loss_mmd"] = self.mmd_weight * value
+            out["mmd"] = value.detach()
+        return out

@@ -1,0 +1,312 @@
+"""Pure tensor maths of VeoRL's world-model objectives.
+
+Every function here is stateless and differentiable, so it can be tested alone and reused outside the
+loss modules. Shapes use ``*`` for any number of leading (batch, time) dimensions.
+
+Reference: Pan et al., "Video-Enhanced Offline Reinforcement Learning: A Model-Based Approach", ICML 2025
+(Section 3.1 Eq. 1 for the VQ loss and the MMD loss, Section 3.2 for the shortcut refinement and the KL term).
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Literal, NamedTuple
+
+import torch
+from torch import Tensor
+
+__all__ = [
+    "RefinedShortcuts",
+    "categorical_kl",
+    "gaussian_kl",
+    "gaussian_nll",
+    "kl_balanced",
+    "masked_mean",
+    "mmd_kernel",
+    "mmd_linear",
+    "refine_shortcuts",
+    "vq_losses",
+]
+
+_LOG_2PI = math.log(2.0 * math.pi)
+
+
+def masked_mean(value: Tensor, mask: Tensor | None = None) -> Tensor:
+    """Mean of ``value`` over the positions where ``mask`` is true (all positions if ``mask`` is None).
+
+    Args:
+        value: tensor of shape ``[*]``.
+        mask: boolean tensor broadcastable to ``value``'s shape, or None.
+
+    Returns:
+        A scalar. With an all-false mask the result is 0 (not NaN), so padded batches stay finite.
+    """
+    if mask is None:
+        return value.mean()
+    mask = mask.to(value.dtype).expand_as(value)
+    return (value * mask).sum() / mask.sum().clamp_min(1.0)
+
+
+def vq_losses(inputs: Tensor, codes: Tensor, *, distance: Literal["l2", "squared"] = "l2") -> tuple[Tensor, Tensor]:
+    """Codebook and commitment terms of the VQ loss (paper Eq. 1).
+
+    Args:
+        inputs: encoder outputs ``z_e`` to be quantized, shape ``[*, D]``.
+        codes: the selected codebook vectors ``c_i`` (not the straight-through output), shape ``[*, D]``.
+        distance: ``"l2"`` for the paper's Euclidean norm ``||sg(z_e) - c||_2`` averaged over ``*``;
+            ``"squared"`` for the reference code's mean over ``D`` of the squared error, averaged over ``*``.
+
+    Returns:
+        ``(codebook_loss, commitment_loss)``, two scalars. The codebook term has gradient only with respect to
+        ``codes``; the commitment term only with respect to ``inputs``.
+    """
+    if inputs.shape != codes.shape:
+        raise ValueError(f"vq_losses: inputs {tuple(inputs.shape)} and codes {tuple(codes.shape)} must match.")
+    if distance == "l2":
+        codebook = _safe_norm(inputs.detach() - codes).mean()
+        commitment = _safe_norm(inputs - codes.detach()).mean()
+    elif distance == "squared":
+        codebook = (inputs.detach() - codes).pow(2).mean()
+        commitment = (inputs - codes.detach()).pow(2).mean()
+    else:
+        raise ValueError(f"vq_losses: distance={distance!r}; expected one of ['l2', 'squared'].")
+    return codebook, commitment
+
+
+def _safe_norm(x: Tensor, eps: float = 1e-8) -> Tensor:
+    # the gradient of ||x|| is x/||x||, undefined at 0: add eps inside the root
+    return (x.pow(2).sum(-1) + eps).sqrt()
+
+
+def mmd_linear(source: Tensor, target: Tensor) -> Tensor:
+    """Linear-kernel MMD: the squared distance between the mean embeddings (paper Section 3.1).
+
+    ``||E[e_src] - E[e_tar]||_2^2``, computed in float32 whatever the input dtype.
+
+    Args:
+        source: source-domain embeddings, shape ``[N, D]`` (any leading dims are flattened).
+        target: target-domain embeddings, shape ``[M, D]``.
+
+    Returns:
+        A scalar, 0 for identical batches.
+    """
+    source, target = _flat_pair(source, target, "mmd_linear")
+    delta = source.float().mean(0) - target.float().mean(0)
+    return delta.pow(2).sum()
+
+
+def mmd_kernel(source: Tensor, target: Tensor, *, bandwidths: tuple[float, ...] | None = None) -> Tensor:
+    """Gaussian-kernel MMD^2 (biased V-statistic) with a sum of kernels of several bandwidths.
+
+    Args:
+        source: ``[N, D]``; target: ``[M, D]`` (leading dims flattened).
+        bandwidths: kernel widths ``sigma``; if None, the median pairwise distance times (0.5, 1, 2).
+
+    Returns:
+        A non-negative scalar, 0 for identical batches.
+    """
+    source, target = _flat_pair(source, target, "mmd_kernel")
+    source, target = source.float(), target.float()
+    joint = torch.cat([source, target], 0)
+    sq = torch.cdist(joint, joint).pow(2)
+    if bandwidths is None:
+        median = sq.detach()[sq.detach() > 0].median().sqrt() if (sq.detach() > 0).any() else sq.new_ones(())
+        sigmas = [median * f for f in (0.5, 1.0, 2.0)]
+    else:
+        sigmas = [torch.as_tensor(b, dtype=sq.dtype, device=sq.device) for b in bandwidths]
+    kernel = sum(torch.exp(-sq / (2.0 * s.pow(2))) for s in sigmas)
+    n = source.shape[0]
+    return (kernel[:n, :n].mean() + kernel[n:, n:].mean() - 2.0 * kernel[:n, n:].mean()).clamp_min(0.0)
+
+
+def _flat_pair(source: Tensor, target: Tensor, name: str) -> tuple[Tensor, Tensor]:
+    if source.shape[-1] != target.shape[-1]:
+        raise ValueError(
+            f"{name}: source embedding size {source.shape[-1]} != target embedding size {target.shape[-1]}; "
+            "both domains must go through the same encoder."
+        )
+    return source.reshape(-1, source.shape[-1]), target.reshape(-1, target.shape[-1])
+
+
+def gaussian_kl(q_loc: Tensor, q_scale: Tensor, p_loc: Tensor, p_scale: Tensor) -> Tensor:
+    """KL(q || p) between diagonal Gaussians, summed over the last dim. Shapes ``[*, S]`` -> ``[*]``."""
+    var_ratio = (q_scale / p_scale).pow(2)
+    mean_term = ((q_loc - p_loc) / p_scale).pow(2)
+    return 0.5 * (var_ratio + mean_term - 1.0 - var_ratio.log()).sum(-1)
+
+
+def categorical_kl(q_logits: Tensor, p_logits: Tensor) -> Tensor:
+    """KL(q || p) between independent categoricals, summed over groups and classes.
+
+    Shapes ``[*, G, C]`` -> ``[*]`` (G groups of C classes).
+    """
+    q_log = q_logits.log_softmax(-1)
+    p_log = p_logits.log_softmax(-1)
+    return (q_log.exp() * (q_log - p_log)).sum((-1, -2))
+
+
+def kl_balanced(
+    posterior: tuple[Tensor, ...],
+    prior: tuple[Tensor, ...],
+    *,
+    balance: float = 0.8,
+    free_nats: float = 1.0,
+    mask: Tensor | None = None,
+    free_average: bool = True,
+) -> tuple[Tensor, Tensor]:
+    """DreamerV2 KL balancing with free nats.
+
+    ``loss = (1 - balance) * max(mean KL(q || sg p), free) + balance * max(mean KL(sg q || p), free)``.
+    The two KL values are equal; they differ only in where the gradient goes: ``balance`` weights the
+    gradient that moves the prior toward the posterior.
+
+    Args:
+        posterior: ``(loc, scale)`` of a diagonal Gaussian, shapes ``[*, S]``, or ``(logits,)`` of
+            categoricals, shape ``[*, G, C]``.
+        prior: the same structure as ``posterior``.
+        balance: weight of the prior-learning term (DreamerV2: 0.8).
+        free_nats: lower clamp of each term (1.0 nat).
+        mask: boolean ``[*]``; only true positions count (None: all positions).
+        free_average: True (DreamerV2, reference code) clamps the masked batch mean of the KL;
+            False clamps every position's KL before averaging.
+
+    Returns:
+        ``(loss, kl)``: the scalar loss and the unclamped mean KL (a diagnostic, no gradient needed).
+    """
+    if len(posterior) != len(prior) or len(posterior) not in (1, 2):
+        raise ValueError(
+            "kl_balanced: posterior and prior must both be (loc, scale) or both be (logits,); "
+            f"got {len(posterior)} and {len(prior)} tensors."
+        )
+    kl_fn = gaussian_kl if len(posterior) == 2 else categorical_kl
+    posterior, prior = tuple(t.float() for t in posterior), tuple(t.float() for t in prior)
+    detached_post = tuple(t.detach() for t in posterior)
+    detached_prior = tuple(t.detach() for t in prior)
+    kl_lhs = kl_fn(*posterior, *detached_prior)  # trains the posterior
+    kl_rhs = kl_fn(*detached_post, *prior)  # trains the prior
+    if free_average:
+        lhs = masked_mean(kl_lhs, mask).clamp_min(free_nats)
+        rhs = masked_mean(kl_rhs, mask).clamp_min(free_nats)
+    else:
+        lhs = masked_mean(kl_lhs.clamp_min(free_nats), mask)
+        rhs = masked_mean(kl_rhs.clamp_min(free_nats), mask)
+    loss = (1.0 - balance) * lhs + balance * rhs
+    return loss, masked_mean(kl_rhs.detach(), mask)
+
+
+def gaussian_nll(pred: Tensor, target: Tensor, *, event_dims: int) -> Tensor:
+    """Negative log-likelihood of ``target`` under ``Normal(pred, 1)``, summed over the last ``event_dims``.
+
+    Shapes ``[*, *event]`` -> ``[*]``. Computed in float32.
+    """
+    err = 0.5 * (target.float() - pred.float()).pow(2) + 0.5 * _LOG_2PI
+    return err.sum(tuple(range(-event_dims, 0))) if event_dims else err
+
+
+class RefinedShortcuts(NamedTuple):
+    """Index plan of the shortcut-refined sequences produced by :func:`refine_shortcuts`.
+
+    All fields have shape ``[B, L]``. Positions ``>= length`` are padding (``mask`` false, indices 0).
+
+    Attributes:
+        frame_index: index of the frame the plan net observes at each position (into ``o_0..o_N``).
+        action_index: index of the transition whose latent behaviour drives each position
+            (into ``a_0..a_{N-1}``); meaningless where ``action_valid`` is false.
+        action_valid: true where the position has a behaviour input (false at the start position of the
+            paper form, whose input is the zero vector, and on padding).
+        mask: true on real (non-padding) positions.
+        length: ``[B]`` number of real positions per row (after truncation).
+        dropped: ``[B]`` number of real positions cut off by ``max_length``.
+    """
+
+    frame_index: Tensor
+    action_index: Tensor
+    action_valid: Tensor
+    mask: Tensor
+    length: Tensor
+    dropped: Tensor
+
+
+def refine_shortcuts(
+    indices: Tensor,
+    *,
+    form: Literal["paper", "reference"] = "paper",
+    max_length: int | None = None,
+) -> RefinedShortcuts:
+    """Build the plan net's "shortcut" training sequences from BAN code indices (paper Section 3.2).
+
+    ``indices[b, k]`` is the latent behaviour of the transition from frame ``o_k`` to ``o_{k+1}``,
+    ``k = 0..N-1`` over a window of ``N + 1`` frames. The change points are
+    ``C = {0} U {k : indices[k] != indices[k-1]}`` (in increasing order ``c_1 < c_2 < ...``).
+
+    * ``form="paper"`` keeps the pairs ``(a_k, o_{k+1})`` for ``k`` in ``C`` after the first frame ``o_0``:
+      position 0 observes ``o_0`` with no behaviour input, position ``i >= 1`` is driven by ``a_{c_i}`` and
+      observes ``o_{c_i + 1}``. Length ``1 + |C|``.
+    * ``form="reference"`` (the authors' code): the first frame is not observed; position ``i`` is driven by
+      the behaviour ``a_{c_i}`` that starts a constant segment and observes the frame where that segment
+      ends, ``o_{c_{i+1}}`` (``o_N`` for the last segment). Length ``|C|``.
+
+    Vectorised over the batch (a stable sort compacts the kept positions to the left; no Python loop).
+
+    Args:
+        indices: integer tensor ``[B, N]``, ``N >= 1``.
+        form: ``"paper"`` or ``"reference"``.
+        max_length: truncate to this many positions (the reference code keeps 50); None keeps all.
+
+    Returns:
+        A :class:`RefinedShortcuts` of ``[B, L]`` index tensors with ``L = min(max_length, max length)``.
+
+    Examples:
+        >>> r = refine_shortcuts(torch.tensor([[3, 3, 5, 5, 5, 2]]))
+        >>> r.frame_index.tolist(), r.action_index.tolist()
+        ([[0, 1, 3, 6]], [[0, 0, 2, 5]])
+    """
+    if indices.dim() != 2:
+        raise ValueError(f"refine_shortcuts: indices must be [batch, transitions], got shape {tuple(indices.shape)}.")
+    batch, num_transitions = indices.shape
+    if num_transitions < 1:
+        raise ValueError("refine_shortcuts: a window needs at least two frames (one transition); got 0 transitions.")
+    if form not in ("paper", "reference"):
+        raise ValueError(f"refine_shortcuts: form={form!r}; expected one of ['paper', 'reference'].")
+    if max_length is not None and max_length < 1:
+        raise ValueError(f"refine_shortcuts: max_length={max_length}; expected a positive int or None.")
+    device = indices.device
+    change = torch.ones_like(indices, dtype=torch.bool)
+    change[:, 1:] = indices[:, 1:] != indices[:, :-1]
+    num_changes = change.sum(1)
+    # stable sort puts the change points first, in time order
+    order = torch.sort((~change).to(torch.uint8), dim=1, stable=True).indices
+    steps = torch.arange(num_transitions, device=device).expand(batch, -1)
+    kept = steps < num_changes[:, None]
+    change_pos = torch.where(kept, order, 0)  # c_1..c_|C|, padded with 0
+
+    if form == "paper":
+        zeros = torch.zeros(batch, 1, dtype=torch.long, device=device)
+        action_index = torch.cat([zeros, change_pos], 1)
+        frame_index = torch.cat([zeros, torch.where(kept, change_pos + 1, 0)], 1)
+        action_valid = torch.cat([torch.zeros_like(zeros, dtype=torch.bool), kept], 1)
+        mask = torch.cat([torch.ones_like(zeros, dtype=torch.bool), kept], 1)
+        length = num_changes + 1
+    else:
+        next_change = torch.full_like(change_pos, num_transitions)
+        next_change[:, :-1] = change_pos[:, 1:]
+        # the segment of the last change point ends at the window's last frame o_N
+        is_last = steps == (num_changes[:, None] - 1)
+        frame_index = torch.where(is_last, num_transitions, next_change)
+        frame_index = torch.where(kept, frame_index, 0)
+        action_index = change_pos
+        action_valid = kept.clone()
+        mask = kept.clone()
+        length = num_changes
+    full = mask.shape[1]
+    limit = min(full, max_length) if max_length is not None else full
+    limit = min(limit, int(length.max()))
+    truncated_length = length.clamp_max(limit)
+    return RefinedShortcuts(
+        frame_index=frame_index[:, :limit],
+        action_index=action_index[:, :limit],
+        action_valid=action_valid[:, :limit],
+        mask=mask[:, :limit],
+        length=truncated_length,
+        dropped=length - truncated_length,
+    )

@@ -1,0 +1,45 @@
+"""Base class of VeoRL's losses: TorchRL ``LossModule`` plumbing for configurable keys and clear key errors."""
+
+from __future__ import annotations
+
+import dataclasses
+
+from tensordict import TensorDictBase
+from tensordict.utils import NestedKey
+from torch import Tensor
+from torchrl.objectives import LossModule
+
+__all__ = ["KeyedLoss"]
+
+
+class KeyedLoss(LossModule):
+    """A ``LossModule`` whose inputs are all declared in ``_AcceptedKeys`` and read through :meth:`_read`.
+
+    ``in_keys`` follow ``set_keys``; a missing key raises a ``KeyError`` that names the key, the loss and the
+    ``set_keys`` field to change. Subclasses list in ``_optional_keys`` the fields they may skip.
+    """
+
+    _optional_keys: frozenset[str] = frozenset()
+
+    def __init__(self) -> None:
+        super().__init__()
+        self._set_in_keys()
+
+    def _set_in_keys(self) -> None:
+        keys = dataclasses.asdict(self.tensor_keys)
+        self.in_keys = [v for k, v in keys.items() if k not in self._optional_keys]
+        self.out_keys = []
+
+    def _forward_value_estimator_keys(self, **kwargs) -> None:
+        self._set_in_keys()
+
+    def _read(self, tensordict: TensorDictBase, field: str) -> Tensor:
+        key: NestedKey = getattr(self.tensor_keys, field)
+        value = tensordict.get(key, None)
+        if value is None:
+            raise KeyError(
+                f"{type(self).__name__}: the input TensorDict has no {key!r} (the '{field}' input). Put it in the "
+                f"batch or point the loss at another key with loss.set_keys({field}=...). "
+                f"Keys present: {sorted(map(str, tensordict.keys(include_nested=True, leaves_only=True)))}."
+            )
+        return value

@@ -1,0 +1,178 @@
+"""Plan-net loss on shortcut-refined sequences of target and source data (paper Eq. 4, Algorithm 1 line 9)."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Literal
+
+import torch
+from tensordict import TensorDict, TensorDictBase
+from tensordict.utils import NestedKey
+from torch import Tensor
+
+from veorl_torchrl.data import keys
+from veorl_torchrl.modules.world_model import VeoRLWorldModel
+from veorl_torchrl.objectives.functional import RefinedShortcuts, refine_shortcuts
+from veorl_torchrl.objectives.keyed_loss import KeyedLoss
+from veorl_torchrl.objectives.sequence_terms import PlanSequence, plan_sequence_terms
+
+__all__ = ["PlanNetLoss", "build_shortcut_sequence"]
+
+_FORMS = ("paper", "reference")
+
+
+def _shift_left(x: Tensor, fill) -> Tensor:
+    pad = torch.full_like(x[:, :1], fill)
+    return torch.cat([x[:, 1:], pad], 1)
+
+
+def build_shortcut_sequence(
+    world_model: VeoRLWorldModel,
+    pixels: Tensor,
+    *,
+    form: Literal["paper", "reference"] = "paper",
+    max_length: int | None = None,
+) -> tuple[PlanSequence, RefinedShortcuts, Tensor]:
+    """Label a frame window with the (frozen) BAN, refine it into shortcuts and gather the plan net's inputs.
+
+    The BAN labels all ``N + 1`` frames under ``torch.no_grad()``; only the kept frames are encoded with
+    gradients (by ``world_model.encoder``), so a 200-frame window costs one forward pass for labelling plus the
+    encoder on at most ``max_length`` frames per row. The behaviour vectors are the codebook's (detached: the
+    BAN is not trained by this loss).
+
+    Args:
+        pixels: ``[B, N + 1, C, H, W]`` frame windows.
+
+    Returns:
+        ``(sequence, refined, valid_embed)``: the :class:`PlanSequence`, the index plan, and the embeddings of
+        the real (unpadded) positions ``[num_valid, E]``.
+    """
+    wm = world_model
+    if pixels.dim() < 3 or pixels.shape[1] < 2:
+        raise ValueError(
+            f"build_shortcut_sequence: pixels must be [batch, time >= 2, ...] frame windows, got {tuple(pixels.shape)}."
+        )
+    with torch.no_grad():
+        labels = wm.ban.label(wm.ban_encoder(pixels))
+    refined = refine_shortcuts(labels, form=form, max_length=max_length)
+    rows = torch.arange(pixels.shape[0], device=pixels.device)[:, None]
+    frames = pixels[rows, refined.frame_index]
+    valid_embed = wm.encoder(frames[refined.mask])
+    embed = valid_embed.new_zeros(*refined.mask.shape, valid_embed.shape[-1]).index_put((refined.mask,), valid_embed)
+    codebook = wm.ban.codebook.detach()
+    action_codes = labels.gather(1, refined.action_index)
+    behavior = codebook[action_codes] * refined.action_valid[..., None].to(codebook.dtype)
+    next_index = _shift_left(action_codes, 0)
+    seq = PlanSequence(
+        embed=embed,
+        behavior=behavior.to(embed.dtype),
+        pixels=frames,
+        mask=refined.mask,
+        next_index=next_index,
+        next_codes=codebook[next_index],
+        next_mask=_shift_left(refined.mask & refined.action_valid, False),
+    )
+    return seq, refined, valid_embed
+
+
+class PlanNetLoss(KeyedLoss):
+    """Plan-net image NLL + balanced KL + behaviour cloning on shortcut-refined target and source sequences.
+
+    Each domain's window is labelled by the BAN, refined by
+    :func:`~veorl_torchrl.objectives.functional.refine_shortcuts` and fed to the plan RSSM (see
+    :func:`build_shortcut_sequence`). The F_BC head learns to predict the next latent behaviour from the plan
+    state (``-ln p`` over the codes, or MSE onto the code vector for the regression head).
+
+    Args:
+        world_model: uses ``ban_encoder``, ``ban`` (frozen here), ``encoder``, ``plan``, ``plan_decoder`` and
+            ``behavior_head``.
+        form: shortcut form, ``"paper"`` or ``"reference"``.
+        target_max_length: positions kept per target sequence (50, the reference code's cap); None keeps all.
+        source_max_length: the same for source clips (None).
+        use_source: train on the source clips too (True); False is the "no source videos" ablation.
+        kl_balance, free_nats, kl_scale: KL settings (0.8, 1.0, 1.0).
+        image_weight, bc_weight: term weights (1.0).
+        mask_kl: mask the KL over padding (True); False is the reference code's unmasked KL.
+        bc_detach_input: stop the behaviour-cloning gradient at F_BC's input (reference code).
+
+    Reads ``target_pixels`` (``("target_window", "pixels")``, ``[B, N + 1, C, H, W]``) and ``source_pixels``
+    (``("source", "pixels")``). Returns ``loss_plan_{target,source}_{image,kl,bc}`` and diagnostics
+    ``plan_{domain}_kl``, ``plan_{domain}_bc_accuracy``, ``plan_{domain}_length`` (mean kept positions) and
+    ``plan_{domain}_dropped`` (mean positions cut by the length cap).
+    """
+
+    @dataclass
+    class _AcceptedKeys:
+        target_pixels: NestedKey = (keys.TARGET_WINDOW, keys.PIXELS)
+        source_pixels: NestedKey = (keys.SOURCE, keys.PIXELS)
+
+    default_keys = _AcceptedKeys
+
+    def __init__(
+        self,
+        world_model: VeoRLWorldModel,
+        *,
+        form: Literal["paper", "reference"] = "paper",
+        target_max_length: int | None = 50,
+        source_max_length: int | None = None,
+        use_source: bool = True,
+        kl_balance: float = 0.8,
+        free_nats: float = 1.0,
+        kl_scale: float = 1.0,
+        image_weight: float = 1.0,
+        bc_weight: float = 1.0,
+        mask_kl: bool = True,
+        bc_detach_input: bool = False,
+    ) -> None:
+        if form not in _FORMS:
+            raise ValueError(f"PlanNetLoss: form={form!r}; expected one of {sorted(_FORMS)}.")
+        self._optional_keys = frozenset() if use_source else frozenset({"source_pixels"})
+        super().__init__()
+        self.world_model = world_model
+        self.form, self.use_source = form, use_source
+        self.max_length = {"target": target_max_length, "source": source_max_length}
+        self.kl_balance, self.free_nats, self.kl_scale = kl_balance, free_nats, kl_scale
+        self.image_weight, self.bc_weight = image_weight, bc_weight
+        self.mask_kl, self.bc_detach_input = mask_kl, bc_detach_input
+
+    def domain_terms(self, pixels: Tensor, domain: str) -> tuple[TensorDict, Tensor]:
+        """Loss terms of one domain and the embeddings of its real positions (for MMD)."""
+        wm = self.world_model
+        seq, refined, valid_embed = build_shortcut_sequence(
+            wm, pixels, form=self.form, max_length=self.max_length[domain]
+        )
+        terms = plan_sequence_terms(
+            wm.plan,
+            wm.plan_decoder,
+            wm.behavior_head,
+            seq,
+            wm.ban.codebook,
+            kl_balance=self.kl_balance,
+            free_nats=self.free_nats,
+            mask_kl=self.mask_kl,
+            bc_detach_input=self.bc_detach_input,
+        )
+        out = TensorDict(
+            {
+                f"loss_plan_{domain}_image": self.image_weight * terms.image,
+                f"loss_plan_{domain}_kl": self.kl_scale * terms.kl_loss,
+                f"loss_plan_{domain}_bc": self.bc_weight * terms.bc,
+                f"plan_{domain}_kl": terms.kl,
+                f"plan_{domain}_bc_accuracy": terms.bc_accuracy,
+                f"plan_{domain}_length": refined.length.float().mean(),
+                f"plan_{domain}_dropped": refined.dropped.float().mean(),
+            }
+        )
+        return out, valid_embed
+
+    def terms(self, tensordict: TensorDictBase) -> tuple[TensorDict, Tensor | None]:
+        """All loss terms and the source embeddings of the real positions (None without source data)."""
+        out, _ = self.domain_terms(self._read(tensordict, "target_pixels"), "target")
+        source_embed = None
+        if self.use_source:
+            source_out, source_embed = self.domain_terms(self._read(tensordict, "source_pixels"), "source")
+            out.update(source_out)
+        return out, source_embed
+
+    def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
+        return self.terms(tensordict)[0]

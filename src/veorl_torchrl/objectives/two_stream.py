@@ -1,0 +1,99 @@
+"""Stage-2 loss: trunk net + plan net on shortcut-refined target and source sequences + F_BC + MMD.
+
+Algorithm 1, lines 8-12 of the paper, as one TorchRL loss whose ``loss_*`` terms sum to the update's loss.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass
+from typing import Literal
+
+from tensordict import TensorDictBase
+from tensordict.utils import NestedKey
+
+from veorl_torchrl.data import keys
+from veorl_torchrl.modules.world_model import VeoRLWorldModel
+from veorl_torchrl.objectives.keyed_loss import KeyedLoss
+from veorl_torchrl.objectives.mmd import _KINDS, mmd
+from veorl_torchrl.objectives.plan_net import PlanNetLoss
+from veorl_torchrl.objectives.trunk import TrunkLoss
+
+__all__ = ["TwoStreamWorldModelLoss"]
+
+
+class TwoStreamWorldModelLoss(KeyedLoss):
+    """:class:`TrunkLoss` on target sequences + :class:`PlanNetLoss` on refined windows + MMD.
+
+    The MMD term compares the encoder's embeddings of the real (unpadded) source plan frames with those of
+    the target trunk frames. It needs source data; it is skipped when ``mmd_weight`` is 0 or
+    ``use_source`` is False.
+
+    Args:
+        world_model: the :class:`~veorl_torchrl.modules.world_model.VeoRLWorldModel`.
+        mmd_weight: 5.0 (the reference code's); mmd_kind: ``"linear"`` or ``"kernel"``.
+        use_source: train the plan net on source clips (True).
+        trunk_kwargs: keyword arguments of :class:`TrunkLoss` (KL settings, weights).
+        plan_kwargs: keyword arguments of :class:`PlanNetLoss` (form, length caps, KL settings, flags).
+
+    Keys: the union of :class:`TrunkLoss`'s fields (``pixels``, ``action``, ``reward``, ``is_init``,
+    ``discount``) and :class:`PlanNetLoss`'s (``target_pixels``, ``source_pixels``); ``set_keys`` forwards each
+    to the loss that reads it.
+    """
+
+    @dataclass
+    class _AcceptedKeys:
+        pixels: NestedKey = (keys.TARGET, keys.PIXELS)
+        action: NestedKey = (keys.TARGET, keys.ACTION)
+        reward: NestedKey = (keys.TARGET, keys.REWARD)
+        is_init: NestedKey = (keys.TARGET, keys.IS_INIT)
+        discount: NestedKey = (keys.TARGET, keys.DISCOUNT)
+        target_pixels: NestedKey = (keys.TARGET_WINDOW, keys.PIXELS)
+        source_pixels: NestedKey = (keys.SOURCE, keys.PIXELS)
+
+    default_keys = _AcceptedKeys
+
+    def __init__(
+        self,
+        world_model: VeoRLWorldModel,
+        *,
+        mmd_weight: float = 5.0,
+        mmd_kind: Literal["linear", "kernel"] = "linear",
+        use_source: bool = True,
+        trunk_kwargs: dict | None = None,
+        plan_kwargs: dict | None = None,
+    ) -> None:
+        if mmd_kind not in _KINDS:
+            raise ValueError(f"TwoStreamWorldModelLoss: mmd_kind={mmd_kind!r}; expected one of {sorted(_KINDS)}.")
+        super().__init__()
+        self.world_model = world_model
+        self.trunk_loss = TrunkLoss(world_model, **(trunk_kwargs or {}))
+        self.plan_loss = PlanNetLoss(world_model, use_source=use_source, **(plan_kwargs or {}))
+        self.mmd_weight, self.mmd_kind, self.use_source = mmd_weight, mmd_kind, use_source
+        self._set_in_keys()
+
+    def _set_in_keys(self) -> None:
+        if getattr(self, "trunk_loss", None) is None:
+            return super()._set_in_keys()
+        self.in_keys = list(dict.fromkeys(self.trunk_loss.in_keys + self.plan_loss.in_keys))
+        self.out_keys = []
+
+    def _forward_value_estimator_keys(self, **kwargs) -> None:
+        if getattr(self, "trunk_loss", None) is None:
+            return
+        for loss in (self.trunk_loss, self.plan_loss):
+            fields = {f.name for f in dataclasses.fields(loss.tensor_keys)}
+            mine = {k: getattr(self.tensor_keys, k) for k in kwargs if k in fields}
+            if mine:
+                loss.set_keys(**mine)
+        self._set_in_keys()
+
+    def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
+        out, target_embed, _ = self.trunk_loss.terms(tensordict)
+        plan_out, source_embed = self.plan_loss.terms(tensordict)
+        out.update(plan_out)
+        if self.mmd_weight > 0 and source_embed is not None:
+            value = mmd(source_embed, target_embed, self.mmd_kind)
+            out["loss_mmd"] = self.mmd_weight * value
+            out["mmd"] = value.detach()
+        return out
