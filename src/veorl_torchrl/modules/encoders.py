@@ -39,7 +39,8 @@ class ConvEncoder(nn.Module):
         image_size: input height and width (int for square images, or ``(H, W)``).
         in_channels: image channels (3 for RGB).
         depth: width of the first conv (32 in the paper; 96 for MineDojo).
-        num_layers: number of convs (4).
+        num_layers: number of convs; None gives 4 (the paper's) or, for images too small for 4, as many as
+            fit (3 for 32x32).
         kernel_size: conv kernel (4).
         stride: conv stride (2).
         channels_last: run the convs in channels-last memory format (faster on CPU and GPU).
@@ -59,13 +60,15 @@ class ConvEncoder(nn.Module):
         image_size: int | Sequence[int] = 64,
         in_channels: int = 3,
         depth: int = 32,
-        num_layers: int = 4,
+        num_layers: int | None = None,
         kernel_size: int = 4,
         stride: int = 2,
         channels_last: bool = True,
     ) -> None:
         super().__init__()
         height, width = (image_size, image_size) if isinstance(image_size, int) else tuple(image_size)
+        if num_layers is None:
+            num_layers = _max_layers(min(height, width), kernel_size, stride, limit=4)
         self.image_shape = (in_channels, height, width)
         layers: list[nn.Module] = []
         channels, h, w = in_channels, height, width
@@ -96,6 +99,14 @@ class ConvEncoder(nn.Module):
         if self.channels_last:
             x = x.contiguous(memory_format=torch.channels_last)
         return self.net(x).reshape(*lead, self.out_features)
+
+
+def _max_layers(size: int, kernel: int, stride: int, *, limit: int) -> int:
+    layers = 0
+    while layers < limit and _conv_out(size, kernel, stride) >= 1:
+        size = _conv_out(size, kernel, stride)
+        layers += 1
+    return max(layers, 1)
 
 
 def decoder_kernel_sizes(image_size: int) -> tuple[int, ...]:

@@ -58,10 +58,11 @@ def vq_losses(inputs: Tensor, codes: Tensor, *, distance: Literal["l2", "squared
 
     Returns:
         ``(codebook_loss, commitment_loss)``, two scalars. The codebook term has gradient only with respect to
-        ``codes``; the commitment term only with respect to ``inputs``.
+        ``codes``; the commitment term only with respect to ``inputs``. Computed in float32.
     """
     if inputs.shape != codes.shape:
         raise ValueError(f"vq_losses: inputs {tuple(inputs.shape)} and codes {tuple(codes.shape)} must match.")
+    inputs, codes = inputs.float(), codes.float()
     if distance == "l2":
         codebook = _safe_norm(inputs.detach() - codes).mean()
         commitment = _safe_norm(inputs - codes.detach()).mean()
