@@ -12,6 +12,7 @@ from veorl_torchrl.modules.encoders import (
 from veorl_torchrl.modules.heads import BehaviorCloningHead, DiscountHead, RewardHead
 from veorl_torchrl.modules.quantizer import QuantizerOutput, VectorQuantizer
 from veorl_torchrl.modules.rssm import RSSM, LayerNormGRUCell, RSSMObserver
+from veorl_torchrl.modules.tensordict_modules import FeatureHead, LatentBehaviorModule, make_world_model_modules
 from veorl_torchrl.modules.world_model import VeoRLWorldModel, make_rssm, make_world_model
 
 __all__ = [
@@ -20,6 +21,8 @@ __all__ = [
     "ConvDecoder",
     "ConvEncoder",
     "DiscountHead",
+    "FeatureHead",
+    "LatentBehaviorModule",
     "LayerNormGRUCell",
     "MLP",
     "MLPDecoder",
@@ -32,5 +35,6 @@ __all__ = [
     "VeoRLWorldModel",
     "make_rssm",
     "make_world_model",
+    "make_world_model_modules",
     "preprocess_pixels",
 ]
