@@ -82,7 +82,7 @@ class BehaviorCloningHead(nn.Module):
             probs = out.float().softmax(-1)
             index = probs.argmax(-1)
             one_hot = nn.functional.one_hot(index, self.num_codes).to(probs.dtype)
-            weights = one_hot + probs - probs.detach()
+            weights = one_hot + (probs - probs.detach())
             return (weights @ codebook.float()).to(features.dtype), index
         flat = out.reshape(-1, self.code_dim).float()
         dist = torch.cdist(flat, codebook.float())

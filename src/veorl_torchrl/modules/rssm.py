@@ -149,7 +149,7 @@ class RSSM(nn.Module):
         else:
             index = probs.argmax(-1)
         one_hot = nn.functional.one_hot(index, self.num_classes).to(probs.dtype)
-        return (one_hot + probs - probs.detach()).to(logits.dtype).flatten(-2)
+        return (one_hot + (probs - probs.detach())).to(logits.dtype).flatten(-2)
 
     def prior_stats(self, deter: Tensor) -> tuple[Tensor, ...]:
         """Prior ``p(z_t | h_t)`` statistics; works on any leading dims."""

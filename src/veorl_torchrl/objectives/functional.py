@@ -36,13 +36,15 @@ def masked_mean(value: Tensor, mask: Tensor | None = None) -> Tensor:
 
     Args:
         value: tensor of shape ``[*]``.
-        mask: boolean tensor broadcastable to ``value``'s shape, or None.
+        mask: boolean tensor broadcastable to ``value``'s shape (a trailing singleton dim is allowed), or None.
 
     Returns:
         A scalar. With an all-false mask the result is 0 (not NaN), so padded batches stay finite.
     """
     if mask is None:
         return value.mean()
+    if mask.dim() == value.dim() + 1 and mask.shape[-1] == 1:
+        mask = mask.squeeze(-1)
     mask = mask.to(value.dtype).expand_as(value)
     return (value * mask).sum() / mask.sum().clamp_min(1.0)
 
@@ -265,6 +267,8 @@ def refine_shortcuts(
     if indices.dim() != 2:
         raise ValueError(f"refine_shortcuts: indices must be [batch, transitions], got shape {tuple(indices.shape)}.")
     batch, num_transitions = indices.shape
+    if batch < 1:
+        raise ValueError("refine_shortcuts: the batch is empty (0 rows); pass at least one window.")
     if num_transitions < 1:
         raise ValueError("refine_shortcuts: a window needs at least two frames (one transition); got 0 transitions.")
     if form not in ("paper", "reference"):
