@@ -9,10 +9,13 @@ Dynamics (both domains): the object's centre ``p_t = clip(p_{t-1} + speed * imag
 object stays inside the frame; ``a_t`` in ``[-1, 1]^2`` is ``(dx, dy)``, x along the image width (columns) and y
 along its height (rows, downward). Reward on arriving at frame ``t``: ``-||p_t - goal|| / image_size``.
 
-* Target domain (:data:`TARGET_STYLE`): an orange square on a navy background, a green goal marker; sequences
-  with pixels, actions, rewards (:func:`target_batch`).
+* Target domain (:data:`TARGET_STYLE`): an orange square (side a quarter of the frame's) on a navy background,
+  a green goal marker; sequences with pixels, actions, rewards (:func:`target_batch`).
 * Source domain (:data:`SOURCE_STYLE`): a larger yellow disc on a khaki background, a magenta goal marker, the
   same kind of motion; action-free clips with pixels only (:func:`source_batch`).
+
+Speed: frames are drawn by copying a per-episode background and compositing the object inside a small patch
+around it, so ``target_batch(16, 200)`` of 64x64 frames takes about 0.2 s on two CPU cores.
 
 Sequences use the DreamerV2 layout of :mod:`veorl_torchrl.data.keys`: row ``t`` holds frame ``o_t``, the action
 ``a_t`` that produced it (zero at ``t = 0``), the reward received on arriving at it (zero at ``t = 0``) and
@@ -54,9 +57,6 @@ __all__ = [
 Seed = int | torch.Generator | None
 Policy = Literal["smooth", "random"] | Tensor
 
-# elements of one rendered float chunk (bounds the memory of render_frames to ~64 MB)
-_CHUNK_ELEMENTS = 1 << 24
-
 
 @dataclass(frozen=True)
 class WorldStyle:
@@ -84,10 +84,10 @@ class WorldStyle:
 
 
 TARGET_STYLE = WorldStyle(
-    background=(20, 30, 60), object_color=(230, 80, 50), goal_color=(60, 200, 90), shape="square", object_size=1 / 8
+    background=(20, 30, 60), object_color=(230, 80, 50), goal_color=(60, 200, 90), shape="square", object_size=1 / 4
 )
 SOURCE_STYLE = WorldStyle(
-    background=(70, 60, 40), object_color=(240, 220, 60), goal_color=(200, 90, 200), shape="circle", object_size=1 / 5
+    background=(70, 60, 40), object_color=(240, 220, 60), goal_color=(200, 90, 200), shape="circle", object_size=0.35
 )
 
 
@@ -163,7 +163,8 @@ def rollout(actions: Tensor, start: Tensor, *, image_size: int, style: WorldStyl
     """
     if actions.dim() != 3 or actions.shape[-1] != 2 or start.shape != (actions.shape[0], 2):
         raise ValueError(
-            f"rollout: expected actions [B, T, 2] and start [B, 2], got {tuple(actions.shape)} and {tuple(start.shape)}."
+            f"rollout: expected actions [B, T, 2] and start [B, 2], got {tuple(actions.shape)} and "
+            f"{tuple(start.shape)}."
         )
     half = style.half_extent(image_size)
     step = actions.float() * (style.speed * image_size)
@@ -173,53 +174,69 @@ def rollout(actions: Tensor, start: Tensor, *, image_size: int, style: WorldStyl
     return torch.stack(positions, 1)
 
 
-def _coverage(center: Tensor, half: float, size: int) -> Tensor:
-    """Fraction of each pixel ``[i, i + 1)`` covered by ``[center - half, center + half]``: ``[*] -> [*, size]``."""
-    edges = torch.arange(size, dtype=center.dtype, device=center.device)
-    lo = torch.maximum(center[..., None] - half, edges)
-    hi = torch.minimum(center[..., None] + half, edges + 1.0)
+def _coverage(center: Tensor, half: float, edges: Tensor) -> Tensor:
+    """Fraction of each pixel ``[e, e + 1)`` covered by ``[center - half, center + half]``.
+
+    ``center`` ``[N]``, pixel left edges ``edges`` ``[N, P]`` -> ``[N, P]``.
+    """
+    lo = torch.maximum(center[:, None] - half, edges)
+    hi = torch.minimum(center[:, None] + half, edges + 1.0)
     return (hi - lo).clamp(0.0, 1.0)
 
 
-def _object_mask(positions: Tensor, half: float, size: int, shape: str) -> Tensor:
-    """Anti-aliased object coverage ``[*, size, size]`` (rows = y, columns = x) for centres ``[*, 2]``."""
-    x, y = positions[..., 0], positions[..., 1]
+def _shape_mask(positions: Tensor, half: float, shape: str, xs: Tensor, ys: Tensor) -> Tensor:
+    """Anti-aliased coverage ``[N, Py, Px]`` of a shape centred at ``positions`` ``[N, 2]`` (``(x, y)``).
+
+    ``xs`` ``[N, Px]`` and ``ys`` ``[N, Py]`` are the left/top edges of the pixel columns and rows drawn.
+    """
+    x, y = positions[:, 0], positions[:, 1]
     if shape == "square":
-        return _coverage(y, half, size)[..., :, None] * _coverage(x, half, size)[..., None, :]
+        return _coverage(y, half, ys)[:, :, None] * _coverage(x, half, xs)[:, None, :]
     if shape == "circle":
-        centres = torch.arange(size, dtype=positions.dtype, device=positions.device) + 0.5
-        dy2 = (centres - y[..., None]).pow(2)
-        dx2 = (centres - x[..., None]).pow(2)
-        dist = (dy2[..., :, None] + dx2[..., None, :]).sqrt()
+        dy2 = (ys + 0.5 - y[:, None]).pow(2)
+        dx2 = (xs + 0.5 - x[:, None]).pow(2)
+        dist = (dy2[:, :, None] + dx2[:, None, :]).sqrt()
         return (half + 0.5 - dist).clamp(0.0, 1.0)
     raise ValueError(f"WorldStyle.shape={shape!r}; expected 'square' or 'circle'.")
 
 
 def _color(rgb: tuple[int, int, int]) -> Tensor:
-    return torch.tensor(rgb, dtype=torch.float32)[:, None, None]
+    return torch.tensor(rgb, dtype=torch.float32)
 
 
 def render_frames(positions: Tensor, goal: Tensor, *, image_size: int, style: WorldStyle = TARGET_STYLE) -> Tensor:
     """Draw the frames ``[B, T, 3, S, S]`` uint8 of object centres ``[B, T, 2]`` and goal centres ``[B, 2]``.
 
-    The background and the goal marker are drawn once per row; the object (drawn over the marker) is composited
-    with anti-aliased coverage masks, a chunk of time steps at a time.
+    The background and the goal marker are drawn once per row and copied to every frame; the object is then
+    composited over them (anti-aliased) inside a small patch around each frame's object only, so the cost is
+    one copy of the frames plus ``O(B * T * patch^2)``.
     """
     batch, steps = positions.shape[:2]
     size = image_size
+    grid = torch.arange(size, dtype=torch.float32).expand(batch, size)
     goal_half = max(0.5 * style.goal_size * size, 1.0)
-    goal_mask = _object_mask(goal.float(), goal_half, size, "square")[:, None]  # [B, 1, S, S]
-    background = _color(style.background)
-    base = background + (_color(style.goal_color) - background) * goal_mask  # [B, 3, S, S]
-    color = _color(style.object_color)
+    goal_mask = _shape_mask(goal.float(), goal_half, "square", grid, grid)[:, None]  # [B, 1, S, S]
+    background = _color(style.background)[:, None, None]
+    base = background + (_color(style.goal_color)[:, None, None] - background) * goal_mask  # [B, 3, S, S]
+    base = base.round_().to(torch.uint8)
+    num = batch * steps
+    frames = base[:, None].expand(batch, steps, 3, size, size).contiguous().view(num, 3, size * size)
+
     half = style.half_extent(size)
-    frames = torch.empty(batch, steps, 3, size, size, dtype=torch.uint8)
-    chunk = max(1, _CHUNK_ELEMENTS // (batch * 3 * size * size))
-    for t0 in range(0, steps, chunk):
-        mask = _object_mask(positions[:, t0 : t0 + chunk].float(), half, size, style.shape)[:, :, None]
-        image = base[:, None] + (color - base[:, None]) * mask
-        frames[:, t0 : t0 + chunk] = image.round_().to(torch.uint8)
-    return frames
+    extent = half + 0.5  # anti-aliased edges reach half a pixel beyond the shape
+    patch = min(math.ceil(2.0 * extent) + 1, size)
+    centres = positions.reshape(num, 2).float()
+    origin = (centres - extent).floor().clamp(0, size - patch)  # [N, 2] top-left (x, y) of each patch
+    offsets = torch.arange(patch, dtype=torch.float32)
+    xs, ys = origin[:, :1] + offsets, origin[:, 1:] + offsets  # [N, P] each
+    mask = _shape_mask(centres, half, style.shape, xs, ys).reshape(num, 1, patch * patch)
+    index = (ys.long()[:, :, None] * size + xs.long()[:, None, :]).reshape(num, 1, patch * patch)
+    index = index.expand(num, 3, patch * patch)
+    under = frames.gather(2, index).float()
+    color = _color(style.object_color)[:, None]
+    over = (under + (color - under) * mask).round_().to(torch.uint8)
+    frames.scatter_(2, index, over)
+    return frames.view(batch, steps, 3, size, size)
 
 
 def _actions(policy: Policy, batch: int, length: int, generator: torch.Generator) -> Tensor:
