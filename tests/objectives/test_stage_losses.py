@@ -346,3 +346,22 @@ def test_losses_run_under_bf16_autocast(wm):
     for value in list(out.values()) + list(out1.values()):
         assert value.dtype == torch.float32
         assert torch.isfinite(value)
+
+
+@pytest.mark.parametrize("form", ["paper", "reference"])
+@pytest.mark.parametrize("max_length", [1, 3, 6, None])
+def test_early_stopping_labels_give_the_same_refined_sequence(form, max_length):
+    from veorl_torchrl.objectives.functional import refine_shortcuts
+    from veorl_torchrl.objectives.plan_net import build_shortcut_sequence, label_window
+
+    wm = small_world_model(num_codes=3)
+    window = pixels(3, 23)
+    full = wm.ban.label(wm.ban_encoder(window))
+    prefix = label_window(wm, window, max_length=max_length, chunk=4)
+    assert torch.equal(prefix, full[:, : prefix.shape[1]])
+    if max_length is None:
+        assert prefix.shape[1] == 22
+    expected = refine_shortcuts(full, form=form, max_length=max_length)
+    _, got, _ = build_shortcut_sequence(wm, window, form=form, max_length=max_length)
+    for name in ("frame_index", "action_index", "action_valid", "mask", "length"):
+        assert torch.equal(getattr(got, name), getattr(expected, name)), name

@@ -81,7 +81,7 @@ class ConvEncoder(nn.Module):
                     f"{kernel_size} and stride {stride} (layer {i + 1} would have no pixels); use fewer "
                     "layers (num_layers) or larger images."
                 )
-            layers += [nn.Conv2d(channels, out, kernel_size, stride), nn.ELU()]
+            layers += [nn.Conv2d(channels, out, kernel_size, stride), nn.ELU(inplace=True)]
             channels = out
         self.net = nn.Sequential(*layers)
         self.out_features = channels * h * w
@@ -178,7 +178,7 @@ class ConvDecoder(nn.Module):
         nn.init.uniform_(self.first_bias, -bound, bound)
         layers: list[nn.Module] = []
         for i, k in enumerate(kernels[1:]):
-            layers.append(nn.ELU())
+            layers.append(nn.ELU(inplace=True))
             layers.append(nn.ConvTranspose2d(widths[i], widths[i + 1], k, 2))
         self.net = nn.Sequential(*layers)
         self.channels_last = channels_last

@@ -83,9 +83,12 @@ class BehaviorCloningHead(nn.Module):
             index = probs.argmax(-1)
             one_hot = nn.functional.one_hot(index, self.num_codes).to(probs.dtype)
             weights = one_hot + (probs - probs.detach())
-            return (weights @ codebook.float()).to(features.dtype), index
+            with torch.autocast(features.device.type, enabled=False):
+                vectors = weights @ codebook.float()
+            return vectors.to(features.dtype), index
         flat = out.reshape(-1, self.code_dim).float()
-        dist = torch.cdist(flat, codebook.float())
+        with torch.autocast(flat.device.type, enabled=False):
+            dist = torch.cdist(flat, codebook.float())
         index = dist.argmin(-1).reshape(out.shape[:-1])
         codes = nn.functional.embedding(index, codebook).to(out.dtype)
         return out + (codes - out).detach(), index

@@ -79,7 +79,8 @@ class VectorQuantizer(nn.Module):
         """Index of the nearest code (squared L2) for each ``[*, D]`` input; no gradient."""
         flat = inputs.detach().reshape(-1, self.code_dim).float()
         book = self.codebook.detach().float()
-        dist = flat.pow(2).sum(1, keepdim=True) - 2.0 * flat @ book.t() + book.pow(2).sum(1)[None]
+        with torch.autocast(flat.device.type, enabled=False):  # distances in fp32 even under autocast
+            dist = flat.pow(2).sum(1, keepdim=True) - 2.0 * flat @ book.t() + book.pow(2).sum(1)[None]
         return dist.argmin(1).reshape(inputs.shape[:-1])
 
     def lookup(self, index: Tensor) -> Tensor:

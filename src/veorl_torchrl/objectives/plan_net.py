@@ -16,7 +16,7 @@ from veorl_torchrl.objectives.functional import RefinedShortcuts, refine_shortcu
 from veorl_torchrl.objectives.keyed_loss import KeyedLoss
 from veorl_torchrl.objectives.sequence_terms import PlanSequence, plan_sequence_terms
 
-__all__ = ["PlanNetLoss", "build_shortcut_sequence"]
+__all__ = ["PlanNetLoss", "build_shortcut_sequence", "label_window"]
 
 _FORMS = ("paper", "reference")
 
@@ -24,6 +24,44 @@ _FORMS = ("paper", "reference")
 def _shift_left(x: Tensor, fill) -> Tensor:
     pad = torch.full_like(x[:, :1], fill)
     return torch.cat([x[:, 1:], pad], 1)
+
+
+@torch.no_grad()
+def label_window(
+    world_model: VeoRLWorldModel, pixels: Tensor, *, max_length: int | None = None, chunk: int = 50
+) -> Tensor:
+    """BAN code indices of a window's transitions, labelled chunk by chunk without gradients.
+
+    With ``max_length`` set, labelling stops after the first chunk where every row has at least
+    ``max_length + 1`` behaviour changes: the refined sequence, capped at ``max_length`` positions, only
+    depends on that prefix (in both shortcut forms), so the rest of the window need not be encoded. Without it
+    the whole window is labelled.
+
+    Args:
+        pixels: ``[B, N + 1, C, H, W]``.
+        max_length: the cap the refined sequence will get, or None.
+        chunk: frames encoded per step (bounds the temporary memory of the pass).
+
+    Returns:
+        ``[B, n]`` indices of the transitions ``0..n-1`` for some ``n <= N``; ``n = N`` without ``max_length``.
+    """
+    wm = world_model
+    steps = pixels.shape[1]
+    labels: list[Tensor] = []
+    previous = None
+    for start in range(0, steps, chunk):
+        embed = wm.ban_encoder(pixels[:, start : start + chunk])
+        if previous is not None:
+            embed = torch.cat([previous, embed], 1)
+        if embed.shape[1] >= 2:
+            labels.append(wm.ban.label(embed))
+        previous = embed[:, -1:]
+        if max_length is not None and labels:
+            index = torch.cat(labels, 1)
+            changes = 1 + (index[:, 1:] != index[:, :-1]).sum(1)
+            if int(changes.min()) >= max_length + 1:
+                return index
+    return torch.cat(labels, 1)
 
 
 def build_shortcut_sequence(
@@ -35,10 +73,11 @@ def build_shortcut_sequence(
 ) -> tuple[PlanSequence, RefinedShortcuts, Tensor]:
     """Label a frame window with the (frozen) BAN, refine it into shortcuts and gather the plan net's inputs.
 
-    The BAN labels all ``N + 1`` frames under ``torch.no_grad()``; only the kept frames are encoded with
-    gradients (by ``world_model.encoder``), so a 200-frame window costs one forward pass for labelling plus the
-    encoder on at most ``max_length`` frames per row. The behaviour vectors are the codebook's (detached: the
-    BAN is not trained by this loss).
+    The BAN labels the window under ``torch.no_grad()`` (only as far as the capped sequence needs, see
+    :func:`label_window`); only the kept frames are encoded with gradients (by ``world_model.encoder``), so a
+    200-frame window costs at most one forward pass for labelling plus the encoder on at most ``max_length``
+    frames per row. With a cap, ``refined.dropped`` counts the positions cut within the labelled prefix. The
+    behaviour vectors are the codebook's (detached: the BAN is not trained by this loss).
 
     Args:
         pixels: ``[B, N + 1, C, H, W]`` frame windows.
@@ -52,8 +91,7 @@ def build_shortcut_sequence(
         raise ValueError(
             f"build_shortcut_sequence: pixels must be [batch, time >= 2, ...] frame windows, got {tuple(pixels.shape)}."
         )
-    with torch.no_grad():
-        labels = wm.ban.label(wm.ban_encoder(pixels))
+    labels = label_window(wm, pixels, max_length=max_length)
     refined = refine_shortcuts(labels, form=form, max_length=max_length)
     rows = torch.arange(pixels.shape[0], device=pixels.device)[:, None]
     frames = pixels[rows, refined.frame_index]
