@@ -126,3 +126,12 @@ def test_no_restarts_in_eval_mode_or_when_disabled():
     assert torch.equal(off.codebook.detach(), before)
     assert off.restarts.item() == 0
     assert off.stats["dead_codes"].item() == 1  # reported, never restarted
+
+
+def test_quantized_value_is_exactly_the_code_under_bf16():
+    vq = VectorQuantizer(num_codes=4, code_dim=64)
+    inputs = (torch.rand(10, 64) * 8).bfloat16().requires_grad_()
+    out = vq(inputs)
+    assert torch.equal(out.quantized, vq.codebook.detach()[out.index].bfloat16())
+    out.quantized.float().sum().backward()
+    assert torch.equal(inputs.grad, torch.ones_like(inputs.grad))

@@ -414,3 +414,8 @@ def test_masked_mean_accepts_trailing_singleton_mask():
 def test_refine_shortcuts_empty_batch_raises():
     with pytest.raises(ValueError, match="empty"):
         refine_shortcuts(torch.zeros(0, 4, dtype=torch.long))
+
+
+def test_masked_mean_refuses_a_mask_of_another_shape():
+    with pytest.raises(ValueError, match="does not match"):
+        masked_mean(torch.ones(3, 3), torch.ones(3, dtype=torch.bool))

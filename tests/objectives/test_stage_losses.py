@@ -365,3 +365,25 @@ def test_early_stopping_labels_give_the_same_refined_sequence(form, max_length):
     _, got, _ = build_shortcut_sequence(wm, window, form=form, max_length=max_length)
     for name in ("frame_index", "action_index", "action_valid", "mask", "length"):
         assert torch.equal(getattr(got, name), getattr(expected, name)), name
+
+
+def test_windows_crossing_an_episode_start_are_refused(wm):
+    td = batch()
+    td["target", "is_init"][:, 3] = True
+    with pytest.raises(ValueError, match="episode start inside a sequence"):
+        BehaviorAbstractionLoss(wm)(td)
+    td = batch()
+    td["target_window", "is_init"] = torch.zeros(2, 9, dtype=torch.bool)
+    td["target_window", "is_init"][1, 4] = True
+    with pytest.raises(ValueError, match="target_window"):
+        PlanNetLoss(wm)(td)
+    td["target_window", "is_init"][1, 4] = False
+    td["target_window", "is_init"][:, 0] = True  # a start at the first frame is fine
+    assert torch.isfinite(total(PlanNetLoss(wm)(td)))
+
+
+def test_float_pixels_outside_the_model_range_are_refused(wm):
+    td = batch()
+    td["target", "pixels"] = td["target", "pixels"].float()  # 0..255 as float: a common mistake
+    with pytest.raises(ValueError, match=r"\[-0.5, 0.5\]"):
+        TrunkLoss(wm)(td)

@@ -25,6 +25,11 @@ def preprocess_pixels(pixels: Tensor) -> Tensor:
         return pixels.float().div_(255.0).sub_(0.5)
     if not pixels.is_floating_point():
         raise TypeError(f"pixels must be uint8 or floating point, got dtype {pixels.dtype}.")
+    if pixels.numel() and (pixels.amin() < -0.5 - 1e-3 or pixels.amax() > 0.5 + 1e-3):
+        raise ValueError(
+            f"float pixels must already be in [-0.5, 0.5] (got values in [{float(pixels.amin()):.3g}, "
+            f"{float(pixels.amax()):.3g}]); pass uint8 images in [0, 255] or scale them as x / 255 - 0.5."
+        )
     return pixels
 
 

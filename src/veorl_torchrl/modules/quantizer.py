@@ -17,8 +17,8 @@ class QuantizerOutput(NamedTuple):
     """Result of :class:`VectorQuantizer`; tensors share the input's leading dims ``[*]``.
 
     Attributes:
-        quantized: straight-through output ``z_e + sg(c_i - z_e)``, ``[*, D]``: the value of ``c_i`` with the
-            gradient of ``z_e``.
+        quantized: straight-through output ``sg(c_i) + z_e - sg(z_e)``, ``[*, D]``: exactly the value of ``c_i``
+            (also under bf16) with the gradient of ``z_e``.
         codes: the selected codebook vectors ``c_i`` (gradient flows to the codebook), ``[*, D]``.
         index: the selected code indices ``i``, ``[*]`` (long).
     """
@@ -96,7 +96,7 @@ class VectorQuantizer(nn.Module):
             self._restart_dead_codes(inputs)
         index = self.nearest(inputs)
         codes = self.lookup(index).to(inputs.dtype)
-        quantized = inputs + (codes - inputs).detach()
+        quantized = codes.detach() + (inputs - inputs.detach())  # exact code value, identity gradient to z_e
         if self.training:
             self._track_usage(index)
         return QuantizerOutput(quantized, codes, index)
@@ -121,7 +121,7 @@ class VectorQuantizer(nn.Module):
     @torch.no_grad()
     def _restart_dead_codes(self, inputs: Tensor) -> None:
         dead = (self.unused_steps >= self.dead_code_steps).nonzero().flatten()
-        if dead.numel() == 0:
+        if dead.numel() == 0 or inputs.numel() == 0:
             return
         flat = inputs.detach().reshape(-1, self.code_dim)
         pick = torch.randint(flat.shape[0], (dead.numel(),), device=flat.device)

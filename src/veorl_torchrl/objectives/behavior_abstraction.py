@@ -49,13 +49,15 @@ class BehaviorAbstractionLoss(KeyedLoss):
     Reads ``target_pixels`` ``[B, T, C, H, W]`` (``("target", "pixels")``) and ``source_pixels``
     (``("source", "pixels")``). Returns ``loss_vq_codebook``, ``loss_vq_commitment``, ``loss_plan_image``,
     ``loss_plan_kl``, ``loss_plan_bc``, ``loss_mmd`` and diagnostics ``perplexity``, ``codes_in_use``,
-    ``plan_kl``, ``plan_bc_accuracy``, ``mmd``.
+    ``plan_kl``, ``plan_bc_accuracy``, ``mmd``. If ``target_is_init`` (optional) marks an episode start after the
+    first frame, it raises: frame pairs across episodes are not transitions.
     """
 
     @dataclass
     class _AcceptedKeys:
         target_pixels: NestedKey = (keys.TARGET, keys.PIXELS)
         source_pixels: NestedKey = (keys.SOURCE, keys.PIXELS)
+        target_is_init: NestedKey = (keys.TARGET, keys.IS_INIT)
 
     default_keys = _AcceptedKeys
 
@@ -81,7 +83,7 @@ class BehaviorAbstractionLoss(KeyedLoss):
             )
         if mmd_kind not in _KINDS:
             raise ValueError(f"BehaviorAbstractionLoss: mmd_kind={mmd_kind!r}; expected one of {sorted(_KINDS)}.")
-        self._optional_keys = frozenset() if mmd_weight > 0 else frozenset({"source_pixels"})
+        self._optional_keys = frozenset({"target_is_init"} if mmd_weight > 0 else {"source_pixels", "target_is_init"})
         super().__init__()
         self.world_model = world_model
         self.alpha, self.beta, self.vq_distance = alpha, beta, vq_distance
@@ -96,6 +98,7 @@ class BehaviorAbstractionLoss(KeyedLoss):
     def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
         wm = self.world_model
         pixels = self._read(tensordict, "target_pixels")
+        self._check_one_episode(tensordict, "target_is_init")
         embed = wm.ban_encoder(pixels)
         ban_out, out = vq_terms(wm.ban, embed, beta=self.beta, distance=self.vq_distance)
         index = ban_out["index"]

@@ -36,7 +36,8 @@ def masked_mean(value: Tensor, mask: Tensor | None = None) -> Tensor:
 
     Args:
         value: tensor of shape ``[*]``.
-        mask: boolean tensor broadcastable to ``value``'s shape (a trailing singleton dim is allowed), or None.
+        mask: boolean tensor with ``value``'s number of dims (size-1 dims broadcast; one extra trailing
+            singleton dim is allowed), or None.
 
     Returns:
         A scalar. With an all-false mask the result is 0 (not NaN), so padded batches stay finite.
@@ -45,6 +46,11 @@ def masked_mean(value: Tensor, mask: Tensor | None = None) -> Tensor:
         return value.mean()
     if mask.dim() == value.dim() + 1 and mask.shape[-1] == 1:
         mask = mask.squeeze(-1)
+    if mask.dim() != value.dim():
+        raise ValueError(
+            f"masked_mean: mask of shape {tuple(mask.shape)} does not match value {tuple(value.shape)}; give the "
+            "mask the same number of dims (size-1 dims broadcast)."
+        )
     mask = mask.to(value.dtype).expand_as(value)
     return (value * mask).sum() / mask.sum().clamp_min(1.0)
 

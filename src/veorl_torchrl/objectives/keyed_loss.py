@@ -43,3 +43,16 @@ class KeyedLoss(LossModule):
                 f"Keys present: {sorted(map(str, tensordict.keys(include_nested=True, leaves_only=True)))}."
             )
         return value
+
+    def _check_one_episode(self, tensordict: TensorDictBase, field: str) -> None:
+        """Raise if the optional ``is_init`` of a frame sequence marks an episode start after its first frame.
+
+        Frame pairs across an episode boundary are not transitions; sample windows within episodes.
+        """
+        is_init = tensordict.get(getattr(self.tensor_keys, field), None)
+        if is_init is not None and is_init.reshape(*is_init.shape[:2], -1)[:, 1:].any():
+            raise ValueError(
+                f"{type(self).__name__}: {getattr(self.tensor_keys, field)!r} marks an episode start inside a "
+                "sequence; the behaviour abstraction and the plan net need windows within one episode (sample "
+                "slices that do not cross episode ends)."
+            )

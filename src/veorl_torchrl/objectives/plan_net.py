@@ -122,8 +122,9 @@ class PlanNetLoss(KeyedLoss):
     state (``-ln p`` over the codes, or MSE onto the code vector for the regression head).
 
     Args:
-        world_model: uses ``ban_encoder``, ``ban`` (frozen here), ``encoder``, ``plan``, ``plan_decoder`` and
-            ``behavior_head``.
+        world_model: uses ``ban_encoder`` and ``ban`` (labels only: no gradient reaches them here; with the
+            default shared encoder the labels still follow the encoder as it trains), ``encoder``, ``plan``,
+            ``plan_decoder`` and ``behavior_head``.
         form: shortcut form, ``"paper"`` or ``"reference"``.
         target_max_length: positions kept per target sequence (50, the reference code's cap); None keeps all.
         source_max_length: the same for source clips (None).
@@ -143,6 +144,8 @@ class PlanNetLoss(KeyedLoss):
     class _AcceptedKeys:
         target_pixels: NestedKey = (keys.TARGET_WINDOW, keys.PIXELS)
         source_pixels: NestedKey = (keys.SOURCE, keys.PIXELS)
+        target_is_init: NestedKey = (keys.TARGET_WINDOW, keys.IS_INIT)
+        source_is_init: NestedKey = (keys.SOURCE, keys.IS_INIT)
 
     default_keys = _AcceptedKeys
 
@@ -164,7 +167,8 @@ class PlanNetLoss(KeyedLoss):
     ) -> None:
         if form not in _FORMS:
             raise ValueError(f"PlanNetLoss: form={form!r}; expected one of {sorted(_FORMS)}.")
-        self._optional_keys = frozenset() if use_source else frozenset({"source_pixels"})
+        optional = {"target_is_init", "source_is_init"}
+        self._optional_keys = frozenset(optional if use_source else optional | {"source_pixels"})
         super().__init__()
         self.world_model = world_model
         self.form, self.use_source = form, use_source
@@ -205,9 +209,11 @@ class PlanNetLoss(KeyedLoss):
 
     def terms(self, tensordict: TensorDictBase) -> tuple[TensorDict, Tensor | None]:
         """All loss terms and the source embeddings of the real positions (None without source data)."""
+        self._check_one_episode(tensordict, "target_is_init")
         out, _ = self.domain_terms(self._read(tensordict, "target_pixels"), "target")
         source_embed = None
         if self.use_source:
+            self._check_one_episode(tensordict, "source_is_init")
             source_out, source_embed = self.domain_terms(self._read(tensordict, "source_pixels"), "source")
             out.update(source_out)
         return out, source_embed

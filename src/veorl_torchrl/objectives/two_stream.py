@@ -50,6 +50,8 @@ class TwoStreamWorldModelLoss(KeyedLoss):
         discount: NestedKey = (keys.TARGET, keys.DISCOUNT)
         target_pixels: NestedKey = (keys.TARGET_WINDOW, keys.PIXELS)
         source_pixels: NestedKey = (keys.SOURCE, keys.PIXELS)
+        target_is_init: NestedKey = (keys.TARGET_WINDOW, keys.IS_INIT)
+        source_is_init: NestedKey = (keys.SOURCE, keys.IS_INIT)
 
     default_keys = _AcceptedKeys
 
