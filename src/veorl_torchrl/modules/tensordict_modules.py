@@ -32,7 +32,9 @@ class LatentBehaviorModule(TensorDictModuleBase):
 
     Row ``t`` gets the behaviour of the transition ``o_{t-1} -> o_t`` (the latent analogue of the action that
     led to ``o_t``); row 0 gets the zero vector and index -1. Reads ``embed_key`` ``[B, T, E]``; writes
-    ``out_key`` ``[B, T, D]`` (straight-through vectors) and ``index_key`` ``[B, T]``.
+    ``out_key`` ``[B, T, D]`` (straight-through vectors) and ``index_key`` ``[B, T]``. Like any forward of the
+    BAN, in training mode it updates the quantizer's usage statistics (and restarts dead codes when enabled);
+    put the module in ``eval()`` mode to label data without side effects.
     """
 
     def __init__(
