@@ -17,7 +17,7 @@ from veorl_torchrl.data import keys
 from veorl_torchrl.modules.world_model import VeoRLWorldModel
 from veorl_torchrl.objectives.keyed_loss import KeyedLoss
 from veorl_torchrl.objectives.mmd import _KINDS, mmd
-from veorl_torchrl.objectives.sequence_terms import PlanSequence, plan_sequence_terms
+from veorl_torchrl.objectives.sequence_terms import PlanSequence, plan_sequence_terms, shift_left
 from veorl_torchrl.objectives.vq import _DISTANCES, vq_terms
 
 __all__ = ["BehaviorAbstractionLoss"]
@@ -102,18 +102,16 @@ class BehaviorAbstractionLoss(KeyedLoss):
         embed = wm.ban_encoder(pixels)
         ban_out, out = vq_terms(wm.ban, embed, beta=self.beta, distance=self.vq_distance)
         index = ban_out["index"]
-        batch, steps = index.shape
-        next_mask = torch.ones_like(index, dtype=torch.bool)
-        next_mask[:, -1] = False
-        next_index = torch.cat([index[:, 1:], index[:, :1]], 1)
+        mask = torch.ones_like(index, dtype=torch.bool)
+        next_index = shift_left(index, 0)
         seq = PlanSequence(
             embed=embed[:, 1:],
             behavior=ban_out["quantized"],
             pixels=pixels[:, 1:],
-            mask=torch.ones_like(next_mask),
+            mask=mask,
             next_index=next_index,
             next_codes=wm.ban.codebook.detach()[next_index],
-            next_mask=next_mask,
+            next_mask=shift_left(mask, False),
         )
         terms = plan_sequence_terms(
             wm.plan,

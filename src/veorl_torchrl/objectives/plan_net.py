@@ -14,16 +14,11 @@ from veorl_torchrl.data import keys
 from veorl_torchrl.modules.world_model import VeoRLWorldModel
 from veorl_torchrl.objectives.functional import RefinedShortcuts, refine_shortcuts
 from veorl_torchrl.objectives.keyed_loss import KeyedLoss
-from veorl_torchrl.objectives.sequence_terms import PlanSequence, plan_sequence_terms
+from veorl_torchrl.objectives.sequence_terms import PlanSequence, plan_sequence_terms, shift_left
 
 __all__ = ["PlanNetLoss", "build_shortcut_sequence", "label_window"]
 
 _FORMS = ("paper", "reference")
-
-
-def _shift_left(x: Tensor, fill) -> Tensor:
-    pad = torch.full_like(x[:, :1], fill)
-    return torch.cat([x[:, 1:], pad], 1)
 
 
 @torch.no_grad()
@@ -100,7 +95,7 @@ def build_shortcut_sequence(
     codebook = wm.ban.codebook.detach()
     action_codes = labels.gather(1, refined.action_index)
     behavior = codebook[action_codes] * refined.action_valid[..., None].to(codebook.dtype)
-    next_index = _shift_left(action_codes, 0)
+    next_index = shift_left(action_codes, 0)
     seq = PlanSequence(
         embed=embed,
         behavior=behavior.to(embed.dtype),
@@ -108,7 +103,7 @@ def build_shortcut_sequence(
         mask=refined.mask,
         next_index=next_index,
         next_codes=codebook[next_index],
-        next_mask=_shift_left(refined.mask & refined.action_valid, False),
+        next_mask=shift_left(refined.mask & refined.action_valid, False),
     )
     return seq, refined, valid_embed
 

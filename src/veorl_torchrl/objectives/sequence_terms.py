@@ -17,7 +17,12 @@ from veorl_torchrl.modules.heads import BehaviorCloningHead
 from veorl_torchrl.modules.rssm import RSSM
 from veorl_torchrl.objectives.functional import gaussian_nll, kl_balanced, masked_mean
 
-__all__ = ["PlanSequence", "PlanTerms", "image_nll", "plan_sequence_terms"]
+__all__ = ["PlanSequence", "PlanTerms", "image_nll", "plan_sequence_terms", "shift_left"]
+
+
+def shift_left(x: Tensor, fill) -> Tensor:
+    """``[B, L, ...] -> [B, L, ...]`` with position ``i`` holding position ``i + 1``; the last gets ``fill``."""
+    return torch.cat([x[:, 1:], torch.full_like(x[:, :1], fill)], 1)
 
 
 def image_nll(decoder: nn.Module, features: Tensor, pixels: Tensor, mask: Tensor | None = None) -> Tensor:
