@@ -10,7 +10,8 @@ set -euo pipefail
 REPO="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
 cd "$REPO"
 
-bash scripts/setup.sh
+# The tests run the real simulators and codecs, so every optional extra is installed by default.
+EXTRAS="${EXTRAS:-all}" bash scripts/setup.sh
 
 VENV="${VENV:-$REPO/.venv}"
 PY="$VENV/bin/python"

@@ -1,0 +1,292 @@
+"""Convert a dataset directory once into a memory-mapped TensorDict that replay buffers sample from.
+
+The cache is a flat TensorDict over all kept frames, in the row layout of :mod:`veorl_torchrl.data.keys`:
+
+* target: ``pixels`` uint8 ``[N, 3, H, W]``, ``action`` float32 ``[N, A]``, ``reward`` float32 ``[N]``,
+  ``discount`` float32 ``[N]``, ``is_init`` bool ``[N]`` (episode starts), ``episode`` int64 ``[N]``;
+* source: ``pixels``, ``is_init`` and ``episode`` only. There is no ``action`` and no ``reward`` key, ever:
+  a source file that carries them gets a warning and they are dropped.
+
+It is built in two passes that hold one episode in memory at a time, so datasets larger than RAM work:
+the first reads and checks every file (a corrupt one is reported by name and left out, episodes shorter
+than ``min_length`` are skipped and counted), the second writes into a preallocated memory map. The build
+goes to a temporary folder renamed into place at the end; the cache is keyed by a fingerprint of the
+files (name, size, mtime) and the options, so a changed dataset is rebuilt and a finished one reused.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import hashlib
+import json
+import os
+import shutil
+import warnings
+from collections import Counter
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Literal
+
+import numpy as np
+import torch
+from tensordict import TensorDict
+from tqdm.auto import tqdm
+
+from veorl_torchrl.data import keys
+from veorl_torchrl.data.dataset_dir import list_episode_files, read_metadata, write_json_atomic
+from veorl_torchrl.data.episodes import EpisodeFileError, read_episode
+from veorl_torchrl.data.video.report import LoadReport
+
+__all__ = ["ActionBounds", "DatasetCache", "load_cache"]
+
+Kind = Literal["target", "source"]
+_CACHE_VERSION = 1
+_DONE_FILE = "cache_info.json"
+_LABELED_KEYS = ("action", "reward")
+
+
+@dataclass(frozen=True)
+class ActionBounds:
+    """Elementwise bounds the stored actions must lie in (a small tolerance absorbs float round-off)."""
+
+    low: np.ndarray
+    high: np.ndarray
+    tolerance: float = 1e-5
+
+    @classmethod
+    def from_metadata(cls, metadata: dict | None) -> ActionBounds | None:
+        space = (metadata or {}).get("action_space") or {}
+        if "low" not in space or "high" not in space:
+            return None
+        return cls(np.asarray(space["low"], dtype=np.float64), np.asarray(space["high"], dtype=np.float64))
+
+    def check(self, action: np.ndarray, origin: str) -> None:
+        # Row 0 is the "no previous action" zero of the DreamerV2 layout, not an action taken.
+        taken = action[1:]
+        low_bad = taken < self.low - self.tolerance
+        high_bad = taken > self.high + self.tolerance
+        if low_bad.any() or high_bad.any():
+            row, col = np.argwhere(low_bad | high_bad)[0]
+            raise EpisodeFileError(
+                origin,
+                f"field 'action' row {row + 1} dimension {col} is {taken[row, col]:.4g}, outside the action space "
+                f"[{np.broadcast_to(self.low, taken.shape[1:])[col]:.4g}, "
+                f"{np.broadcast_to(self.high, taken.shape[1:])[col]:.4g}]. Clip the actions when writing the "
+                "dataset, fix action_space in metadata.json, or pass action_bounds=None to skip this check.",
+            )
+
+
+@dataclass
+class DatasetCache:
+    """A built cache: the memory-mapped ``data``, where it lives, which files it holds, what was left out."""
+
+    data: TensorDict
+    path: Path
+    kind: Kind
+    files: list[str]
+    report: LoadReport
+    metadata: dict | None = None
+    episode_starts: list[int] = field(default_factory=list)
+
+    @property
+    def num_episodes(self) -> int:
+        return len(self.files)
+
+    @property
+    def image_shape(self) -> tuple[int, int, int]:
+        return tuple(self.data[keys.PIXELS].shape[1:])
+
+    @property
+    def action_dim(self) -> int | None:
+        return self.data[keys.ACTION].shape[-1] if keys.ACTION in self.data.keys() else None
+
+
+def _fingerprint(files: list[Path], kind: Kind, min_length: int, bounds: ActionBounds | None) -> str:
+    digest = hashlib.sha1()
+    digest.update(f"v{_CACHE_VERSION}|{kind}|{min_length}".encode())
+    if bounds is not None:
+        digest.update(np.asarray(bounds.low).tobytes() + np.asarray(bounds.high).tobytes())
+    for path in files:
+        stat = path.stat()
+        digest.update(f"|{path.name}:{stat.st_size}:{stat.st_mtime_ns}".encode())
+    return digest.hexdigest()[:16]
+
+
+def _row_arrays(episode: dict[str, np.ndarray], kind: Kind) -> dict[str, np.ndarray]:
+    """The cache fields of one episode (numpy, cache layout)."""
+    image = episode["image"]
+    rows = image.shape[0]
+    is_init = np.zeros(rows, dtype=bool)
+    is_init[0] = True
+    out = {keys.PIXELS: image.transpose(0, 3, 1, 2), keys.IS_INIT: is_init}
+    if kind == "target":
+        out[keys.ACTION] = episode["action"].astype(np.float32, copy=False)
+        out[keys.REWARD] = episode["reward"].astype(np.float32, copy=False)
+        if "discount" in episode:
+            discount = episode["discount"].astype(np.float32, copy=False)
+        elif "is_terminal" in episode:
+            discount = 1.0 - episode["is_terminal"].astype(np.float32)
+        else:
+            discount = np.ones(rows, dtype=np.float32)
+        out[keys.DISCOUNT] = discount
+    return out
+
+
+def _scan(
+    files: list[Path], kind: Kind, min_length: int, bounds: ActionBounds | None, report: LoadReport, progress: bool
+) -> list[tuple[Path, int, tuple[int, ...], int | None]]:
+    """First pass: read and check every file; returns (path, rows, image shape, action dim) of the kept ones."""
+    kept = []
+    dropped_labels = []
+    for path in tqdm(files, desc=f"checking {kind} episodes", unit="file", disable=not progress, leave=False):
+        try:
+            episode = read_episode(path, source=kind == "source")
+            if kind == "target" and bounds is not None:
+                bounds.check(episode["action"], str(path))
+        except EpisodeFileError as err:
+            reason = "corrupt or unreadable" if err.__cause__ is not None else "invalid"
+            report.skip(
+                reason, f"{path.name} ({str(err).split(': ', 1)[-1]})", fix="re-collect or delete the files named"
+            )
+            continue
+        if kind == "source" and any(k in episode for k in _LABELED_KEYS):
+            dropped_labels.append(path.name)
+        rows = episode["image"].shape[0]
+        if rows < min_length:
+            report.skip(
+                f"too short (<{min_length} frames)",
+                f"{path.name} ({rows})",
+                fix="lower min_length (the slice length) or use longer episodes",
+            )
+            continue
+        action_dim = episode["action"].shape[-1] if kind == "target" else None
+        kept.append((path, rows, episode["image"].shape[1:], action_dim))
+    if dropped_labels:
+        warnings.warn(
+            f"{len(dropped_labels)} source file(s) carry action/reward keys (e.g. {dropped_labels[0]}); source clips "
+            "are action-free, so those keys are dropped.",
+            stacklevel=3,
+        )
+        for name in dropped_labels:
+            report.note("dropped action/reward keys", name)
+    return kept
+
+
+def _check_consistent(kept: list[tuple[Path, int, tuple[int, ...], int | None]], root: Path) -> None:
+    for index, what in ((2, "image shape (H, W, 3)"), (3, "action dimension")):
+        counts = Counter(item[index] for item in kept)
+        if len(counts) > 1:
+            examples = {value: next(p.name for p, *rest in kept if (p, *rest)[index] == value) for value in counts}
+            listing = "; ".join(f"{value}: {n} file(s), e.g. {examples[value]}" for value, n in counts.most_common())
+            raise ValueError(
+                f"dataset {root} mixes episodes with different {what}: {listing}. Every episode of a dataset must "
+                "share it; re-collect or resize (the video loaders take image_size) into one dataset per size."
+            )
+
+
+def _allocate(kept, kind: Kind, tmp: Path) -> TensorDict:
+    total = sum(rows for _, rows, _, _ in kept)
+    height, width, channels = kept[0][2]
+    spec = {
+        keys.PIXELS: torch.zeros((), dtype=torch.uint8).expand(total, channels, height, width),
+        keys.IS_INIT: torch.zeros((), dtype=torch.bool).expand(total),
+        "episode": torch.zeros((), dtype=torch.int64).expand(total),
+    }
+    if kind == "target":
+        spec[keys.ACTION] = torch.zeros(()).expand(total, kept[0][3])
+        spec[keys.REWARD] = torch.zeros(()).expand(total)
+        spec[keys.DISCOUNT] = torch.zeros(()).expand(total)
+    return TensorDict(spec, batch_size=[total]).memmap_like(tmp)
+
+
+def load_cache(
+    root: str | os.PathLike,
+    *,
+    kind: Kind = "target",
+    min_length: int = 1,
+    cache_dir: str | os.PathLike | None = None,
+    action_bounds: ActionBounds | None | Literal["metadata"] = "metadata",
+    rebuild: bool = False,
+    progress: bool = True,
+) -> DatasetCache:
+    """Build (or reuse) the memory-mapped cache of a target dataset or a source clip set.
+
+    Args:
+        root: the dataset directory (``metadata.json`` + ``episodes/*.npz``, or a folder of ``*.npz``).
+        kind: ``"target"`` (needs ``image``, ``action``, ``reward``) or ``"source"`` (``image`` only).
+        min_length: episodes with fewer frames are skipped and counted (use the sampler's slice length).
+        cache_dir: where the cache goes (default ``<root>/.cache``).
+        action_bounds: actions outside these bounds are an error naming the file; ``"metadata"`` reads
+            ``action_space`` from ``metadata.json`` when present; None skips the check.
+        rebuild: rebuild even if a matching cache exists.
+        progress: show progress bars.
+
+    Raises:
+        FileNotFoundError / ValueError: missing or empty directory, mixed image sizes, nothing usable left
+            (the message carries the skip summary and the fix).
+    """
+    if kind not in ("target", "source"):
+        raise ValueError(f"kind={kind!r}; expected 'target' or 'source'.")
+    if min_length < 1:
+        raise ValueError(f"min_length={min_length}; expected >= 1.")
+    root = Path(root)
+    listing = list_episode_files(root)
+    metadata = read_metadata(root)
+    bounds = ActionBounds.from_metadata(metadata) if action_bounds == "metadata" else action_bounds
+    if kind == "source":
+        bounds = None
+    fingerprint = _fingerprint(listing.complete, kind, min_length, bounds)
+    base = Path(cache_dir) if cache_dir is not None else root / ".cache"
+    final = base / f"{kind}-{fingerprint}"
+    report = LoadReport()
+    if listing.partial:
+        for path in listing.partial:
+            report.skip("unfinished (*.tmp.npz)", path.name)
+    if final.is_dir() and (final / _DONE_FILE).exists() and not rebuild:
+        with open(final / _DONE_FILE) as f:
+            info = json.load(f)
+        report = LoadReport(**info["report"])
+        data = TensorDict.load_memmap(final / "data")
+        return DatasetCache(data, final, kind, info["files"], report, metadata, info["episode_starts"])
+
+    kept = _scan(listing.complete, kind, min_length, bounds, report, progress)
+    if not kept:
+        raise ValueError(
+            f"no usable {kind} episodes in {root}: {report.summary()}. Fix: {report.fix_hint() or 'see the reasons'}."
+        )
+    _check_consistent(kept, root)
+    tmp = base / f".{kind}-{fingerprint}.tmp-{os.getpid()}"
+    shutil.rmtree(tmp, ignore_errors=True)
+    try:
+        data = _allocate(kept, kind, tmp / "data")
+        start = 0
+        starts = []
+        for index, (path, rows, _, _) in enumerate(
+            tqdm(kept, desc=f"caching {kind} episodes", unit="ep", disable=not progress, leave=False)
+        ):
+            arrays = _row_arrays(read_episode(path, source=kind == "source"), kind)
+            rows_slice = slice(start, start + rows)
+            for key, value in arrays.items():
+                data[key][rows_slice] = torch.from_numpy(np.ascontiguousarray(value))
+            data["episode"][rows_slice] = index
+            starts.append(start)
+            start += rows
+        report.read = len(kept)
+        report.frames = start
+        info = {
+            "version": _CACHE_VERSION,
+            "kind": kind,
+            "root": str(root.resolve()),
+            "files": [p.name for p, *_ in kept],
+            "episode_starts": starts,
+            "report": dataclasses.asdict(report),
+        }
+        write_json_atomic(tmp / _DONE_FILE, info)
+        if final.exists():
+            shutil.rmtree(final)
+        os.replace(tmp, final)
+    except BaseException:
+        shutil.rmtree(tmp, ignore_errors=True)
+        raise
+    data = TensorDict.load_memmap(final / "data")
+    return DatasetCache(data, final, kind, info["files"], report, metadata, starts)

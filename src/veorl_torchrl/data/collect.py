@@ -1,0 +1,240 @@
+"""Collect an offline target dataset with a scripted behaviour policy.
+
+``collect_dataset`` writes one directory::
+
+    <out_dir>/metadata.json             recipe, seeds, env config, package versions, statistics
+    <out_dir>/episodes/ep_000000.npz    one compressed episode per file (veorl_torchrl.data.episodes)
+    <out_dir>/episodes/ep_000000.json   that episode's seeds, return, success and policy parameters
+
+Collection resumes: an episode whose ``.npz`` exists is complete (files are renamed into place when
+written) and is not collected again; anything else is (re)collected. Running again with a larger
+``episodes`` extends the dataset. A directory collected with another env, recipe, seed or image size is
+refused, naming the fields that differ, so two datasets are never mixed.
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import asdict, dataclass, field
+from importlib import metadata as importlib_metadata
+from pathlib import Path
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+
+from veorl_torchrl.data.dataset_dir import episode_path, read_metadata, write_json_atomic, write_metadata
+from veorl_torchrl.data.episodes import write_episode
+from veorl_torchrl.data.job_pool import run_jobs
+from veorl_torchrl.data.rollout import episode_seeds, run_episode
+from veorl_torchrl.envs.registry import RECIPES, benchmark_of, make_behaviour_policy, make_gym_env
+
+__all__ = ["CollectConfig", "collect_dataset", "dataset_statistics", "package_versions"]
+
+_PACKAGES = (
+    "veorl-torchrl",
+    "numpy",
+    "torch",
+    "torchrl",
+    "tensordict",
+    "gymnasium",
+    "metaworld",
+    "mujoco",
+    "highway-env",
+    "crafter",
+    "gymnasium-robotics",
+)
+# Fields that define a dataset; a resumed collection must match them.
+_IDENTITY = ("env", "recipe", "seed", "image_size", "max_steps", "env_kwargs", "policy_kwargs")
+
+
+@dataclass
+class CollectConfig:
+    """What to collect.
+
+    Attributes:
+        env: env name, e.g. ``"metaworld/button-press"``, ``"highway"``, ``"crafter/collect_wood"``.
+        recipe: behaviour policy recipe: ``"expert"``, ``"medium"`` or ``"random"``.
+        episodes: number of episodes the dataset should hold.
+        out_dir: the dataset directory.
+        seed: base seed; episode ``i`` uses seeds derived from ``(seed, i)``.
+        workers: collection processes (1 runs in-process).
+        image_size: frame side in pixels.
+        max_steps: cap on steps per episode (None: the env's own limit).
+        env_kwargs, policy_kwargs: extra arguments of the env and policy factories.
+    """
+
+    env: str
+    recipe: str
+    episodes: int
+    out_dir: str
+    seed: int = 0
+    workers: int = 1
+    image_size: int = 64
+    max_steps: int | None = None
+    env_kwargs: dict[str, Any] = field(default_factory=dict)
+    policy_kwargs: dict[str, Any] = field(default_factory=dict)
+
+    def validate(self) -> None:
+        benchmark_of(self.env)
+        if self.recipe not in RECIPES:
+            raise ValueError(f"recipe={self.recipe!r}; expected one of {list(RECIPES)}.")
+        for name in ("episodes", "workers", "image_size"):
+            if getattr(self, name) < 1:
+                raise ValueError(f"{name}={getattr(self, name)}; expected >= 1.")
+        if self.image_size < 16:
+            raise ValueError(f"image_size={self.image_size}; expected >= 16 pixels.")
+        if self.max_steps is not None and self.max_steps < 1:
+            raise ValueError(f"max_steps={self.max_steps}; expected >= 1 or None.")
+
+
+def package_versions() -> dict[str, str]:
+    """Installed versions of the packages a dataset's content depends on."""
+    versions = {}
+    for name in _PACKAGES:
+        try:
+            versions[name] = importlib_metadata.version(name)
+        except importlib_metadata.PackageNotFoundError:
+            continue
+    return versions
+
+
+def _space_dict(space: gym.Space) -> dict[str, Any]:
+    if isinstance(space, gym.spaces.Box):
+        return {"type": "Box", "shape": list(space.shape), "low": space.low.tolist(), "high": space.high.tolist()}
+    if isinstance(space, gym.spaces.Discrete):
+        # Stored one-hot: bounds of the one-hot encoding.
+        return {"type": "Discrete", "n": int(space.n), "encoding": "one-hot", "low": 0.0, "high": 1.0}
+    return {"type": type(space).__name__}
+
+
+# ------------------------------------------------------------------ worker side (module-level, picklable)
+_WORKER: dict[str, Any] = {}
+
+
+def _init_worker(cfg: dict[str, Any]) -> None:
+    import warnings
+
+    warnings.filterwarnings("ignore")
+    env = make_gym_env(cfg["env"], seed=cfg["seed"], image_size=cfg["image_size"], **cfg["env_kwargs"])
+    policy = make_behaviour_policy(cfg["env"], cfg["recipe"], **cfg["policy_kwargs"])
+    _WORKER.update(cfg=cfg, env=env, policy=policy)
+
+
+def _collect_one(index: int) -> dict[str, Any]:
+    cfg, env, policy = _WORKER["cfg"], _WORKER["env"], _WORKER["policy"]
+    env_seed, rng = episode_seeds(cfg["seed"], index)
+    path = episode_path(cfg["out_dir"], index)
+    episode, stats = run_episode(
+        env, policy, env_seed=env_seed, rng=rng, max_steps=cfg["max_steps"], origin=f"{cfg['env']} episode {index}"
+    )
+    stats = {"index": index, "file": path.name, **stats}
+    write_json_atomic(path.with_suffix(".json"), stats)
+    write_episode(path, episode)
+    return stats
+
+
+# ------------------------------------------------------------------ driver side
+def dataset_statistics(episodes: list[dict[str, Any]]) -> dict[str, Any]:
+    """Count, success rate and return/length statistics of per-episode stats dicts."""
+    returns = np.asarray([e["return"] for e in episodes], dtype=np.float64)
+    lengths = np.asarray([e["length"] for e in episodes], dtype=np.float64)
+    successes = [e["success"] for e in episodes if e.get("success") is not None]
+    out: dict[str, Any] = {
+        "episodes": len(episodes),
+        "steps": int(lengths.sum()),
+        "success_rate": float(np.mean(successes)) if successes else None,
+        "return_mean": float(returns.mean()) if len(returns) else None,
+        "return_std": float(returns.std()) if len(returns) else None,
+        "return_min": float(returns.min()) if len(returns) else None,
+        "return_max": float(returns.max()) if len(returns) else None,
+        "length_mean": float(lengths.mean()) if len(lengths) else None,
+        "terminated": int(sum(bool(e.get("terminated")) for e in episodes)),
+    }
+    if any("crashed" in e for e in episodes):
+        out["crash_rate"] = float(np.mean([bool(e.get("crashed")) for e in episodes]))
+    return out
+
+
+def _check_identity(existing: dict[str, Any] | None, config: dict[str, Any], out_dir: Path) -> None:
+    if existing is None:
+        return
+    previous = existing.get("config", {})
+    differ = {k: (previous.get(k), config.get(k)) for k in _IDENTITY if previous.get(k) != config.get(k)}
+    if differ:
+        listing = ", ".join(f"{k}: {old!r} on disk vs {new!r} now" for k, (old, new) in differ.items())
+        raise ValueError(
+            f"{out_dir} holds a dataset collected with other settings ({listing}). Use another out_dir, or the "
+            "same settings to resume or extend it."
+        )
+
+
+def _complete_indices(out_dir: Path, episodes: int) -> list[int]:
+    return [i for i in range(episodes) if episode_path(out_dir, i).exists()]
+
+
+def _read_stats(out_dir: Path, index: int) -> dict[str, Any]:
+    sidecar = episode_path(out_dir, index).with_suffix(".json")
+    with open(sidecar) as f:
+        return json.load(f)
+
+
+def collect_dataset(cfg: CollectConfig, *, progress: bool = True) -> dict[str, Any]:
+    """Collect (or resume) a dataset; returns the metadata written to ``metadata.json``."""
+    cfg.validate()
+    out_dir = Path(cfg.out_dir)
+    config = asdict(cfg)
+    config.pop("workers")
+    config["out_dir"] = str(out_dir)
+    existing = read_metadata(out_dir) if out_dir.is_dir() else None
+    _check_identity(existing, config, out_dir)
+
+    probe = make_gym_env(cfg.env, seed=cfg.seed, image_size=cfg.image_size, **cfg.env_kwargs)
+    try:
+        action_space = _space_dict(probe.action_space)
+        env_info = dict(getattr(probe.unwrapped, "veorl_info", {}) or {})
+    finally:
+        probe.close()
+    base = {
+        "kind": "target",
+        "config": config,
+        "action_space": action_space,
+        "env_info": env_info,
+        "packages": package_versions(),
+    }
+    write_metadata(out_dir, {**base, "status": "incomplete"})
+
+    done = set(_complete_indices(out_dir, cfg.episodes))
+    todo = [i for i in range(cfg.episodes) if i not in done]
+    worker_cfg = {**config, "out_dir": str(out_dir)}
+    successes: list[bool] = []
+
+    def postfix(stats: dict[str, Any]) -> dict[str, Any]:
+        if stats.get("success") is not None:
+            successes.append(bool(stats["success"]))
+        shown = {"return": f"{stats['return']:.1f}"}
+        if successes:
+            shown["success"] = f"{np.mean(successes):.2f}"
+        return shown
+
+    jobs = run_jobs(
+        _init_worker,
+        (worker_cfg,),
+        _collect_one,
+        todo,
+        workers=cfg.workers,
+        desc=f"collecting {cfg.env} ({cfg.recipe})" + (f", {len(done)} already done" if done else ""),
+        unit="ep",
+        progress=progress,
+        postfix=postfix,
+    )
+    for _ in jobs:
+        pass
+    if _WORKER:
+        _WORKER["env"].close()
+        _WORKER.clear()
+
+    episodes = [_read_stats(out_dir, i) for i in range(cfg.episodes)]
+    metadata = {**base, "status": "complete", "statistics": dataset_statistics(episodes), "episodes": episodes}
+    write_metadata(out_dir, metadata)
+    return read_metadata(out_dir)

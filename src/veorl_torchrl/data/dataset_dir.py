@@ -1,0 +1,124 @@
+"""A dataset directory: ``metadata.json`` plus ``episodes/ep_{i:06d}.npz``.
+
+Directories written by the VeoRL authors' code (DreamerV2 style: ``*.npz`` files directly in the folder, no
+metadata) are read as well. Only files with their final name count as episodes: the writer renames a
+temporary ``*.tmp.npz`` into place when it is complete, so leftovers of an interrupted run are listed apart
+and never read.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import re
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+__all__ = [
+    "EPISODES_DIR",
+    "FORMAT_VERSION",
+    "METADATA_FILE",
+    "EpisodeFiles",
+    "episode_index",
+    "episode_path",
+    "list_episode_files",
+    "read_metadata",
+    "write_json_atomic",
+    "write_metadata",
+]
+
+FORMAT_VERSION = 1
+METADATA_FILE = "metadata.json"
+EPISODES_DIR = "episodes"
+_EPISODE_NAME = re.compile(r"^ep_(\d+)\.npz$")
+
+
+@dataclass
+class EpisodeFiles:
+    """The episode files of a dataset directory: ``complete`` ones and leftover ``partial`` temporaries."""
+
+    root: Path
+    complete: list[Path] = field(default_factory=list)
+    partial: list[Path] = field(default_factory=list)
+
+
+def episode_path(root: str | os.PathLike, index: int) -> Path:
+    """Where episode ``index`` of a dataset written by this package lives."""
+    return Path(root) / EPISODES_DIR / f"ep_{index:06d}.npz"
+
+
+def episode_index(path: str | os.PathLike) -> int | None:
+    """The index in an ``ep_{i:06d}.npz`` name, None for other names (e.g. the authors' datasets)."""
+    match = _EPISODE_NAME.match(Path(path).name)
+    return int(match.group(1)) if match else None
+
+
+def _natural_key(path: Path) -> list[Any]:
+    return [int(part) if part.isdigit() else part for part in re.split(r"(\d+)", path.name)]
+
+
+def list_episode_files(root: str | os.PathLike) -> EpisodeFiles:
+    """List a dataset directory's episodes in natural order.
+
+    Raises:
+        FileNotFoundError: ``root`` does not exist or is not a directory.
+        ValueError: it holds no ``*.npz`` episode (neither in ``episodes/`` nor at the top level).
+    """
+    root = Path(root)
+    if not root.is_dir():
+        raise FileNotFoundError(
+            f"dataset directory {root} does not exist or is not a directory; collect one first "
+            "(examples/collect_dataset.py) or fix the path."
+        )
+    folder = root / EPISODES_DIR if (root / EPISODES_DIR).is_dir() else root
+    files = sorted((p for p in folder.iterdir() if p.suffix == ".npz" and p.is_file()), key=_natural_key)
+    partial = [p for p in files if p.name.endswith(".tmp.npz")]
+    complete = [p for p in files if not p.name.endswith(".tmp.npz")]
+    if not complete:
+        extra = f" ({len(partial)} unfinished *.tmp.npz files from an interrupted run)" if partial else ""
+        raise ValueError(
+            f"dataset directory {root} holds no episode files: expected *.npz in {root / EPISODES_DIR} or "
+            f"{root}{extra}. Collect a dataset first or point to the folder that holds the .npz files."
+        )
+    return EpisodeFiles(root=root, complete=complete, partial=partial)
+
+
+def write_json_atomic(path: str | os.PathLike, payload: Any) -> Path:
+    """Write JSON to ``path`` through a temporary file and a rename (never half-written)."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(path.name + ".tmp")
+    with open(tmp, "w") as f:
+        json.dump(payload, f, indent=2, sort_keys=False, default=str)
+        f.write("\n")
+        f.flush()
+        os.fsync(f.fileno())
+    os.replace(tmp, path)
+    return path
+
+
+def write_metadata(root: str | os.PathLike, metadata: dict[str, Any]) -> Path:
+    """Write ``metadata.json`` atomically (``format_version`` is added)."""
+    return write_json_atomic(Path(root) / METADATA_FILE, {"format_version": FORMAT_VERSION, **metadata})
+
+
+def read_metadata(root: str | os.PathLike) -> dict[str, Any] | None:
+    """``metadata.json`` of a dataset directory, or None when it has none (e.g. the authors' datasets)."""
+    path = Path(root) / METADATA_FILE
+    if not path.exists():
+        return None
+    try:
+        with open(path) as f:
+            metadata = json.load(f)
+    except json.JSONDecodeError as err:
+        raise ValueError(
+            f"{path}: not valid JSON ({err}); restore it or delete it to read the episodes alone."
+        ) from err
+    version = metadata.get("format_version", FORMAT_VERSION)
+    if version > FORMAT_VERSION:
+        raise ValueError(
+            f"{path}: format_version {version} is newer than this package reads ({FORMAT_VERSION}); "
+            "upgrade veorl_torchrl."
+        )
+    return metadata

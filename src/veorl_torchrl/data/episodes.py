@@ -1,0 +1,193 @@
+"""The on-disk episode format: one compressed ``.npz`` per episode, DreamerV2 layout.
+
+A target episode of ``T`` environment steps is stored as ``T + 1`` rows:
+
+==============  ==========================  ====================================================
+key             dtype, shape                row ``t``
+==============  ==========================  ====================================================
+``image``       uint8 ``(T+1, H, W, 3)``    frame ``o_t``
+``action``      float32 ``(T+1, A)``        the action ``a_{t-1}`` that led to ``o_t``; row 0 is 0
+``reward``      float32 ``(T+1,)``          the reward received on arriving at ``o_t``; row 0 is 0
+``discount``    float32 ``(T+1,)``          0 where ``o_t`` is terminal, else 1
+``is_first``    bool ``(T+1,)``             true in row 0 only
+``is_last``     bool ``(T+1,)``             true in the last row only
+``is_terminal`` bool ``(T+1,)``             true where the episode terminated (not truncated)
+``success``     float32 ``(T+1,)``          optional: the task's per-step success flag
+==============  ==========================  ====================================================
+
+These are the keys and the alignment the VeoRL authors' ``CollectDataset`` writes (``image``, ``action`` with
+``action[0] = 0``, ``reward`` with ``reward[0] = 0``, ``discount``), so their datasets load unchanged.
+Discrete actions are stored one-hot, as theirs are. Source clips use the same file with ``image`` and
+``is_first`` only: no action, no reward.
+
+Writes are atomic (a temporary file renamed into place), so a file with the final name is always complete.
+"""
+
+from __future__ import annotations
+
+import os
+import zipfile
+from collections.abc import Mapping
+from pathlib import Path
+
+import numpy as np
+
+__all__ = [
+    "EpisodeFileError",
+    "SOURCE_KEYS",
+    "TARGET_KEYS",
+    "episode_length",
+    "peek_episode",
+    "read_episode",
+    "validate_episode",
+    "write_episode",
+]
+
+TARGET_KEYS = ("image", "action", "reward", "discount", "is_first", "is_last", "is_terminal")
+SOURCE_KEYS = ("image", "is_first")
+_TMP_SUFFIX = ".tmp.npz"
+
+
+class EpisodeFileError(ValueError):
+    """An episode file that cannot be read or does not follow the format; names the file and the field."""
+
+    def __init__(self, path: str | os.PathLike, message: str) -> None:
+        self.path = str(path)
+        super().__init__(f"{self.path}: {message}")
+
+
+def _image_check(image: np.ndarray, origin: str) -> None:
+    if image.dtype != np.uint8:
+        raise EpisodeFileError(
+            origin,
+            f"field 'image' has dtype {image.dtype}; expected uint8 (0-255). Convert with (x * 255).astype(np.uint8).",
+        )
+    if image.ndim != 4 or image.shape[-1] != 3:
+        hint = " It looks channel-first: transpose to (T, H, W, 3)." if image.ndim == 4 and image.shape[1] == 3 else ""
+        raise EpisodeFileError(origin, f"field 'image' has shape {image.shape}; expected (T, H, W, 3).{hint}")
+
+
+def validate_episode(episode: Mapping[str, np.ndarray], origin: str, *, source: bool = False) -> int:
+    """Check an episode dict against the format; return its number of rows.
+
+    Args:
+        episode: the arrays (as written or read).
+        origin: the file or episode name used in error messages.
+        source: check a source clip (``image`` required; ``action``/``reward`` are the caller's business).
+
+    Raises:
+        EpisodeFileError: naming ``origin``, the field and the expected dtype/shape.
+    """
+    required = SOURCE_KEYS[:1] if source else ("image", "action", "reward")
+    missing = [k for k in required if k not in episode]
+    if missing:
+        raise EpisodeFileError(
+            origin, f"missing field(s) {missing}; found {sorted(episode)}. Required: {list(required)}."
+        )
+    image = episode["image"]
+    _image_check(image, origin)
+    rows = image.shape[0]
+    if rows < 1:
+        raise EpisodeFileError(origin, "field 'image' has no frames.")
+    for key, value in episode.items():
+        if key == "image" or not isinstance(value, np.ndarray) or value.ndim == 0:
+            continue
+        if value.shape[0] != rows:
+            raise EpisodeFileError(
+                origin,
+                f"field {key!r} has {value.shape[0]} rows but 'image' has {rows}; every field needs one row per frame.",
+            )
+    if not source:
+        action = episode["action"]
+        if action.ndim != 2:
+            raise EpisodeFileError(origin, f"field 'action' has shape {action.shape}; expected (T+1, action_dim).")
+        if not np.issubdtype(action.dtype, np.number) or not np.isfinite(action).all():
+            raise EpisodeFileError(origin, "field 'action' holds non-finite or non-numeric values.")
+        reward = episode["reward"]
+        if reward.ndim != 1 or not np.isfinite(reward).all():
+            raise EpisodeFileError(origin, f"field 'reward' must be finite with shape (T+1,); got {reward.shape}.")
+    return rows
+
+
+def write_episode(path: str | os.PathLike, episode: Mapping[str, np.ndarray], *, source: bool = False) -> Path:
+    """Validate and write one episode as a compressed npz, atomically.
+
+    The arrays go to ``<path>.tmp.npz`` first, which is renamed to ``path`` once complete, so a reader never
+    sees a half-written file under the final name.
+    """
+    path = Path(path)
+    if path.suffix != ".npz":
+        raise ValueError(f"episode path {path} must end in .npz")
+    validate_episode(episode, str(path), source=source)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(path.name[: -len(".npz")] + _TMP_SUFFIX)
+    with open(tmp, "wb") as f:
+        np.savez_compressed(f, **{k: np.asarray(v) for k, v in episode.items()})
+        f.flush()
+        os.fsync(f.fileno())
+    os.replace(tmp, path)
+    return path
+
+
+def _open(path: Path) -> np.lib.npyio.NpzFile:
+    try:
+        return np.load(path, allow_pickle=False)
+    except FileNotFoundError:
+        raise
+    except (OSError, ValueError, zipfile.BadZipFile, EOFError) as err:
+        raise EpisodeFileError(
+            path, f"not a readable npz file ({type(err).__name__}: {err}); delete or re-collect it."
+        ) from err
+
+
+def read_episode(
+    path: str | os.PathLike, *, keys: tuple[str, ...] | None = None, source: bool = False
+) -> dict[str, np.ndarray]:
+    """Read (and validate) an episode file; ``keys`` restricts which arrays are decompressed.
+
+    Raises:
+        EpisodeFileError: the file is corrupt or truncated, or breaks the format (names the field).
+    """
+    path = Path(path)
+    with _open(path) as data:
+        names = data.files if keys is None else [k for k in keys if k in data.files]
+        try:
+            episode = {k: data[k] for k in names}
+        except (OSError, ValueError, zipfile.BadZipFile, EOFError, KeyError) as err:
+            raise EpisodeFileError(path, f"corrupt or truncated npz ({type(err).__name__}: {err}).") from err
+    if keys is None or "image" in names:
+        validate_episode(episode, str(path), source=source)
+    return episode
+
+
+def peek_episode(path: str | os.PathLike) -> dict[str, tuple[tuple[int, ...], np.dtype]]:
+    """Shapes and dtypes of every array in an npz without decompressing them (reads the .npy headers only)."""
+    path = Path(path)
+    out: dict[str, tuple[tuple[int, ...], np.dtype]] = {}
+    try:
+        with zipfile.ZipFile(path) as zf:
+            for info in zf.infolist():
+                if not info.filename.endswith(".npy"):
+                    continue
+                with zf.open(info) as f:
+                    version = np.lib.format.read_magic(f)
+                    read_header = (
+                        np.lib.format.read_array_header_1_0
+                        if version == (1, 0)
+                        else np.lib.format.read_array_header_2_0
+                    )
+                    shape, _, dtype = read_header(f)
+                out[info.filename[:-4]] = (tuple(shape), np.dtype(dtype))
+    except (OSError, ValueError, zipfile.BadZipFile, EOFError) as err:
+        raise EpisodeFileError(
+            path, f"not a readable npz file ({type(err).__name__}: {err}); delete or re-collect it."
+        ) from err
+    return out
+
+
+def episode_length(path: str | os.PathLike) -> int:
+    """Number of rows (frames) of an episode file, from its header."""
+    info = peek_episode(path)
+    if "image" not in info:
+        raise EpisodeFileError(path, f"no 'image' field; found {sorted(info)}.")
+    return info["image"][0][0]

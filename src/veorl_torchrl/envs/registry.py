@@ -1,0 +1,143 @@
+"""Env names, one entry point per benchmark: ``metaworld/<task>``, ``highway``, ``crafter/<task>``.
+
+Each benchmark module is imported only when its env is asked for, so a missing optional dependency is an
+error naming the extra to install, not an import failure of the whole package.
+"""
+
+from __future__ import annotations
+
+import importlib
+from dataclasses import dataclass
+from typing import Any
+
+import gymnasium as gym
+from torchrl.envs import EnvBase
+
+from veorl_torchrl.envs.behaviour import BehaviourPolicy, SourceScene
+
+__all__ = [
+    "BENCHMARKS",
+    "RECIPES",
+    "benchmark_of",
+    "make_behaviour_policy",
+    "make_gym_env",
+    "make_torchrl_env",
+    "source_scenes",
+]
+
+RECIPES = ("expert", "medium", "random")
+
+
+@dataclass(frozen=True)
+class _Benchmark:
+    module: str
+    extra: str
+    gym_factory: str
+    torchrl_factory: str
+    policy_factory: str
+    policy_module: str
+    source_factory: str
+    source_module: str
+    has_task: bool
+
+
+BENCHMARKS: dict[str, _Benchmark] = {
+    "metaworld": _Benchmark(
+        "veorl_torchrl.envs.metaworld",
+        "metaworld",
+        "make_metaworld_gym",
+        "make_metaworld_env",
+        "make_metaworld_policy",
+        "veorl_torchrl.envs.metaworld_policies",
+        "metaworld_source_scenes",
+        "veorl_torchrl.envs.metaworld_source",
+        True,
+    ),
+    "highway": _Benchmark(
+        "veorl_torchrl.envs.highway",
+        "highway",
+        "make_highway_gym",
+        "make_highway_env",
+        "make_highway_policy",
+        "veorl_torchrl.envs.highway_policies",
+        "highway_source_scenes",
+        "veorl_torchrl.envs.highway_source",
+        False,
+    ),
+    "crafter": _Benchmark(
+        "veorl_torchrl.envs.crafter",
+        "crafter",
+        "make_crafter_gym",
+        "make_crafter_env",
+        "make_crafter_policy",
+        "veorl_torchrl.envs.crafter_policies",
+        "crafter_source_scenes",
+        "veorl_torchrl.envs.crafter_source",
+        True,
+    ),
+}
+
+
+def _parse(name: str) -> tuple[str, _Benchmark, str | None]:
+    benchmark, _, task = name.partition("/")
+    if benchmark not in BENCHMARKS:
+        raise ValueError(
+            f"env={name!r}: unknown benchmark {benchmark!r}; expected one of "
+            f"{[b + ('/<task>' if BENCHMARKS[b].has_task else '') for b in BENCHMARKS]}, e.g. 'metaworld/button-press'."
+        )
+    spec = BENCHMARKS[benchmark]
+    if spec.has_task and not task:
+        raise ValueError(f"env={name!r}: {benchmark} needs a task, e.g. '{benchmark}/<task>'.")
+    if not spec.has_task and task:
+        raise ValueError(f"env={name!r}: {benchmark} takes no task; use env='{benchmark}' and scenario arguments.")
+    return benchmark, spec, task or None
+
+
+def benchmark_of(name: str) -> str:
+    """``"metaworld"`` for ``"metaworld/button-press"`` (validates the name)."""
+    return _parse(name)[0]
+
+
+def _load(module: str, attr: str, extra: str) -> Any:
+    try:
+        return getattr(importlib.import_module(module), attr)
+    except ModuleNotFoundError as err:
+        if err.name and err.name.startswith("veorl_torchrl"):
+            raise
+        raise ModuleNotFoundError(
+            f"{module} needs the optional dependency {err.name!r}: pip install 'veorl-torchrl[{extra}]'."
+        ) from err
+
+
+def make_gym_env(name: str, *, seed: int, image_size: int = 64, **kwargs: Any) -> gym.Env:
+    """The gymnasium pixel env of ``name`` (observation ``{"pixels": uint8 (3, H, W), ...}``)."""
+    _, spec, task = _parse(name)
+    factory = _load(spec.module, spec.gym_factory, spec.extra)
+    args = (task,) if task else ()
+    return factory(*args, seed=seed, image_size=image_size, **kwargs)
+
+
+def make_torchrl_env(name: str, *, seed: int, image_size: int = 64, **kwargs: Any) -> EnvBase:
+    """The TorchRL env of ``name`` (``pixels`` uint8 ``[3, H, W]``, plus ``success``/``crashed``)."""
+    _, spec, task = _parse(name)
+    factory = _load(spec.module, spec.torchrl_factory, spec.extra)
+    args = (task,) if task else ()
+    return factory(*args, seed=seed, image_size=image_size, **kwargs)
+
+
+def make_behaviour_policy(name: str, recipe: str, **kwargs: Any) -> BehaviourPolicy:
+    """The scripted behaviour policy of ``recipe`` (``expert``, ``medium``, ``random``) for env ``name``."""
+    if recipe not in RECIPES:
+        raise ValueError(f"recipe={recipe!r}; expected one of {list(RECIPES)}.")
+    _, spec, task = _parse(name)
+    factory = _load(spec.policy_module, spec.policy_factory, spec.extra)
+    args = (task,) if task else ()
+    return factory(*args, recipe, **kwargs)
+
+
+def source_scenes(benchmark: str, *, image_size: int = 64, **kwargs: Any) -> list[SourceScene]:
+    """The out-of-domain, action-free source scenes of a benchmark (``metaworld``, ``highway``, ``crafter``)."""
+    if benchmark not in BENCHMARKS:
+        raise ValueError(f"benchmark={benchmark!r}; expected one of {list(BENCHMARKS)}.")
+    spec = BENCHMARKS[benchmark]
+    return _load(spec.source_module, spec.source_factory, spec.extra)(image_size=image_size, **kwargs)

@@ -1,0 +1,118 @@
+"""The episode file format: atomic writes, validation errors naming the field, header peeking."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from veorl_torchrl.data.dataset_dir import (
+    episode_index,
+    episode_path,
+    list_episode_files,
+    read_metadata,
+    write_metadata,
+)
+from veorl_torchrl.data.episodes import EpisodeFileError, episode_length, peek_episode, read_episode, write_episode
+
+
+def make_episode(rows: int = 6, size: int = 8, action_dim: int = 2, seed: int = 0) -> dict[str, np.ndarray]:
+    rng = np.random.default_rng(seed)
+    action = rng.uniform(-1, 1, (rows, action_dim)).astype(np.float32)
+    action[0] = 0
+    reward = rng.normal(size=rows).astype(np.float32)
+    reward[0] = 0
+    return {
+        "image": rng.integers(0, 256, (rows, size, size, 3), dtype=np.uint8),
+        "action": action,
+        "reward": reward,
+        "is_first": np.arange(rows) == 0,
+    }
+
+
+def test_round_trip_is_exact_and_atomic(tmp_path):
+    episode = make_episode()
+    path = write_episode(tmp_path / "ep_000003.npz", episode)
+    assert [p.name for p in tmp_path.iterdir()] == ["ep_000003.npz"]  # no temporary file left behind
+    back = read_episode(path)
+    assert set(back) == set(episode)
+    for key in episode:
+        np.testing.assert_array_equal(back[key], episode[key])
+    assert episode_length(path) == 6
+    assert peek_episode(path)["image"] == ((6, 8, 8, 3), np.dtype(np.uint8))
+    assert episode_index(path) == 3 and episode_index(tmp_path / "20220101-abc-501.npz") is None
+
+
+def test_read_only_some_keys(tmp_path):
+    path = write_episode(tmp_path / "a.npz", make_episode())
+    assert set(read_episode(path, keys=("reward", "missing"))) == {"reward"}
+
+
+@pytest.mark.parametrize(
+    ("field", "value", "match"),
+    [
+        ("image", np.zeros((6, 8, 8, 3), np.float32), "field 'image' has dtype float32"),
+        ("image", np.zeros((6, 3, 8, 8), np.uint8), "channel-first"),
+        ("action", np.zeros((5, 2), np.float32), "field 'action' has 5 rows but 'image' has 6"),
+        ("action", np.full((6, 2), np.nan, np.float32), "non-finite"),
+        ("reward", np.zeros((6, 1), np.float32), "field 'reward'"),
+    ],
+)
+def test_bad_fields_name_file_and_field(tmp_path, field, value, match):
+    episode = make_episode()
+    episode[field] = value
+    with pytest.raises(EpisodeFileError, match=match) as info:
+        write_episode(tmp_path / "bad.npz", episode)
+    assert "bad.npz" in str(info.value)
+    assert not list(tmp_path.iterdir())  # nothing written
+
+
+def test_missing_fields_and_source_clips(tmp_path):
+    with pytest.raises(EpisodeFileError, match=r"missing field\(s\) \['action', 'reward'\]"):
+        write_episode(tmp_path / "x.npz", {"image": np.zeros((3, 8, 8, 3), np.uint8)})
+    path = write_episode(tmp_path / "clip.npz", {"image": np.zeros((3, 8, 8, 3), np.uint8)}, source=True)
+    assert set(read_episode(path, source=True)) == {"image"}
+
+
+def test_truncated_file_is_reported_by_name(tmp_path):
+    path = write_episode(tmp_path / "ep.npz", make_episode(rows=40, size=16))
+    data = path.read_bytes()
+    (tmp_path / "cut.npz").write_bytes(data[: len(data) // 2])
+    with pytest.raises(EpisodeFileError, match="cut.npz"):
+        read_episode(tmp_path / "cut.npz")
+    with pytest.raises(EpisodeFileError, match="cut.npz"):
+        peek_episode(tmp_path / "cut.npz")
+
+
+def test_directory_listing_separates_unfinished_files(tmp_path):
+    for i in (0, 2, 10):
+        write_episode(episode_path(tmp_path, i), make_episode())
+    (tmp_path / "episodes" / "ep_000011.tmp.npz").write_bytes(b"half")
+    files = list_episode_files(tmp_path)
+    assert [p.name for p in files.complete] == ["ep_000000.npz", "ep_000002.npz", "ep_000010.npz"]
+    assert [p.name for p in files.partial] == ["ep_000011.tmp.npz"]
+
+
+def test_authors_layout_npz_in_root(tmp_path):
+    write_episode(tmp_path / "20220101T000000-abc-6.npz", make_episode())
+    assert [p.name for p in list_episode_files(tmp_path).complete] == ["20220101T000000-abc-6.npz"]
+    assert read_metadata(tmp_path) is None
+
+
+def test_missing_and_empty_directories(tmp_path):
+    with pytest.raises(FileNotFoundError, match="does not exist"):
+        list_episode_files(tmp_path / "nope")
+    (tmp_path / "episodes").mkdir()
+    (tmp_path / "episodes" / "ep_000000.tmp.npz").write_bytes(b"x")
+    with pytest.raises(ValueError, match=r"holds no episode files.*1 unfinished"):
+        list_episode_files(tmp_path)
+
+
+def test_metadata_round_trip_and_version_guard(tmp_path):
+    write_metadata(tmp_path, {"kind": "target", "seed": 3})
+    assert read_metadata(tmp_path) == {"format_version": 1, "kind": "target", "seed": 3}
+    write_metadata(tmp_path, {"format_version": 99})
+    with pytest.raises(ValueError, match="format_version 99 is newer"):
+        read_metadata(tmp_path)
+    (tmp_path / "metadata.json").write_text("{broken")
+    with pytest.raises(ValueError, match="not valid JSON"):
+        read_metadata(tmp_path)
