@@ -174,17 +174,18 @@ def test_slice_longer_than_every_episode_is_an_error(tmp_path):
 def test_veorl_sampler_nested_batch(tmp_path):
     target = write_target(tmp_path / "t", [60, 220, 210])
     source = write_source(tmp_path / "s", [30, 40, 12])
-    sampler = VeoRLBatchSampler.from_directories(
-        target,
-        source,
-        num_slices=3,
-        slice_len=50,
-        source_num_slices=5,
-        source_slice_len=25,
-        window_len=200,
-        seed=0,
-        progress=False,
-    )
+    with pytest.warns(UserWarning, match="1 of 3 episodes are shorter than slice_len=200"):
+        sampler = VeoRLBatchSampler.from_directories(
+            target,
+            source,
+            num_slices=3,
+            slice_len=50,
+            source_num_slices=5,
+            source_slice_len=25,
+            window_len=200,
+            seed=0,
+            progress=False,
+        )
     batch = sampler.sample()
     assert batch.batch_size == torch.Size([])
     assert batch[keys.TARGET].batch_size == (3, 50)

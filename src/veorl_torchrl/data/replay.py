@@ -15,6 +15,7 @@ stage 2) and returns ``{"target": ..., "source": ..., "target_window": ...}``.
 from __future__ import annotations
 
 import os
+import warnings
 from collections.abc import Sequence
 
 import torch
@@ -44,7 +45,15 @@ def make_sequence_buffer(
         raise ValueError(f"num_slices={num_slices}, slice_len={slice_len}; both must be >= 1.")
     starts = data[keys.IS_INIT].nonzero().flatten()
     ends = torch.cat([starts[1:], torch.tensor([data.shape[0]])])
-    longest = int((ends - starts).max())
+    lengths = ends - starts
+    longest = int(lengths.max())
+    short = int((lengths < slice_len).sum())
+    if short and longest >= slice_len:
+        warnings.warn(
+            f"{short} of {len(lengths)} episodes are shorter than slice_len={slice_len} and are never sampled by "
+            "this buffer.",
+            stacklevel=2,
+        )
     if longest < slice_len:
         raise ValueError(
             f"slice_len={slice_len} is longer than every episode in the buffer (longest {longest} frames); "
