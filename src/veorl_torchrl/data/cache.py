@@ -35,7 +35,7 @@ from tqdm.auto import tqdm
 from veorl_torchrl.data import keys
 from veorl_torchrl.data.dataset_dir import list_episode_files, read_metadata, write_json_atomic
 from veorl_torchrl.data.episodes import EpisodeFileError, read_episode
-from veorl_torchrl.data.video.report import LoadReport
+from veorl_torchrl.data.load_report import LoadReport
 
 __all__ = ["ActionBounds", "DatasetCache", "load_cache"]
 

@@ -15,6 +15,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from veorl_torchrl.data.natural_sort import natural_sort_key
+
 __all__ = [
     "EPISODES_DIR",
     "FORMAT_VERSION",
@@ -54,10 +56,6 @@ def episode_index(path: str | os.PathLike) -> int | None:
     return int(match.group(1)) if match else None
 
 
-def _natural_key(path: Path) -> list[Any]:
-    return [int(part) if part.isdigit() else part for part in re.split(r"(\d+)", path.name)]
-
-
 def list_episode_files(root: str | os.PathLike) -> EpisodeFiles:
     """List a dataset directory's episodes in natural order.
 
@@ -72,7 +70,9 @@ def list_episode_files(root: str | os.PathLike) -> EpisodeFiles:
             "(examples/collect_dataset.py) or fix the path."
         )
     folder = root / EPISODES_DIR if (root / EPISODES_DIR).is_dir() else root
-    files = sorted((p for p in folder.iterdir() if p.suffix == ".npz" and p.is_file()), key=_natural_key)
+    files = sorted(
+        (p for p in folder.iterdir() if p.suffix == ".npz" and p.is_file()), key=lambda p: natural_sort_key(p.name)
+    )
     partial = [p for p in files if p.name.endswith(".tmp.npz")]
     complete = [p for p in files if not p.name.endswith(".tmp.npz")]
     if not complete:

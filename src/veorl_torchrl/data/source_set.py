@@ -22,9 +22,9 @@ from veorl_torchrl.data.collect import package_versions
 from veorl_torchrl.data.dataset_dir import episode_path, read_metadata, write_json_atomic, write_metadata
 from veorl_torchrl.data.episodes import write_episode
 from veorl_torchrl.data.job_pool import run_jobs
+from veorl_torchrl.data.load_report import LoadReport
 from veorl_torchrl.data.rollout import episode_seeds, run_episode
 from veorl_torchrl.data.video import open_video_source
-from veorl_torchrl.data.video.report import LoadReport
 from veorl_torchrl.envs.registry import BENCHMARKS, source_scenes
 
 __all__ = ["SourceSetConfig", "build_source_set", "import_videos"]

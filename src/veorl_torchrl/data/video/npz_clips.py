@@ -1,0 +1,137 @@
+"""``NpzClipLoader``: ``*.npz`` episodes (DreamerV2 / V-D4RL / this project's own) read as action-free clips."""
+
+from __future__ import annotations
+
+import warnings
+import zipfile
+import zlib
+from collections.abc import Iterator, Sequence
+from pathlib import Path
+
+import numpy as np
+
+from veorl_torchrl.data.natural_sort import natural_sort_key
+from veorl_torchrl.data.video.clip import VideoClip
+from veorl_torchrl.data.video.frames import resize_frames, validate_frames
+from veorl_torchrl.data.video.loader import ClipLoader
+from veorl_torchrl.data.video.options import ImageSize
+
+__all__ = ["IMAGE_KEYS", "LABEL_KEYS", "NpzClipLoader"]
+
+#: Keys searched, in this order, for the frames when ``image_key`` is not given.
+IMAGE_KEYS: tuple[str, ...] = ("image", "pixels", "observation")
+#: Keys that would give a source clip actions or rewards; they are never read.
+LABEL_KEYS: frozenset[str] = frozenset({"action", "actions", "reward", "rewards"})
+
+DROPPED_LABELS = "dropped action/reward keys"
+_NO_IMAGE = "no uint8 image key"
+_CORRUPT = "corrupt"
+
+
+def _describe(archive: np.lib.npyio.NpzFile, key: str) -> str:
+    try:
+        array = archive[key]
+    except ValueError:  # an object array, which allow_pickle=False refuses to load
+        return f"{key} (object array)"
+    return f"{key} {array.dtype} {array.shape}"
+
+
+def _is_image_like(array: np.ndarray) -> bool:
+    return array.dtype == np.uint8 and array.ndim == 4 and 3 in (array.shape[-1], array.shape[1])
+
+
+class NpzClipLoader(ClipLoader):
+    """Clips from every ``*.npz`` file under ``root`` (recursively, natural order); one file is one clip.
+
+    The frames are the first of ``image``, ``pixels``, ``observation`` that holds a ``uint8`` array of
+    shape ``(T, H, W, 3)`` (``(T, 3, H, W)`` is transposed), or the key named by ``image_key``. A file
+    without such a key is skipped, and the report lists the keys it has. Frames are resized when their
+    size differs from ``image_size``.
+
+    Source clips must never carry actions: keys named ``action``/``actions``/``reward``/``rewards`` are not
+    even read. The first file that has them raises a ``UserWarning`` per pass, and every such file is
+    counted in ``report.notes["dropped action/reward keys"]``. Other keys (``is_first``, ``discount``, ...)
+    are ignored.
+
+    Args:
+        root: Folder searched recursively for ``*.npz`` files.
+        image_key: Key holding the frames; ``None`` tries ``image``, ``pixels``, ``observation`` in turn.
+        fps: Frame rate of the episodes, if known (npz files do not say).
+        image_size: See :class:`ClipLoader`.
+        frame_stride: See :class:`ClipLoader`.
+        min_length: See :class:`ClipLoader`.
+        max_length: See :class:`ClipLoader`.
+    """
+
+    kind = "npz"
+    expected_layout = "a folder of *.npz episodes with an 'image' key of uint8 frames (T, H, W, 3)"
+
+    def __init__(
+        self,
+        root: str | Path,
+        *,
+        image_key: str | None = None,
+        fps: float | None = None,
+        image_size: ImageSize = 64,
+        frame_stride: int = 1,
+        min_length: int = 1,
+        max_length: int | None = None,
+    ) -> None:
+        super().__init__(
+            root, image_size=image_size, frame_stride=frame_stride, min_length=min_length, max_length=max_length
+        )
+        self.image_keys: Sequence[str] = IMAGE_KEYS if image_key is None else (image_key,)
+        self.fps = fps
+        self.files = sorted(
+            (p for p in self.root.rglob("*.npz") if p.is_file()),
+            key=lambda p: natural_sort_key(p.relative_to(self.root)),
+        )
+        if not self.files:
+            raise self._no_sources("*.npz files")
+
+    def _iter_clips(self) -> Iterator[VideoClip]:
+        warned = False
+        for path in self.files:
+            name = self._name(path)
+            read = self._read(path, name)
+            if read is None:
+                continue
+            frames, had_labels = read
+            if had_labels:
+                self.report.note(DROPPED_LABELS, name)
+                if not warned:
+                    warnings.warn(
+                        f"NpzClipLoader: {path} holds action/reward keys; source clips never carry actions, so "
+                        f"they are dropped (warned once per pass; report.notes[{DROPPED_LABELS!r}] lists every "
+                        "such file)",
+                        UserWarning,
+                        stacklevel=3,
+                    )
+                    warned = True
+            frames = resize_frames(frames[:: self.options.frame_stride], self.options.image_size, origin=str(path))
+            builder = self._builder(origin=str(path), name=name, source_fps=self.fps)
+            yield from builder.build(frames)
+
+    def _read(self, path: Path, name: str) -> tuple[np.ndarray, bool] | None:
+        """The frames of one file and whether it had label keys, or ``None`` after recording why not."""
+        try:
+            # Open the file ourselves: np.load leaks its handle when the zip is broken.
+            with open(path, "rb") as handle, np.load(handle, allow_pickle=False) as archive:
+                had_labels = bool(LABEL_KEYS.intersection(archive.files))
+                for key in self.image_keys:
+                    if key in archive.files:
+                        array = archive[key]
+                        if _is_image_like(array):
+                            return validate_frames(array, f"{path} key {key!r}"), had_labels
+                detail = ", ".join(_describe(archive, key) for key in archive.files if key not in LABEL_KEYS)
+        except (OSError, ValueError, EOFError, zipfile.BadZipFile, zlib.error) as error:
+            fix = "re-save the corrupt files with np.savez_compressed"
+            self.report.skip(_CORRUPT, f"{name} ({type(error).__name__}: {error})", fix=fix)
+            return None
+        wanted = "/".join(self.image_keys)
+        self.report.skip(
+            _NO_IMAGE,
+            f"{name} (keys: {detail or 'none'}; need uint8 (T, H, W, 3) under {wanted})",
+            fix=f"store the frames as uint8 (T, H, W, 3) under {wanted} (np.savez(path, image=frames))",
+        )
+        return None
