@@ -94,7 +94,9 @@ def _init_worker(cfg: dict[str, Any]) -> None:
 
 def _clip_one(index: int) -> dict[str, Any]:
     cfg, scenes, envs = _WORKER["cfg"], _WORKER["scenes"], _WORKER["envs"]
-    scene = scenes[index % len(scenes)]
+    # A seeded permutation, so that even a small set mixes scenes instead of taking the first few.
+    order = np.random.default_rng(cfg["seed"]).permutation(len(scenes))
+    scene = scenes[order[index % len(scenes)]]
     env_seed, rng = episode_seeds(cfg["seed"], index)
     if scene.name not in envs:
         envs[scene.name] = scene.make_env(env_seed)
