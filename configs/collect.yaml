@@ -3,7 +3,8 @@
 # A run resumes: completed episodes in out_dir are kept, the rest are collected.
 
 # metaworld/<task> (button-press, drawer-open, handle-pull, handle-press, plate-slide, coffee-push or any
-# other Meta-World v3 task), highway, or crafter/<task> (collect_wood, collect_drink, place_table, collect_stone)
+# other Meta-World v3 task), highway, or crafter/<task> (harvest_log, harvest_water, harvest_sand, cobblestone,
+# place_table: the MineDojo tasks mapped to Crafter achievements, see veorl_torchrl/envs/crafter.py)
 env: metaworld/button-press
 # expert | medium (calibrated to about 40% success) | random
 recipe: medium
