@@ -199,3 +199,14 @@ def test_veorl_sampler_nested_batch(tmp_path):
     assert set(batch[keys.SOURCE, keys.PIXELS][:, 0, 0, 0, 0].tolist()) <= {100, 101}
     for member in (keys.TARGET, keys.SOURCE, keys.TARGET_WINDOW):
         assert batch[member, keys.IS_INIT][:, 0].all()
+
+
+def test_torchrl_load_dataset_opens_a_dataset_directory(tmp_path):
+    from torchrl.data.datasets import load_dataset
+
+    root = write_target(tmp_path / "t", [30, 30])
+    buffer = load_dataset(f"veorl:{root}", num_slices=2, slice_len=10, progress=False)
+    batch = buffer.sample()
+    assert batch.batch_size == (2, 10) and keys.ACTION in batch.keys()
+    with pytest.raises(ValueError, match="kind='both'"):
+        load_dataset(f"veorl:{root}", kind="both")

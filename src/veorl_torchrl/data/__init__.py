@@ -10,6 +10,9 @@ from veorl_torchrl.data.dataset_dir import episode_path, list_episode_files, rea
 from veorl_torchrl.data.episodes import EpisodeFileError, read_episode, validate_episode, write_episode
 from veorl_torchrl.data.load_report import LoadReport
 from veorl_torchrl.data.replay import VeoRLBatchSampler, make_sequence_buffer, make_source_buffer, make_target_buffer
+from veorl_torchrl.data.torchrl_dataset import register as _register_torchrl_dataset
+
+_register_torchrl_dataset()
 
 __all__ = [
     "ActionBounds",
