@@ -4,8 +4,8 @@
     python benchmarks/data_throughput.py --skip-collect   # sampling only
 
 1. Collection: the ``medium`` recipe on ``metaworld/<task>`` at 64x64 in one process (one core): env step +
-   render + scripted policy + recording, timed over whole episodes, with and without fast rendering side
-   by side. Target: >= 100 steps/s with fast rendering.
+   render + scripted policy + recording + compressed write, timed over whole episodes after the env is
+   built, with and without fast rendering side by side. Target: >= 100 steps/s with fast rendering.
 2. Sampling: a 200-episode x 500-step target dataset (501 frames each, 64x64, about 1.2 GB of pixels) is
    written in the episode format, cached as a memory map, and sampled by the target buffer ([16, 50] and
    the reference code's [50, 50]), the stage-2 window buffer ([16, 200]) and the full nested VeoRL batch.
@@ -34,18 +34,22 @@ from veorl_torchrl.data.rollout import episode_seeds, run_episode
 from veorl_torchrl.envs.registry import make_behaviour_policy, make_gym_env
 
 
-def collection_speed(task: str, episodes: int, fast_render: bool) -> tuple[float, int]:
+def collection_speed(task: str, episodes: int, fast_render: bool, out_dir: Path) -> tuple[float, int, float]:
+    """Steps/s of whole episodes (reset, step, render, policy, recording, compressed write), env built first."""
+    start = time.perf_counter()
     env = make_gym_env(f"metaworld/{task}", seed=0, image_size=64, fast_render=fast_render)
     policy = make_behaviour_policy(f"metaworld/{task}", "medium")
+    built = time.perf_counter() - start
     steps = 0
     start = time.perf_counter()
     for index in range(episodes):
         env_seed, rng = episode_seeds(0, index)
         episode, _ = run_episode(env, policy, env_seed=env_seed, rng=rng)
+        write_episode(episode_path(out_dir, index), episode)
         steps += episode["image"].shape[0] - 1
     elapsed = time.perf_counter() - start
     env.close()
-    return steps / elapsed, steps
+    return steps / elapsed, steps, built
 
 
 def write_synthetic_dataset(root: Path, episodes: int, steps: int, *, source: bool = False) -> None:
@@ -89,16 +93,17 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--workdir", default=None, help="where the synthetic dataset goes (default: a temp dir)")
     args = parser.parse_args(argv)
     torch.set_num_threads(1)
+    workdir = Path(args.workdir or tempfile.mkdtemp(prefix="veorl_throughput_"))
     print(f"torch {torch.__version__}, 1 thread, cpu count {os.cpu_count()}")
 
     if not args.skip_collect:
         print(f"\n== collection: metaworld/{args.task}, medium recipe, 64x64, one process ==")
-        fast, steps = collection_speed(args.task, args.episodes, fast_render=True)
-        slow, _ = collection_speed(args.task, 1, fast_render=False)
-        print(f"fast rendering   : {fast:7.1f} steps/s over {steps} steps (target >= 100)")
-        print(f"default rendering: {slow:7.1f} steps/s (speed-up {fast / slow:.1f}x)")
+        fast, steps, built = collection_speed(args.task, args.episodes, True, workdir / "fast")
+        slow, _, _ = collection_speed(args.task, 1, False, workdir / "default")
+        print(f"env construction : {built:7.2f} s (once per worker)")
+        print(f"fast rendering   : {fast:7.1f} steps/s over {steps} steps, npz writes included (target >= 100)")
+        print(f"default rendering: {slow:7.1f} steps/s (fast is {fast / slow:.1f}x)")
 
-    workdir = Path(args.workdir or tempfile.mkdtemp(prefix="veorl_throughput_"))
     root = workdir / "target"
     try:
         print(f"\n== sampling: {args.dataset_episodes} episodes x {args.dataset_steps} steps, 64x64 ==")

@@ -210,3 +210,16 @@ def test_torchrl_load_dataset_opens_a_dataset_directory(tmp_path):
     assert batch.batch_size == (2, 10) and keys.ACTION in batch.keys()
     with pytest.raises(ValueError, match="kind='both'"):
         load_dataset(f"veorl:{root}", kind="both")
+
+
+def test_authors_dataset_layout_loads(tmp_path):
+    """The reference code's CollectDataset files: <time>-<id>-<len>.npz in one folder, image/action/reward/discount."""
+    for i, rows in enumerate([21, 31]):
+        episode = target_episode(rows, marker=i + 1)
+        del episode["is_terminal"]
+        episode["discount"] = np.ones(rows, np.float32)
+        write_episode(tmp_path / f"20230101T00000{i}-0123456789abcdef-{rows - 1}.npz", episode)
+    cache = load_cache(tmp_path, min_length=20, progress=False)
+    assert cache.num_episodes == 2 and cache.data.shape[0] == 52
+    assert cache.data[keys.IS_INIT].nonzero().flatten().tolist() == [0, 21]
+    assert cache.data[keys.DISCOUNT].eq(1).all()

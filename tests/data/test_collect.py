@@ -27,6 +27,9 @@ def test_collect_writes_dreamer_layout_and_metadata(tmp_path):
     assert metadata["status"] == "complete" and metadata["kind"] == "target"
     assert metadata["statistics"]["episodes"] == 2 and metadata["statistics"]["steps"] == 12
     assert metadata["action_space"]["low"] == [-1.0] * 4
+    env_config = metadata["env_config"]
+    assert env_config["camera"] == "corner" and env_config["flip"] and env_config["fast_render"]
+    assert env_config["image_size"] == 32 and env_config["max_episode_steps"] == 500
     assert {"metaworld", "mujoco", "torch", "torchrl"} <= set(metadata["packages"])
     episode = read_episode(episode_path(tmp_path, 0))
     assert episode["image"].shape == (7, 32, 32, 3) and episode["image"].dtype == np.uint8
@@ -72,10 +75,11 @@ def test_other_settings_are_refused_naming_the_fields(tmp_path):
         ("env", "atari/pong", "unknown benchmark 'atari'"),
         ("episodes", 0, "episodes=0; expected >= 1"),
         ("image_size", 8, "image_size=8"),
+        ("env_kwargs", {"zoom": 2}, r"env_kwargs \['zoom'\] are not arguments of make_metaworld_gym"),
     ],
 )
 def test_bad_config_fails_before_collecting(tmp_path, field, value, match):
-    with pytest.raises(ValueError, match=match):
+    with pytest.raises((ValueError, TypeError), match=match):
         collect_dataset(config(tmp_path / "d", **{field: value}), progress=False)
     assert not (tmp_path / "d").exists()
 

@@ -27,7 +27,7 @@ from veorl_torchrl.data.dataset_dir import episode_path, read_metadata, write_js
 from veorl_torchrl.data.episodes import write_episode
 from veorl_torchrl.data.job_pool import run_jobs
 from veorl_torchrl.data.rollout import episode_seeds, run_episode
-from veorl_torchrl.envs.registry import RECIPES, benchmark_of, make_behaviour_policy, make_gym_env
+from veorl_torchrl.envs.registry import RECIPES, benchmark_of, env_config, make_behaviour_policy, make_gym_env
 
 __all__ = ["CollectConfig", "collect_dataset", "dataset_statistics", "package_versions"]
 
@@ -189,17 +189,17 @@ def collect_dataset(cfg: CollectConfig, *, progress: bool = True) -> dict[str, A
     existing = read_metadata(out_dir) if out_dir.is_dir() else None
     _check_identity(existing, config, out_dir)
 
+    env_settings = env_config(cfg.env, image_size=cfg.image_size, **cfg.env_kwargs)
     probe = make_gym_env(cfg.env, seed=cfg.seed, image_size=cfg.image_size, **cfg.env_kwargs)
     try:
         action_space = _space_dict(probe.action_space)
-        env_info = dict(getattr(probe.unwrapped, "veorl_info", {}) or {})
     finally:
         probe.close()
     base = {
         "kind": "target",
         "config": config,
         "action_space": action_space,
-        "env_info": env_info,
+        "env_config": env_settings,
         "packages": package_versions(),
     }
     write_metadata(out_dir, {**base, "status": "incomplete"})

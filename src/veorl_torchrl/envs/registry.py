@@ -7,6 +7,7 @@ error naming the extra to install, not an import failure of the whole package.
 from __future__ import annotations
 
 import importlib
+import inspect
 from dataclasses import dataclass
 from typing import Any
 
@@ -19,6 +20,7 @@ __all__ = [
     "BENCHMARKS",
     "RECIPES",
     "benchmark_of",
+    "env_config",
     "make_behaviour_policy",
     "make_gym_env",
     "make_torchrl_env",
@@ -115,6 +117,25 @@ def make_gym_env(name: str, *, seed: int, image_size: int = 64, **kwargs: Any) -
     factory = _load(spec.module, spec.gym_factory, spec.extra)
     args = (task,) if task else ()
     return factory(*args, seed=seed, image_size=image_size, **kwargs)
+
+
+def env_config(name: str, *, image_size: int = 64, **kwargs: Any) -> dict[str, Any]:
+    """The full keyword configuration ``make_gym_env(name, ...)`` uses: the factory's defaults with ``kwargs``.
+
+    Raises:
+        TypeError: a keyword the factory does not take (naming it and the accepted ones).
+    """
+    _, spec, _ = _parse(name)
+    factory = _load(spec.module, spec.gym_factory, spec.extra)
+    parameters = inspect.signature(factory).parameters
+    accepted = [k for k, p in parameters.items() if p.kind is inspect.Parameter.KEYWORD_ONLY]
+    unknown = sorted(set(kwargs) - set(accepted))
+    if unknown:
+        raise TypeError(f"env_kwargs {unknown} are not arguments of {spec.gym_factory}; it accepts {accepted}.")
+    config = {k: parameters[k].default for k in accepted if parameters[k].default is not inspect.Parameter.empty}
+    config.update(image_size=image_size, **kwargs)
+    config.pop("seed", None)
+    return config
 
 
 def make_torchrl_env(name: str, *, seed: int, image_size: int = 64, **kwargs: Any) -> EnvBase:
