@@ -41,6 +41,7 @@ def test_collect_writes_dreamer_layout_and_metadata(tmp_path):
     assert stats["return"] == pytest.approx(float(episode["reward"].sum()), rel=1e-5)
     assert stats["success"] == bool(episode["success"].max() > 0)
     assert set(stats["policy"]) >= {"obs_offset_std", "action_noise_std"}
+    assert (tmp_path / "preview.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
 
 
 def test_resume_keeps_complete_episodes_and_redoes_partial_ones(tmp_path):

@@ -32,6 +32,7 @@ def test_import_image_folders_into_a_source_set(tmp_path):
     assert report.read == 2 and report.num_skipped == 1
     assert metadata["statistics"] == {"clips": 2, "frames": 58}
     assert "skipped 1" in metadata["report"]
+    assert (tmp_path / "clips" / "preview.png").read_bytes()[:4] == b"\x89PNG"
     clip = read_episode(episode_path(tmp_path / "clips", 0), source=True)
     assert set(clip) == {"image", "is_first"}
     assert clip["image"].shape == (30, 32, 32, 3) and clip["image"].dtype == np.uint8

@@ -3,6 +3,7 @@
 ``collect_dataset`` writes one directory::
 
     <out_dir>/metadata.json             recipe, seeds, env config, package versions, statistics
+    <out_dir>/preview.png               a few episodes as rows of frames
     <out_dir>/episodes/ep_000000.npz    one compressed episode per file (veorl_torchrl.data.episodes)
     <out_dir>/episodes/ep_000000.json   that episode's seeds, return, success and policy parameters
 
@@ -26,6 +27,7 @@ import numpy as np
 from veorl_torchrl.data.dataset_dir import episode_path, read_metadata, write_json_atomic, write_metadata
 from veorl_torchrl.data.episodes import write_episode
 from veorl_torchrl.data.job_pool import run_jobs
+from veorl_torchrl.data.preview import write_preview
 from veorl_torchrl.data.rollout import episode_seeds, run_episode
 from veorl_torchrl.envs.registry import RECIPES, benchmark_of, env_config, make_behaviour_policy, make_gym_env
 
@@ -237,4 +239,5 @@ def collect_dataset(cfg: CollectConfig, *, progress: bool = True) -> dict[str, A
     episodes = [_read_stats(out_dir, i) for i in range(cfg.episodes)]
     metadata = {**base, "status": "complete", "statistics": dataset_statistics(episodes), "episodes": episodes}
     write_metadata(out_dir, metadata)
+    write_preview(out_dir)
     return read_metadata(out_dir)

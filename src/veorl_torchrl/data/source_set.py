@@ -23,6 +23,7 @@ from veorl_torchrl.data.dataset_dir import episode_path, read_metadata, write_js
 from veorl_torchrl.data.episodes import write_episode
 from veorl_torchrl.data.job_pool import run_jobs
 from veorl_torchrl.data.load_report import LoadReport
+from veorl_torchrl.data.preview import write_preview
 from veorl_torchrl.data.rollout import episode_seeds, run_episode
 from veorl_torchrl.data.video import open_video_source
 from veorl_torchrl.envs.registry import BENCHMARKS, source_scenes
@@ -201,6 +202,8 @@ def build_source_set(cfg: SourceSetConfig, *, progress: bool = True) -> dict[str
             f"min_length={cfg.min_length} frames; lower min_length or clip_length."
         )
     write_metadata(out_dir, metadata)
+    if clips:
+        write_preview(out_dir)
     return read_metadata(out_dir)
 
 
@@ -247,4 +250,6 @@ def import_videos(
         "clips": clips,
     }
     write_metadata(out_dir, metadata)
+    if clips:
+        write_preview(out_dir)
     return read_metadata(out_dir), report
