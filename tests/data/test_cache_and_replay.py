@@ -48,7 +48,8 @@ def write_source(root, lengths, with_actions=False):
 
 def test_target_cache_layout_and_values(tmp_path):
     root = write_target(tmp_path / "t", [12, 7, 20])
-    cache = load_cache(root, min_length=8, progress=False)
+    with pytest.warns(UserWarning, match=r"too short \(<8 frames\): ep_000001.npz \(7\)"):
+        cache = load_cache(root, min_length=8, progress=False)
     data = cache.data
     # The 7-frame episode is skipped and counted; the others are concatenated in order.
     assert cache.files == ["ep_000000.npz", "ep_000002.npz"]
@@ -75,6 +76,9 @@ def test_cache_is_reused_then_rebuilt_when_files_change(tmp_path):
     write_episode(episode_path(root, 2), target_episode(10, marker=9))
     grown = load_cache(root, progress=False)
     assert grown.path != first.path and grown.data.shape[0] == 30
+    # The stale cache of the old file set is deleted; the new one stays.
+    assert not first.path.exists() and grown.path.exists()
+    assert [p.name for p in (root / ".cache").iterdir()] == [grown.path.name]
 
 
 def test_source_cache_has_no_action_or_reward_and_drops_them_with_a_warning(tmp_path):
@@ -111,6 +115,21 @@ def test_mixed_image_sizes_are_refused(tmp_path):
         load_cache(root, progress=False)
 
 
+def test_action_space_of_the_wrong_dimension_or_non_one_hot_actions(tmp_path):
+    root = write_target(tmp_path / "t", [10])
+    write_metadata(root, {"action_space": {"low": [-1.0] * 4, "high": [1.0] * 4}})
+    with pytest.raises(ValueError, match=r"field 'action' has dimension 2 but the action space's 'low' bound"):
+        load_cache(root, progress=False)
+    write_metadata(root, {"action_space": {"type": "Discrete", "n": 2, "encoding": "one-hot", "low": 0.0, "high": 1.0}})
+    with pytest.raises(ValueError, match=r"row 1 is \[-0.5, 0.5\], not one-hot"):
+        load_cache(root, progress=False)
+    onehot = target_episode(10, marker=1)
+    onehot["action"] = np.eye(2, dtype=np.float32)[np.arange(10) % 2]
+    onehot["action"][0] = 0
+    write_episode(episode_path(root, 0), onehot)
+    assert load_cache(root, progress=False).num_episodes == 1
+
+
 def test_actions_outside_the_action_space_are_refused(tmp_path):
     root = write_target(tmp_path / "t", [10])
     write_metadata(root, {"action_space": {"low": [-0.1, -0.1], "high": [0.1, 0.1]}})
@@ -119,6 +138,15 @@ def test_actions_outside_the_action_space_are_refused(tmp_path):
     assert load_cache(root, action_bounds=None, progress=False).num_episodes == 1
     bounds = ActionBounds(np.array([-1.0, -1.0]), np.array([1.0, 1.0]))
     assert load_cache(root, action_bounds=bounds, progress=False).num_episodes == 1
+
+
+def test_reused_cache_reports_current_unfinished_files(tmp_path):
+    root = write_target(tmp_path / "t", [10])
+    load_cache(root, progress=False)
+    (root / "episodes" / "ep_000001.tmp.npz").write_bytes(b"half")
+    with pytest.warns(UserWarning, match=r"unfinished \(\*.tmp.npz\): ep_000001.tmp.npz"):
+        again = load_cache(root, progress=False)
+    assert again.num_episodes == 1
 
 
 def test_interrupted_build_leaves_no_cache(tmp_path, monkeypatch):
@@ -174,7 +202,7 @@ def test_slice_longer_than_every_episode_is_an_error(tmp_path):
 def test_veorl_sampler_nested_batch(tmp_path):
     target = write_target(tmp_path / "t", [60, 220, 210])
     source = write_source(tmp_path / "s", [30, 40, 12])
-    with pytest.warns(UserWarning, match="1 of 3 episodes are shorter than slice_len=200"):
+    with pytest.warns(UserWarning) as record:
         sampler = VeoRLBatchSampler.from_directories(
             target,
             source,
@@ -186,6 +214,9 @@ def test_veorl_sampler_nested_batch(tmp_path):
             seed=0,
             progress=False,
         )
+    messages = [str(w.message) for w in record]
+    assert any("1 of 3 episodes are shorter than slice_len=200" in m for m in messages)
+    assert any("too short (<25 frames): ep_000002.npz (12)" in m for m in messages)
     batch = sampler.sample()
     assert batch.batch_size == torch.Size([])
     assert batch[keys.TARGET].batch_size == (3, 50)

@@ -96,3 +96,36 @@ def test_two_workers_collect_the_same_episodes_as_one(tmp_path):
         np.testing.assert_array_equal(a["action"], b["action"])
     with open(tmp_path / "two" / "metadata.json") as f:
         assert json.load(f)["status"] == "complete"
+
+
+def test_in_process_collection_leaves_the_callers_warning_filters_alone(tmp_path):
+    import warnings
+
+    def blanket():
+        return [f for f in warnings.filters if f[0] == "ignore" and f[1] is None and f[2] is Warning]
+
+    before = blanket()
+    collect_dataset(config(tmp_path, episodes=1, max_steps=2), progress=False)
+    assert blanket() == before
+    with pytest.warns(UserWarning, match="still shown"):
+        warnings.warn("still shown", UserWarning, stacklevel=1)
+
+
+def test_episodes_without_metadata_are_refused(tmp_path):
+    collect_dataset(config(tmp_path, episodes=1, max_steps=2), progress=False)
+    (tmp_path / "metadata.json").unlink()
+    with pytest.raises(ValueError, match="holds episode files but no metadata.json"):
+        collect_dataset(config(tmp_path, episodes=2, max_steps=2), progress=False)
+
+
+def test_resume_compares_settings_as_stored(tmp_path):
+    """Tuples come back from JSON as lists; the same settings must still resume."""
+    options = {"camera": "corner2"}
+    collect_dataset(config(tmp_path, episodes=1, max_steps=2, policy_kwargs={"obs_offset_std": 0.01}), progress=False)
+    metadata = collect_dataset(
+        config(tmp_path, episodes=2, max_steps=2, policy_kwargs={"obs_offset_std": 0.01}, env_kwargs={}),
+        progress=False,
+    )
+    assert metadata["statistics"]["episodes"] == 2
+    with pytest.raises(ValueError, match="env_kwargs"):
+        collect_dataset(config(tmp_path, episodes=2, max_steps=2, env_kwargs=options), progress=False)

@@ -44,7 +44,31 @@ def test_round_trip_is_exact_and_atomic(tmp_path):
 
 def test_read_only_some_keys(tmp_path):
     path = write_episode(tmp_path / "a.npz", make_episode())
-    assert set(read_episode(path, keys=("reward", "missing"))) == {"reward"}
+    assert set(read_episode(path, keys=("image",))) == {"image"}
+    assert set(read_episode(path, keys=("reward", "action"))) == {"reward", "action"}
+    with pytest.raises(EpisodeFileError, match=r"a.npz: missing field\(s\) \['nope'\]"):
+        read_episode(path, keys=("reward", "nope"))
+
+
+def test_every_kind_of_corruption_is_an_episode_file_error(tmp_path):
+    """Flipping bytes of a compressed npz raises zlib, tokenizer or header errors; all must name the file."""
+    raw = write_episode(tmp_path / "good.npz", make_episode(rows=30, size=16)).read_bytes()
+    failures = 0
+    for position in range(20, min(len(raw), 4000), 37):
+        damaged = bytearray(raw)
+        damaged[position] ^= 0x5A
+        path = tmp_path / f"bad_{position}.npz"
+        path.write_bytes(bytes(damaged))
+        try:
+            read_episode(path)
+        except EpisodeFileError as err:
+            assert path.name in str(err)
+            failures += 1
+    assert failures > 10
+    np.save(tmp_path / "single.npy", np.zeros(3))
+    (tmp_path / "single.npy").rename(tmp_path / "single.npz")
+    with pytest.raises(EpisodeFileError, match="single .npy array"):
+        read_episode(tmp_path / "single.npz")
 
 
 @pytest.mark.parametrize(
@@ -55,6 +79,8 @@ def test_read_only_some_keys(tmp_path):
         ("action", np.zeros((5, 2), np.float32), "field 'action' has 5 rows but 'image' has 6"),
         ("action", np.full((6, 2), np.nan, np.float32), "non-finite"),
         ("reward", np.zeros((6, 1), np.float32), "field 'reward'"),
+        ("discount", np.ones((6, 1), np.float32), r"field 'discount' has shape \(6, 1\)"),
+        ("discount", np.full(6, np.nan, np.float32), "field 'discount' holds non-finite"),
     ],
 )
 def test_bad_fields_name_file_and_field(tmp_path, field, value, match):
@@ -115,4 +141,10 @@ def test_metadata_round_trip_and_version_guard(tmp_path):
         read_metadata(tmp_path)
     (tmp_path / "metadata.json").write_text("{broken")
     with pytest.raises(ValueError, match="not valid JSON"):
+        read_metadata(tmp_path)
+    (tmp_path / "metadata.json").write_text('{"format_version": "1"}')
+    with pytest.raises(ValueError, match="format_version='1'; expected an integer"):
+        read_metadata(tmp_path)
+    (tmp_path / "metadata.json").write_text("[1, 2]")
+    with pytest.raises(ValueError, match="expected a JSON object, got list"):
         read_metadata(tmp_path)

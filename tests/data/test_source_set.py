@@ -62,3 +62,24 @@ def test_bad_source_config(tmp_path, field, value, match):
     options[field] = value
     with pytest.raises(ValueError, match=match):
         build_source_set(SourceSetConfig(**options), progress=False)
+
+
+def test_leftover_temporaries_are_not_counted_as_clips(tmp_path):
+    pytest.importorskip("metaworld")
+    options = {
+        "benchmark": "metaworld",
+        "clips": 2,
+        "out_dir": str(tmp_path / "s"),
+        "clip_length": 4,
+        "min_length": 3,
+        "image_size": 32,
+        "scenes": ["metaworld/reach/corner2"],
+    }
+    build_source_set(SourceSetConfig(**options), progress=False)
+    episodes = tmp_path / "s" / "episodes"
+    (episodes / "ep_000001.npz").rename(episodes / "ep_000001.tmp.npz")
+    metadata = build_source_set(SourceSetConfig(**options), progress=False)
+    assert metadata["status"] == "complete" and metadata["statistics"]["clips"] == 2
+    assert (episodes / "ep_000001.npz").exists()
+    with pytest.raises(ValueError, match="min_length: 3 on disk vs 4 now"):
+        build_source_set(SourceSetConfig(**{**options, "min_length": 4}), progress=False)

@@ -43,6 +43,7 @@ Kind = Literal["target", "source"]
 _CACHE_VERSION = 1
 _DONE_FILE = "cache_info.json"
 _LABELED_KEYS = ("action", "reward")
+_UNFINISHED = "unfinished (*.tmp.npz)"
 
 
 @dataclass(frozen=True)
@@ -52,17 +53,38 @@ class ActionBounds:
     low: np.ndarray
     high: np.ndarray
     tolerance: float = 1e-5
+    one_hot: bool = False
 
     @classmethod
     def from_metadata(cls, metadata: dict | None) -> ActionBounds | None:
         space = (metadata or {}).get("action_space") or {}
         if "low" not in space or "high" not in space:
             return None
-        return cls(np.asarray(space["low"], dtype=np.float64), np.asarray(space["high"], dtype=np.float64))
+        return cls(
+            np.asarray(space["low"], dtype=np.float64),
+            np.asarray(space["high"], dtype=np.float64),
+            one_hot=space.get("encoding") == "one-hot",
+        )
 
     def check(self, action: np.ndarray, origin: str) -> None:
         # Row 0 is the "no previous action" zero of the DreamerV2 layout, not an action taken.
         taken = action[1:]
+        for name, bound in (("low", self.low), ("high", self.high)):
+            if bound.ndim > 1 or (bound.ndim == 1 and bound.shape[0] != taken.shape[-1]):
+                raise EpisodeFileError(
+                    origin,
+                    f"field 'action' has dimension {taken.shape[-1]} but the action space's '{name}' bound has shape "
+                    f"{bound.shape}. Fix action_space in metadata.json or pass action_bounds=None.",
+                )
+        if self.one_hot and len(taken):
+            bad = ~(np.isin(taken, (0.0, 1.0)).all(axis=-1) & (taken.sum(axis=-1) == 1))
+            if bad.any():
+                row = int(np.argmax(bad))
+                raise EpisodeFileError(
+                    origin,
+                    f"field 'action' row {row + 1} is {taken[row].tolist()}, not one-hot, but the action space is "
+                    "discrete (stored one-hot). Store one-hot actions or fix action_space in metadata.json.",
+                )
         low_bad = taken < self.low - self.tolerance
         high_bad = taken > self.high + self.tolerance
         if low_bad.any() or high_bad.any():
@@ -108,8 +130,42 @@ def _fingerprint(files: list[Path], kind: Kind, min_length: int, bounds: ActionB
         digest.update(np.asarray(bounds.low).tobytes() + np.asarray(bounds.high).tobytes())
     for path in files:
         stat = path.stat()
-        digest.update(f"|{path.name}:{stat.st_size}:{stat.st_mtime_ns}".encode())
+        digest.update(f"|{path.name}:{stat.st_size}:{stat.st_mtime_ns}:{stat.st_ctime_ns}:{stat.st_ino}".encode())
     return digest.hexdigest()[:16]
+
+
+def _root_id(root: Path) -> str:
+    return hashlib.sha1(str(root.resolve()).encode()).hexdigest()[:8]
+
+
+def _pid_alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:
+        return True
+    return True
+
+
+def _prune(base: Path, prefix: str, keep: Path) -> None:
+    """Delete this dataset's stale caches (other file fingerprints) and temporaries of dead builds."""
+    if not base.is_dir():
+        return
+    for path in base.iterdir():
+        if path == keep:
+            continue
+        if path.name.startswith(prefix + "-") and (path / _DONE_FILE).exists():
+            shutil.rmtree(path, ignore_errors=True)
+        elif path.name.startswith(f".{prefix}-") and ".tmp-" in path.name:
+            pid = path.name.rsplit(".tmp-", 1)[-1]
+            if pid.isdigit() and not _pid_alive(int(pid)):
+                shutil.rmtree(path, ignore_errors=True)
+
+
+def _warn_skipped(report: LoadReport, root: Path, kind: Kind) -> None:
+    if report.num_skipped:
+        warnings.warn(f"{kind} dataset {root}: {report.summary()}", stacklevel=3)
 
 
 def _row_arrays(episode: dict[str, np.ndarray], kind: Kind) -> dict[str, np.ndarray]:
@@ -237,17 +293,22 @@ def load_cache(
         bounds = None
     fingerprint = _fingerprint(listing.complete, kind, min_length, bounds)
     base = Path(cache_dir) if cache_dir is not None else root / ".cache"
-    final = base / f"{kind}-{fingerprint}"
-    report = LoadReport()
-    if listing.partial:
-        for path in listing.partial:
-            report.skip("unfinished (*.tmp.npz)", path.name)
+    # One cache per (dataset, kind, min_length); a new fingerprint of the same one replaces it.
+    prefix = f"{kind}-{_root_id(root)}-L{min_length}"
+    final = base / f"{prefix}-{fingerprint}"
+    report = LoadReport(unit="episode" if kind == "target" else "clip")
     if final.is_dir() and (final / _DONE_FILE).exists() and not rebuild:
         with open(final / _DONE_FILE) as f:
             info = json.load(f)
         report = LoadReport(**info["report"])
+        report.skipped.pop(_UNFINISHED, None)
+        for path in listing.partial:
+            report.skip(_UNFINISHED, path.name)
+        _warn_skipped(report, root, kind)
         data = TensorDict.load_memmap(final / "data")
         return DatasetCache(data, final, kind, info["files"], report, metadata, info["episode_starts"])
+    for path in listing.partial:
+        report.skip(_UNFINISHED, path.name)
 
     kept = _scan(listing.complete, kind, min_length, bounds, report, progress)
     if not kept:
@@ -255,7 +316,7 @@ def load_cache(
             f"no usable {kind} episodes in {root}: {report.summary()}. Fix: {report.fix_hint() or 'see the reasons'}."
         )
     _check_consistent(kept, root)
-    tmp = base / f".{kind}-{fingerprint}.tmp-{os.getpid()}"
+    tmp = base / f".{prefix}-{fingerprint}.tmp-{os.getpid()}"
     shutil.rmtree(tmp, ignore_errors=True)
     try:
         data = _allocate(kept, kind, tmp / "data")
@@ -282,11 +343,15 @@ def load_cache(
             "report": dataclasses.asdict(report),
         }
         write_json_atomic(tmp / _DONE_FILE, info)
-        if final.exists():
-            shutil.rmtree(final)
-        os.replace(tmp, final)
+        if (final / _DONE_FILE).exists():
+            shutil.rmtree(tmp)  # another process finished the same cache first: keep (and share) theirs
+        else:
+            shutil.rmtree(final, ignore_errors=True)  # a leftover without its done file
+            os.replace(tmp, final)
     except BaseException:
         shutil.rmtree(tmp, ignore_errors=True)
         raise
+    _prune(base, prefix, keep=final)
+    _warn_skipped(report, root, kind)
     data = TensorDict.load_memmap(final / "data")
     return DatasetCache(data, final, kind, info["files"], report, metadata, starts)

@@ -16,6 +16,8 @@ refused, naming the fields that differ, so two datasets are never mixed.
 from __future__ import annotations
 
 import json
+import multiprocessing
+import warnings
 from dataclasses import asdict, dataclass, field
 from importlib import metadata as importlib_metadata
 from pathlib import Path
@@ -24,14 +26,27 @@ from typing import Any
 import gymnasium as gym
 import numpy as np
 
-from veorl_torchrl.data.dataset_dir import episode_path, read_metadata, write_json_atomic, write_metadata
+from veorl_torchrl.data.dataset_dir import (
+    complete_episode_indices,
+    episode_path,
+    read_metadata,
+    write_json_atomic,
+    write_metadata,
+)
 from veorl_torchrl.data.episodes import write_episode
 from veorl_torchrl.data.job_pool import run_jobs
 from veorl_torchrl.data.preview import write_preview
 from veorl_torchrl.data.rollout import episode_seeds, run_episode
 from veorl_torchrl.envs.registry import RECIPES, benchmark_of, env_config, make_behaviour_policy, make_gym_env
 
-__all__ = ["CollectConfig", "collect_dataset", "dataset_statistics", "package_versions"]
+__all__ = [
+    "CollectConfig",
+    "check_same_settings",
+    "collect_dataset",
+    "dataset_statistics",
+    "package_versions",
+    "quiet_worker_warnings",
+]
 
 _PACKAGES = (
     "veorl-torchrl",
@@ -114,10 +129,14 @@ def _space_dict(space: gym.Space) -> dict[str, Any]:
 _WORKER: dict[str, Any] = {}
 
 
-def _init_worker(cfg: dict[str, Any]) -> None:
-    import warnings
+def quiet_worker_warnings() -> None:
+    """In a spawned worker process only: silence simulator warnings (the caller's filters stay untouched)."""
+    if multiprocessing.parent_process() is not None:
+        warnings.filterwarnings("ignore")
 
-    warnings.filterwarnings("ignore")
+
+def _init_worker(cfg: dict[str, Any]) -> None:
+    quiet_worker_warnings()
     env = make_gym_env(cfg["env"], seed=cfg["seed"], image_size=cfg["image_size"], **cfg["env_kwargs"])
     policy = make_behaviour_policy(cfg["env"], cfg["recipe"], **cfg["policy_kwargs"])
     _WORKER.update(cfg=cfg, env=env, policy=policy)
@@ -158,21 +177,29 @@ def dataset_statistics(episodes: list[dict[str, Any]]) -> dict[str, Any]:
     return out
 
 
-def _check_identity(existing: dict[str, Any] | None, config: dict[str, Any], out_dir: Path) -> None:
+def check_same_settings(
+    existing: dict[str, Any] | None, config: dict[str, Any], fields: tuple[str, ...], out_dir: Path
+) -> None:
+    """Refuse to resume into ``out_dir`` when it was written with other ``fields`` (or has episodes but no metadata).
+
+    ``config`` is compared after a JSON round trip, as it is stored (tuples become lists).
+    """
     if existing is None:
+        if complete_episode_indices(out_dir):
+            raise ValueError(
+                f"{out_dir} holds episode files but no metadata.json, so its settings are unknown; use another "
+                "out_dir, or restore metadata.json to resume it."
+            )
         return
+    current = json.loads(json.dumps(config, default=str))
     previous = existing.get("config", {})
-    differ = {k: (previous.get(k), config.get(k)) for k in _IDENTITY if previous.get(k) != config.get(k)}
+    differ = {k: (previous.get(k), current.get(k)) for k in fields if previous.get(k) != current.get(k)}
     if differ:
         listing = ", ".join(f"{k}: {old!r} on disk vs {new!r} now" for k, (old, new) in differ.items())
         raise ValueError(
-            f"{out_dir} holds a dataset collected with other settings ({listing}). Use another out_dir, or the "
-            "same settings to resume or extend it."
+            f"{out_dir} holds data written with other settings ({listing}). Use another out_dir, or the same "
+            "settings to resume or extend it."
         )
-
-
-def _complete_indices(out_dir: Path, episodes: int) -> list[int]:
-    return [i for i in range(episodes) if episode_path(out_dir, i).exists()]
 
 
 def _read_stats(out_dir: Path, index: int) -> dict[str, Any]:
@@ -189,7 +216,7 @@ def collect_dataset(cfg: CollectConfig, *, progress: bool = True) -> dict[str, A
     config.pop("workers")
     config["out_dir"] = str(out_dir)
     existing = read_metadata(out_dir) if out_dir.is_dir() else None
-    _check_identity(existing, config, out_dir)
+    check_same_settings(existing, config, _IDENTITY, out_dir)
 
     env_settings = env_config(cfg.env, image_size=cfg.image_size, **cfg.env_kwargs)
     probe = make_gym_env(cfg.env, seed=cfg.seed, image_size=cfg.image_size, **cfg.env_kwargs)
@@ -206,7 +233,7 @@ def collect_dataset(cfg: CollectConfig, *, progress: bool = True) -> dict[str, A
     }
     write_metadata(out_dir, {**base, "status": "incomplete"})
 
-    done = set(_complete_indices(out_dir, cfg.episodes))
+    done = {i for i in complete_episode_indices(out_dir) if i < cfg.episodes}
     todo = [i for i in range(cfg.episodes) if i not in done]
     worker_cfg = {**config, "out_dir": str(out_dir)}
     successes: list[bool] = []
@@ -230,11 +257,13 @@ def collect_dataset(cfg: CollectConfig, *, progress: bool = True) -> dict[str, A
         progress=progress,
         postfix=postfix,
     )
-    for _ in jobs:
-        pass
-    if _WORKER:
-        _WORKER["env"].close()
-        _WORKER.clear()
+    try:
+        for _ in jobs:
+            pass
+    finally:
+        if _WORKER:  # the in-process worker (workers=1)
+            _WORKER["env"].close()
+            _WORKER.clear()
 
     episodes = [_read_stats(out_dir, i) for i in range(cfg.episodes)]
     metadata = {**base, "status": "complete", "statistics": dataset_statistics(episodes), "episodes": episodes}

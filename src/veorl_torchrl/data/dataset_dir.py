@@ -23,6 +23,7 @@ __all__ = [
     "METADATA_FILE",
     "EpisodeFiles",
     "episode_index",
+    "complete_episode_indices",
     "episode_path",
     "list_episode_files",
     "read_metadata",
@@ -84,6 +85,14 @@ def list_episode_files(root: str | os.PathLike) -> EpisodeFiles:
     return EpisodeFiles(root=root, complete=complete, partial=partial)
 
 
+def complete_episode_indices(root: str | os.PathLike) -> set[int]:
+    """Indices ``i`` of the complete ``episodes/ep_{i:06d}.npz`` files (temporaries excluded)."""
+    folder = Path(root) / EPISODES_DIR
+    if not folder.is_dir():
+        return set()
+    return {i for i in (episode_index(p) for p in folder.iterdir()) if i is not None}
+
+
 def write_json_atomic(path: str | os.PathLike, payload: Any) -> Path:
     """Write JSON to ``path`` through a temporary file and a rename (never half-written)."""
     path = Path(path)
@@ -115,7 +124,11 @@ def read_metadata(root: str | os.PathLike) -> dict[str, Any] | None:
         raise ValueError(
             f"{path}: not valid JSON ({err}); restore it or delete it to read the episodes alone."
         ) from err
+    if not isinstance(metadata, dict):
+        raise ValueError(f"{path}: expected a JSON object, got {type(metadata).__name__}; restore or delete it.")
     version = metadata.get("format_version", FORMAT_VERSION)
+    if not isinstance(version, int):
+        raise ValueError(f"{path}: format_version={version!r}; expected an integer such as {FORMAT_VERSION}.")
     if version > FORMAT_VERSION:
         raise ValueError(
             f"{path}: format_version {version} is newer than this package reads ({FORMAT_VERSION}); "

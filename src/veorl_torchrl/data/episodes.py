@@ -103,10 +103,33 @@ def validate_episode(episode: Mapping[str, np.ndarray], origin: str, *, source: 
             raise EpisodeFileError(origin, f"field 'action' has shape {action.shape}; expected (T+1, action_dim).")
         if not np.issubdtype(action.dtype, np.number) or not np.isfinite(action).all():
             raise EpisodeFileError(origin, "field 'action' holds non-finite or non-numeric values.")
-        reward = episode["reward"]
-        if reward.ndim != 1 or not np.isfinite(reward).all():
-            raise EpisodeFileError(origin, f"field 'reward' must be finite with shape (T+1,); got {reward.shape}.")
+    _check_row_fields(episode, origin)
     return rows
+
+
+# Per-row scalar fields: one value per frame, shape (T+1,), finite.
+_ROW_FIELDS = ("reward", "discount", "is_first", "is_last", "is_terminal", "success")
+
+
+def _check_row_fields(episode: Mapping[str, np.ndarray], origin: str) -> None:
+    for key in _ROW_FIELDS:
+        if key not in episode:
+            continue
+        value = np.asarray(episode[key])
+        if value.ndim != 1:
+            raise EpisodeFileError(
+                origin, f"field {key!r} has shape {value.shape}; expected one value per frame, shape (T+1,)."
+            )
+        if value.dtype != np.bool_ and (not np.issubdtype(value.dtype, np.number) or not np.isfinite(value).all()):
+            raise EpisodeFileError(origin, f"field {key!r} holds non-finite or non-numeric values.")
+
+
+def _check_rows_agree(episode: Mapping[str, np.ndarray], origin: str) -> None:
+    rows = {k: v.shape[0] for k, v in episode.items() if isinstance(v, np.ndarray) and v.ndim > 0}
+    if len(set(rows.values())) > 1:
+        raise EpisodeFileError(
+            origin, f"fields have different numbers of rows {rows}; every field needs one row per frame."
+        )
 
 
 def write_episode(path: str | os.PathLike, episode: Mapping[str, np.ndarray], *, source: bool = False) -> Path:
@@ -129,15 +152,20 @@ def write_episode(path: str | os.PathLike, episode: Mapping[str, np.ndarray], *,
     return path
 
 
+def _unreadable(path: Path, err: BaseException) -> EpisodeFileError:
+    return EpisodeFileError(path, f"not a readable npz file ({type(err).__name__}: {err}); delete or re-collect it.")
+
+
 def _open(path: Path) -> np.lib.npyio.NpzFile:
     try:
-        return np.load(path, allow_pickle=False)
+        data = np.load(path, allow_pickle=False)
     except FileNotFoundError:
         raise
-    except (OSError, ValueError, zipfile.BadZipFile, EOFError) as err:
-        raise EpisodeFileError(
-            path, f"not a readable npz file ({type(err).__name__}: {err}); delete or re-collect it."
-        ) from err
+    except Exception as err:  # a corrupt file can raise almost anything (zlib.error, TokenError, ...)
+        raise _unreadable(path, err) from err
+    if not isinstance(data, np.lib.npyio.NpzFile):
+        raise EpisodeFileError(path, "holds a single .npy array, not an npz archive of named arrays.")
+    return data
 
 
 def read_episode(
@@ -150,13 +178,22 @@ def read_episode(
     """
     path = Path(path)
     with _open(path) as data:
-        names = data.files if keys is None else [k for k in keys if k in data.files]
+        if keys is not None:
+            missing = [k for k in keys if k not in data.files]
+            if missing:
+                raise EpisodeFileError(path, f"missing field(s) {missing}; found {sorted(data.files)}.")
+        names = data.files if keys is None else list(keys)
         try:
             episode = {k: data[k] for k in names}
-        except (OSError, ValueError, zipfile.BadZipFile, EOFError, KeyError) as err:
+        except Exception as err:  # zlib.error, CRC errors, truncated members, ...
             raise EpisodeFileError(path, f"corrupt or truncated npz ({type(err).__name__}: {err}).") from err
-    if keys is None or "image" in names:
+    if keys is None:
         validate_episode(episode, str(path), source=source)
+    else:
+        if "image" in episode:
+            _image_check(episode["image"], str(path))
+        _check_row_fields(episode, str(path))
+        _check_rows_agree(episode, str(path))
     return episode
 
 
@@ -178,10 +215,10 @@ def peek_episode(path: str | os.PathLike) -> dict[str, tuple[tuple[int, ...], np
                     )
                     shape, _, dtype = read_header(f)
                 out[info.filename[:-4]] = (tuple(shape), np.dtype(dtype))
-    except (OSError, ValueError, zipfile.BadZipFile, EOFError) as err:
-        raise EpisodeFileError(
-            path, f"not a readable npz file ({type(err).__name__}: {err}); delete or re-collect it."
-        ) from err
+    except FileNotFoundError:
+        raise
+    except Exception as err:
+        raise _unreadable(path, err) from err
     return out
 
 

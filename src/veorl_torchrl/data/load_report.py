@@ -26,6 +26,7 @@ class LoadReport:
         notes: Reason -> names, for things that were changed without skipping anything (for example npz
             files whose ``action``/``reward`` keys were dropped).
         fixes: Reason -> how to fix it, used in the error raised when nothing usable is left.
+        unit: What is counted, for the summary (``"clip"``; a dataset cache counts ``"episode"``).
     """
 
     read: int = 0
@@ -33,6 +34,7 @@ class LoadReport:
     frames: int = 0
     notes: dict[str, list[str]] = field(default_factory=dict)
     fixes: dict[str, str] = field(default_factory=dict)
+    unit: str = "clip"
 
     @property
     def num_skipped(self) -> int:
@@ -60,7 +62,7 @@ class LoadReport:
         Args:
             max_names: How many names to list per reason before ``... and N more``.
         """
-        parts = [f"read {self.read:,} clip{'' if self.read == 1 else 's'} ({self.frames:,} frames)"]
+        parts = [f"read {self.read:,} {self.unit}{'' if self.read == 1 else 's'} ({self.frames:,} frames)"]
         if self.skipped:
             reasons = "; ".join(f"{reason}: {_names(names, max_names)}" for reason, names in self.skipped.items())
             parts.append(f"skipped {self.num_skipped:,}: {reasons}")

@@ -36,6 +36,13 @@ def _pixels(obs: dict[str, np.ndarray], origin: str) -> np.ndarray:
     return frame
 
 
+def _executable(action: Any, space: gym.Space) -> Any:
+    """The action as the env executes it: continuous actions clipped to the bounds (what gets recorded)."""
+    if isinstance(space, gym.spaces.Box):
+        return np.clip(np.asarray(action, dtype=space.dtype), space.low, space.high)
+    return action
+
+
 def _encode_action(action: Any, space: gym.Space) -> np.ndarray:
     if isinstance(space, gym.spaces.Discrete):
         onehot = np.zeros(space.n, dtype=np.float32)
@@ -73,13 +80,14 @@ def run_episode(
     """
     obs, info = env.reset(seed=env_seed)
     policy_params = policy.reset(env, rng)
-    frames, actions, rewards, success, crashed = [], [], [0.0], [float(info.get("success", 0.0))], []
+    # Row 0 has no action, no reward and no success: nothing has been done yet.
+    frames, actions, rewards, success, crashed = [], [], [0.0], [0.0], []
     terminated = truncated = False
     has_success = "success" in info
     while not (terminated or truncated) and (max_steps is None or len(actions) < max_steps):
         frame = _pixels(obs, origin)
         frames.append(frame_transform(frame, rng) if frame_transform is not None else frame)
-        action = policy(obs, info)
+        action = _executable(policy(obs, info), env.action_space)
         obs, reward, terminated, truncated, info = env.step(action)
         actions.append(_encode_action(action, env.action_space))
         rewards.append(float(reward))

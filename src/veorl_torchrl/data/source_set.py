@@ -18,8 +18,14 @@ from typing import Any
 import numpy as np
 from tqdm.auto import tqdm
 
-from veorl_torchrl.data.collect import package_versions
-from veorl_torchrl.data.dataset_dir import episode_path, read_metadata, write_json_atomic, write_metadata
+from veorl_torchrl.data.collect import check_same_settings, package_versions, quiet_worker_warnings
+from veorl_torchrl.data.dataset_dir import (
+    complete_episode_indices,
+    episode_path,
+    read_metadata,
+    write_json_atomic,
+    write_metadata,
+)
 from veorl_torchrl.data.episodes import write_episode
 from veorl_torchrl.data.job_pool import run_jobs
 from veorl_torchrl.data.load_report import LoadReport
@@ -30,7 +36,7 @@ from veorl_torchrl.envs.registry import BENCHMARKS, source_scenes
 
 __all__ = ["SourceSetConfig", "build_source_set", "import_videos"]
 
-_IDENTITY = ("benchmark", "seed", "image_size", "clip_length", "scenes")
+_IDENTITY = ("benchmark", "seed", "image_size", "clip_length", "min_length", "scenes")
 
 
 @dataclass
@@ -87,9 +93,7 @@ _WORKER: dict[str, Any] = {}
 
 
 def _init_worker(cfg: dict[str, Any]) -> None:
-    import warnings
-
-    warnings.filterwarnings("ignore")
+    quiet_worker_warnings()
     _WORKER.update(cfg=cfg, scenes=_select_scenes(cfg), envs={})
 
 
@@ -142,20 +146,13 @@ def build_source_set(cfg: SourceSetConfig, *, progress: bool = True) -> dict[str
     scene_names = [s.name for s in _select_scenes(config)]
     config["scenes"] = scene_names
     existing = read_metadata(out_dir) if out_dir.is_dir() else None
-    if existing is not None:
-        previous = existing.get("config", {})
-        differ = {k: (previous.get(k), config.get(k)) for k in _IDENTITY if previous.get(k) != config.get(k)}
-        if differ:
-            raise ValueError(
-                f"{out_dir} holds a source set built with other settings ({differ}); use another out_dir or the same "
-                "settings to resume."
-            )
+    check_same_settings(existing, config, _IDENTITY, out_dir)
     base = {"kind": "source", "config": config, "packages": package_versions()}
     write_metadata(out_dir, {**base, "status": "incomplete"})
     skipped: dict[str, str] = dict((existing or {}).get("skipped", {}))
     attempts = 0
     while True:
-        missing = cfg.clips - len(list((out_dir / "episodes").glob("ep_*.npz")))
+        missing = cfg.clips - len(complete_episode_indices(out_dir))
         if missing <= 0 or attempts >= 4 * cfg.clips:
             break
         todo, index = [], 0
@@ -164,19 +161,21 @@ def build_source_set(cfg: SourceSetConfig, *, progress: bool = True) -> dict[str
                 todo.append(index)
             index += 1
         attempts += len(todo)
-        for _, stats in run_jobs(
-            _init_worker,
-            ({**config, "out_dir": str(out_dir)},),
-            _clip_one,
-            todo,
-            workers=cfg.workers,
-            desc=f"source clips ({cfg.benchmark})",
-            unit="clip",
-            progress=progress,
-        ):
-            if "skipped" in stats:
-                skipped[str(stats["index"])] = stats["skipped"]
-        _close_worker_envs()
+        try:
+            for _, stats in run_jobs(
+                _init_worker,
+                ({**config, "out_dir": str(out_dir)},),
+                _clip_one,
+                todo,
+                workers=cfg.workers,
+                desc=f"source clips ({cfg.benchmark})",
+                unit="clip",
+                progress=progress,
+            ):
+                if "skipped" in stats:
+                    skipped[str(stats["index"])] = stats["skipped"]
+        finally:
+            _close_worker_envs()
     clips = []
     for path in sorted((out_dir / "episodes").glob("ep_*.json")):
         with open(path) as f:
