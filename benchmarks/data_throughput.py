@@ -90,6 +90,7 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--dataset-steps", type=int, default=500)
     parser.add_argument("--seconds", type=float, default=5.0, help="sampling time per measurement")
     parser.add_argument("--skip-collect", action="store_true")
+    parser.add_argument("--skip-sampling", action="store_true")
     parser.add_argument("--workdir", default=None, help="where the synthetic dataset goes (default: a temp dir)")
     args = parser.parse_args(argv)
     torch.set_num_threads(1)
@@ -100,11 +101,15 @@ def main(argv: list[str] | None = None) -> None:
         print(f"\n== collection: metaworld/{args.task}, medium recipe, 64x64, one process ==")
         fast, steps, built = collection_speed(args.task, args.episodes, True, workdir / "fast")
         slow, _, _ = collection_speed(args.task, 1, False, workdir / "default")
+        print(f"MUJOCO_GL={os.environ.get('MUJOCO_GL')}, LP_NUM_THREADS={os.environ.get('LP_NUM_THREADS', '(unset)')}")
         print(f"env construction : {built:7.2f} s (once per worker)")
         print(f"fast rendering   : {fast:7.1f} steps/s over {steps} steps, npz writes included (target >= 100)")
         print(f"default rendering: {slow:7.1f} steps/s (fast is {fast / slow:.1f}x)")
 
     root = workdir / "target"
+    if args.skip_sampling:
+        shutil.rmtree(workdir, ignore_errors=True) if args.workdir is None else None
+        return
     try:
         print(f"\n== sampling: {args.dataset_episodes} episodes x {args.dataset_steps} steps, 64x64 ==")
         start = time.perf_counter()

@@ -4,6 +4,10 @@
   Under a software OpenGL (llvmpipe through EGL) this makes a 64x64 frame about 15x cheaper and looks almost
   the same at that size. It edits the model's visual options, which MuJoCo reads when it creates the
   offscreen context, so it must run **before the first render**.
+* Mesa's software rasterizer (llvmpipe) splits each frame over worker threads; for 64x64 frames the hand-offs
+  cost more than they save, so ``LP_NUM_THREADS=0`` (render in the calling thread) is the default here:
+  measured 148-161 against 88-124 steps/s on this package's 2-core CI machine, and it keeps a collection
+  worker on one core. Set ``LP_NUM_THREADS`` yourself to override (Mesa reads it when the context is made).
 * :class:`MaterialTint` recolours materials and plain-coloured geoms for appearance-shifted source videos,
   and can put the original colours back.
 """
@@ -13,6 +17,7 @@ from __future__ import annotations
 import os
 
 os.environ.setdefault("MUJOCO_GL", "egl")
+os.environ.setdefault("LP_NUM_THREADS", "0")
 
 from typing import TYPE_CHECKING  # noqa: E402
 
