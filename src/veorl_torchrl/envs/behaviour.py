@@ -24,7 +24,10 @@ from typing import Any, Protocol, runtime_checkable
 import gymnasium as gym
 import numpy as np
 
-__all__ = ["BehaviourPolicy", "RandomPolicy", "SourceScene"]
+__all__ = ["RECIPES", "BehaviourPolicy", "RandomPolicy", "SourceScene"]
+
+RECIPES = ("expert", "medium", "random")
+"""The behaviour recipes every benchmark offers: the scripted expert, a noisy ~40%-success version, uniform."""
 
 
 @runtime_checkable

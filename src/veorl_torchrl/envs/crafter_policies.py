@@ -32,7 +32,7 @@ import crafter
 import gymnasium as gym
 import numpy as np
 
-from veorl_torchrl.envs.behaviour import BehaviourPolicy, RandomPolicy
+from veorl_torchrl.envs.behaviour import RECIPES, BehaviourPolicy, RandomPolicy
 from veorl_torchrl.envs.crafter import CRAFTER_ACTIONS, CRAFTER_TASKS
 
 __all__ = [
@@ -49,7 +49,7 @@ __all__ = [
     "make_crafter_policy",
 ]
 
-CRAFTER_RECIPES = ("expert", "medium", "random")
+CRAFTER_RECIPES = RECIPES
 EXPERT_EPSILON = 0.05
 MEDIUM_EPSILON: dict[str, float] = {
     "harvest_log": 0.85,

@@ -29,7 +29,7 @@ import gymnasium as gym
 import numpy as np
 from highway_env.vehicle.behavior import IDMVehicle
 
-from veorl_torchrl.envs.behaviour import BehaviourPolicy, RandomPolicy
+from veorl_torchrl.envs.behaviour import RECIPES, BehaviourPolicy, RandomPolicy
 
 __all__ = [
     "EXPERT_TARGET_SPEED",
@@ -44,7 +44,7 @@ EXPERT_TARGET_SPEED = 25.0
 """Cruise speed of the shadow expert (m/s); the road's speed limit is 30."""
 MEDIUM_CARELESS_PROB = 0.02
 """Per-step probability of a careless lane change in the ``medium`` recipe."""
-HIGHWAY_RECIPES = ("expert", "medium", "random")
+HIGHWAY_RECIPES = RECIPES
 MEDIUM_CALIBRATION: dict[str, Any] = {
     "env": "make_highway_gym defaults: highway-v0, action_repeat=4, 30 vehicles, 4 lanes, 1000 steps",
     "expert": {"return_mean": 4220.8, "return_std": 31.0, "crash_rate": 0.0, "length": 1000.0, "episodes": 5},

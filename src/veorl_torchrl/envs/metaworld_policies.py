@@ -22,7 +22,7 @@ import gymnasium as gym  # noqa: E402
 import numpy as np  # noqa: E402
 from metaworld.policies import ENV_POLICY_MAP  # noqa: E402
 
-from veorl_torchrl.envs.behaviour import BehaviourPolicy, RandomPolicy  # noqa: E402
+from veorl_torchrl.envs.behaviour import RECIPES, BehaviourPolicy, RandomPolicy  # noqa: E402
 from veorl_torchrl.envs.metaworld import MetaWorldPixels, resolve_task  # noqa: E402
 
 __all__ = [
@@ -37,8 +37,6 @@ __all__ = [
     "make_metaworld_policy",
 ]
 
-RECIPES = ("expert", "medium", "random")
-"""The behaviour recipes :func:`make_metaworld_policy` knows."""
 
 MEDIUM_ACTION_NOISE_STD = 0.3
 """Per-step Gaussian action noise of the medium recipe."""

@@ -14,7 +14,7 @@ from typing import Any
 import gymnasium as gym
 from torchrl.envs import EnvBase
 
-from veorl_torchrl.envs.behaviour import BehaviourPolicy, SourceScene
+from veorl_torchrl.envs.behaviour import RECIPES, BehaviourPolicy, SourceScene
 
 __all__ = [
     "BENCHMARKS",
@@ -26,8 +26,6 @@ __all__ = [
     "make_torchrl_env",
     "source_scenes",
 ]
-
-RECIPES = ("expert", "medium", "random")
 
 
 @dataclass(frozen=True)
