@@ -142,6 +142,24 @@ def test_expert_succeeds_on_button_press():
     assert success_step < 300
 
 
+def test_rewards_are_shaped_in_zero_ten_and_favour_the_expert():
+    """Meta-World v3 rewards lie in [0, 10]; the expert out-earns uniform random actions from the same start."""
+    returns = {}
+    for recipe in ("expert", "random"):
+        env = MetaWorldPixels("button-press", seed=3, render_pixels=False)
+        policy = make_metaworld_policy("button-press", recipe)
+        obs, info = env.reset(seed=3)
+        policy.reset(env, np.random.default_rng(0))
+        rewards = []
+        for _ in range(150):
+            obs, reward, _, _, info = env.step(policy(obs, info))
+            rewards.append(reward)
+        env.close()
+        assert 0.0 <= min(rewards) and max(rewards) <= 10.0
+        returns[recipe] = sum(rewards)
+    assert returns["expert"] > 2 * returns["random"]
+
+
 def test_torchrl_env_rollout():
     env = make_metaworld_env("button-press", seed=0)
     td = env.rollout(5)
