@@ -21,6 +21,7 @@ __all__ = [
     "gaussian_kl",
     "gaussian_nll",
     "kl_balanced",
+    "lambda_return",
     "masked_mean",
     "mmd_kernel",
     "mmd_linear",
@@ -321,3 +322,40 @@ def refine_shortcuts(
         length=truncated_length,
         dropped=length - truncated_length,
     )
+
+
+def lambda_return(reward: Tensor, value: Tensor, discount: Tensor, lmbda: float = 0.95) -> Tensor:
+    """TD(lambda) targets in time order (paper Eq. for ``V_lambda``; DreamerV2's estimator).
+
+    ``V_t = r_t + gamma_t * ((1 - lambda) * v_{t+1} + lambda * V_{t+1})`` for ``t = 0 .. T-1``, with
+    ``V_T = v_T`` (the bootstrap). Equivalent to TorchRL's ``td_lambda_return_estimate`` with a per-step gamma
+    and no done flags (a test checks it).
+
+    Args:
+        reward: ``[*, T]``; ``reward[..., t]`` is the reward of the transition ``s_t -> s_{t+1}``.
+        value: ``[*, T + 1]``; ``value[..., t] = v(s_t)``; the last entry is the bootstrap.
+        discount: ``[*, T]``; ``discount[..., t]`` is ``gamma`` times the continuation probability after ``s_t``.
+        lmbda: ``lambda`` in ``[0, 1]`` (0: one-step TD targets, 1: discounted returns plus bootstrap).
+
+    Returns:
+        ``[*, T]``: ``V_0 .. V_{T-1}`` (index ``t`` is the target of ``v(s_t)``).
+    """
+    if (
+        reward.shape != discount.shape
+        or value.shape[:-1] != reward.shape[:-1]
+        or value.shape[-1] != reward.shape[-1] + 1
+    ):
+        raise ValueError(
+            f"lambda_return: expected reward and discount [*, T] and value [*, T + 1], got reward "
+            f"{tuple(reward.shape)}, discount {tuple(discount.shape)}, value {tuple(value.shape)}."
+        )
+    if not 0.0 <= lmbda <= 1.0:
+        raise ValueError(f"lambda_return: lmbda={lmbda}; expected a value in [0, 1].")
+    next_values = value[..., 1:]
+    inputs = reward + discount * next_values * (1.0 - lmbda)
+    targets = []
+    last = value[..., -1]
+    for t in range(reward.shape[-1] - 1, -1, -1):
+        last = inputs[..., t] + discount[..., t] * lmbda * last
+        targets.append(last)
+    return torch.stack(targets[::-1], -1)

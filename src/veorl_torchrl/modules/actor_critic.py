@@ -1,0 +1,152 @@
+"""The latent-behaviour-conditioned actor ``pi(a_t | s_t, a_bar_t)`` and critic ``v(s_t, a_bar_t)`` (paper Sec. 3.3).
+
+Both read ``cat(feature(s_t), a_bar_t)`` (the model features and the latent-behaviour vector) through ELU MLPs
+(actor 4 x 400, critic 3 x 400 as the reference code), with their input detached (the reference code's
+``behavior_stop_grad``): the actor learns through what its *actions* do to the imagined future, not by moving
+its inputs. ``use_latent=False`` drops ``a_bar_t`` from the input (the paper's ablation).
+
+Continuous actions use a Normal with ``mean = tanh(x)`` and ``std = 2 * sigmoid(x / 2) + min_std`` as the reference
+code, but truncated to the action bounds (``distribution="truncated_normal"``, the default) so that an imagined
+sample respects them; ``"normal"`` is the reference code's untruncated Normal (its imagined actions leave [-1, 1],
+a known flaw kept only for reproduction). Discrete actions use a one-hot categorical with straight-through
+samples. ``mode`` gives the evaluation action: the tanh mean, or the argmax one-hot.
+"""
+
+from __future__ import annotations
+
+import copy
+from typing import Literal
+
+import torch
+from torch import Tensor, nn
+from torch.distributions import Distribution, Independent, Normal
+from torchrl.modules.distributions import OneHotCategorical, ReparamGradientStrategy, TruncatedNormal
+
+from veorl_torchrl.modules.encoders import MLP
+
+__all__ = ["LatentActor", "LatentCritic", "SlowCopy"]
+
+ActorDistribution = Literal["truncated_normal", "normal", "onehot"]
+
+
+def _inputs(features: Tensor, latent: Tensor | None, use_latent: bool) -> Tensor:
+    if not use_latent:
+        return features.detach()
+    if latent is None:
+        raise ValueError("this module was built with use_latent=True; pass the latent-behaviour vector.")
+    return torch.cat([features, latent], -1).detach()
+
+
+class LatentActor(nn.Module):
+    """``pi(a_t | s_t, a_bar_t)``.
+
+    Args:
+        feature_dim: size of the model features ``cat(stoch, deter)``.
+        code_dim: size of a latent-behaviour vector (ignored when ``use_latent=False``).
+        action_dim: action size (number of discrete actions for ``"onehot"``).
+        distribution: ``"truncated_normal"`` (default, continuous, samples inside the bounds), ``"normal"``
+            (the reference code's untruncated Normal) or ``"onehot"`` (discrete).
+        low, high: continuous action bounds (the tanh mean is mapped affinely from [-1, 1] onto them).
+        layers, units: MLP depth and width (4 x 400).
+        min_std: std floor of continuous actions (0.1).
+        use_latent: condition on the latent behaviour (True).
+    """
+
+    def __init__(
+        self,
+        feature_dim: int,
+        code_dim: int,
+        action_dim: int,
+        *,
+        distribution: ActorDistribution = "truncated_normal",
+        low: float | Tensor = -1.0,
+        high: float | Tensor = 1.0,
+        layers: int = 4,
+        units: int = 400,
+        min_std: float = 0.1,
+        use_latent: bool = True,
+    ) -> None:
+        super().__init__()
+        if distribution not in ("truncated_normal", "normal", "onehot"):
+            raise ValueError(
+                f"LatentActor: distribution={distribution!r}; expected 'truncated_normal', 'normal' or 'onehot'."
+            )
+        self.distribution, self.action_dim, self.use_latent, self.min_std = (
+            distribution,
+            action_dim,
+            use_latent,
+            min_std,
+        )
+        self.discrete = distribution == "onehot"
+        out = action_dim if self.discrete else 2 * action_dim
+        self.net = MLP(feature_dim + (code_dim if use_latent else 0), out, hidden=units, num_layers=layers)
+        self.register_buffer("low", torch.as_tensor(low, dtype=torch.float32).expand(action_dim).clone())
+        self.register_buffer("high", torch.as_tensor(high, dtype=torch.float32).expand(action_dim).clone())
+        if not bool((self.high > self.low).all()):
+            raise ValueError(f"LatentActor: need low < high, got low={self.low.tolist()}, high={self.high.tolist()}.")
+
+    def forward(self, features: Tensor, latent: Tensor | None = None) -> Distribution:
+        """The action distribution; its ``rsample`` is differentiable (straight-through for one-hot)."""
+        out = self.net(_inputs(features, latent, self.use_latent))
+        if self.discrete:
+            return OneHotCategorical(logits=out.float(), grad_method=ReparamGradientStrategy.PassThrough)
+        mean_raw, std_raw = out.float().chunk(2, -1)
+        half = (self.high - self.low) / 2
+        mean = self.low + half * (torch.tanh(mean_raw) + 1)
+        std = half * (2 * torch.sigmoid(std_raw / 2) + self.min_std)
+        if self.distribution == "normal":
+            return Independent(Normal(mean, std), 1)
+        return TruncatedNormal(mean, std, low=self.low, high=self.high, tanh_loc=False)
+
+    def mode(self, dist: Distribution) -> Tensor:
+        """The deterministic (evaluation) action: the tanh mean, or the most likely one-hot action."""
+        if self.discrete:
+            logits = dist.logits
+            return nn.functional.one_hot(logits.argmax(-1), logits.shape[-1]).to(logits.dtype)
+        if isinstance(dist, Independent):
+            return dist.base_dist.loc
+        return dist.loc
+
+
+class LatentCritic(nn.Module):
+    """``v(s_t, a_bar_t)``: a scalar value per state (3 x 400 ELU MLP)."""
+
+    def __init__(
+        self, feature_dim: int, code_dim: int, *, layers: int = 3, units: int = 400, use_latent: bool = True
+    ) -> None:
+        super().__init__()
+        self.use_latent = use_latent
+        self.net = MLP(feature_dim + (code_dim if use_latent else 0), 1, hidden=units, num_layers=layers)
+
+    def forward(self, features: Tensor, latent: Tensor | None = None) -> Tensor:
+        return self.net(_inputs(features, latent, self.use_latent)).squeeze(-1)
+
+
+class SlowCopy(nn.Module):
+    """A frozen copy of a module, hard-updated every ``interval`` calls of :meth:`step` (the slow critic).
+
+    The copy is taken at construction (update 0, as the reference code) and then after every ``interval``-th
+    call to :meth:`step`; in between it does not change.
+    """
+
+    def __init__(self, module: nn.Module, interval: int = 100) -> None:
+        super().__init__()
+        if interval < 1:
+            raise ValueError(f"SlowCopy: interval={interval}; expected >= 1.")
+        self.interval = interval
+        self.source = [module]  # a list, so the online module is not registered (and saved) twice
+        self.copy = copy.deepcopy(module).requires_grad_(False)
+        self.register_buffer("updates", torch.zeros((), dtype=torch.long))
+
+    def forward(self, *args, **kwargs):
+        return self.copy(*args, **kwargs)
+
+    @torch.no_grad()
+    def step(self) -> bool:
+        """Count one update; copy the online weights when the count reaches a multiple of ``interval``."""
+        self.updates += 1
+        if int(self.updates) % self.interval == 0:
+            for target, online in zip(self.copy.parameters(), self.source[0].parameters(), strict=True):
+                target.copy_(online)
+            return True
+        return False
