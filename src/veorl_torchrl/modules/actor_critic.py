@@ -3,7 +3,9 @@
 Both read ``cat(feature(s_t), a_bar_t)`` (the model features and the latent-behaviour vector) through ELU MLPs
 (actor 4 x 400, critic 3 x 400 as the reference code), with their input detached (the reference code's
 ``behavior_stop_grad``): the actor learns through what its *actions* do to the imagined future, not by moving
-its inputs. ``use_latent=False`` drops ``a_bar_t`` from the input (the paper's ablation).
+its inputs. When the actor's objective evaluates the (slow) critic on imagined states, the critic's input may
+stay attached (``detach_input=False``) so that ``V_lambda`` is differentiable through the dynamics.
+``use_latent=False`` drops ``a_bar_t`` from the input (the paper's ablation).
 
 Continuous actions use a Normal with ``mean = tanh(x)`` and ``std = 2 * sigmoid(x / 2) + min_std`` as the reference
 code, but truncated to the action bounds (``distribution="truncated_normal"``, the default) so that an imagined
@@ -29,12 +31,12 @@ __all__ = ["LatentActor", "LatentCritic", "SlowCopy"]
 ActorDistribution = Literal["truncated_normal", "normal", "onehot"]
 
 
-def _inputs(features: Tensor, latent: Tensor | None, use_latent: bool) -> Tensor:
-    if not use_latent:
-        return features.detach()
-    if latent is None:
-        raise ValueError("this module was built with use_latent=True; pass the latent-behaviour vector.")
-    return torch.cat([features, latent], -1).detach()
+def _inputs(features: Tensor, latent: Tensor | None, use_latent: bool, detach: bool = True) -> Tensor:
+    if use_latent:
+        if latent is None:
+            raise ValueError("this module was built with use_latent=True; pass the latent-behaviour vector.")
+        features = torch.cat([features, latent], -1)
+    return features.detach() if detach else features
 
 
 class LatentActor(nn.Module):
@@ -118,8 +120,10 @@ class LatentCritic(nn.Module):
         self.use_latent = use_latent
         self.net = MLP(feature_dim + (code_dim if use_latent else 0), 1, hidden=units, num_layers=layers)
 
-    def forward(self, features: Tensor, latent: Tensor | None = None) -> Tensor:
-        return self.net(_inputs(features, latent, self.use_latent)).squeeze(-1)
+    def forward(self, features: Tensor, latent: Tensor | None = None, *, detach_input: bool = True) -> Tensor:
+        """Values ``[*]``. ``detach_input=False`` lets gradients flow into the inputs (not into the critic when
+        it is frozen): the actor's dynamics-backpropagation objective differentiates ``V_lambda`` through them."""
+        return self.net(_inputs(features, latent, self.use_latent, detach_input)).squeeze(-1)
 
 
 class SlowCopy(nn.Module):

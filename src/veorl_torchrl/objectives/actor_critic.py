@@ -80,6 +80,9 @@ class ImaginationActorLoss(KeyedLoss):
             data layout the reward head is trained on) or ``"current"`` (the reference code: ``r_hat(s_t)`` for
             ``t = 0 .. H-1``, so the start state's reward counts and the last state's does not).
         reverse_lambda_bug: reproduce the reference code's time-reversed lambda-returns (off; a bug, see README).
+        value_stop_grad: detach the imagined states before the slow critic values them (the reference code's
+            ``behavior_stop_grad`` also covers the critic input), so the dynamics gradient reaches the actor only
+            through the rewards. Off (the paper's DreamerV2-style objective differentiates ``V_lambda`` whole).
 
     Keys: ``stoch`` and ``deter`` of the start states (``set_keys`` to read them elsewhere).
     """
@@ -105,6 +108,7 @@ class ImaginationActorLoss(KeyedLoss):
         use_discount_head: bool = False,
         reward_alignment: Literal["next", "current"] = "next",
         reverse_lambda_bug: bool = False,
+        value_stop_grad: bool = False,
     ) -> None:
         super().__init__()
         if not 0.0 <= rho <= 1.0:
@@ -120,7 +124,7 @@ class ImaginationActorLoss(KeyedLoss):
         self.imagination, self.critic, self.slow_critic = imagination, critic, slow_critic
         self.omega, self.gamma, self.lmbda, self.rho, self.entropy_coef = omega, gamma, lmbda, rho, entropy_coef
         self.use_discount_head, self.reward_alignment = use_discount_head, reward_alignment
-        self.reverse_lambda_bug = reverse_lambda_bug
+        self.reverse_lambda_bug, self.value_stop_grad = reverse_lambda_bug, value_stop_grad
 
     @property
     def world_model(self) -> VeoRLWorldModel:
@@ -152,7 +156,7 @@ class ImaginationActorLoss(KeyedLoss):
             traj = self.imagination(start)
             reward, task, intrinsic = self._rewards(traj)
             discount = self._discounts(traj)
-            value = self.slow_critic(traj["feature"], traj["latent"])  # [N, H + 1]; inputs are detached inside
+            value = self.slow_critic(traj["feature"], traj["latent"], detach_input=self.value_stop_grad)  # [N, H+1]
             targets = lambda_return(reward, value, discount, self.lmbda)  # [N, H]
             if self.reverse_lambda_bug:
                 targets = targets.flip(-1)
