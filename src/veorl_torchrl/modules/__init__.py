@@ -1,5 +1,6 @@
-"""nn.Modules and TensorDictModules of VeoRL's world model."""
+"""nn.Modules and TensorDictModules of VeoRL: the world model, the actor and critic, two-stream imagination."""
 
+from veorl_torchrl.modules.actor_critic import LatentActor, LatentCritic, SlowCopy
 from veorl_torchrl.modules.behavior import BehaviorAbstractionNet
 from veorl_torchrl.modules.encoders import (
     MLP,
@@ -10,6 +11,7 @@ from veorl_torchrl.modules.encoders import (
     preprocess_pixels,
 )
 from veorl_torchrl.modules.heads import BehaviorCloningHead, DiscountHead, RewardHead
+from veorl_torchrl.modules.imagination import TwoStreamImagination
 from veorl_torchrl.modules.quantizer import QuantizerOutput, VectorQuantizer
 from veorl_torchrl.modules.rssm import RSSM, LayerNormGRUCell, RSSMObserver
 from veorl_torchrl.modules.tensordict_modules import FeatureHead, LatentBehaviorModule, make_world_model_modules
@@ -22,7 +24,9 @@ __all__ = [
     "ConvEncoder",
     "DiscountHead",
     "FeatureHead",
+    "LatentActor",
     "LatentBehaviorModule",
+    "LatentCritic",
     "LayerNormGRUCell",
     "MLP",
     "MLPDecoder",
@@ -31,6 +35,8 @@ __all__ = [
     "RSSM",
     "RSSMObserver",
     "RewardHead",
+    "SlowCopy",
+    "TwoStreamImagination",
     "VectorQuantizer",
     "VeoRLWorldModel",
     "make_rssm",

@@ -1,6 +1,12 @@
 """TorchRL losses of VeoRL; the pure maths is in :mod:`veorl_torchrl.objectives.functional`."""
 
 from veorl_torchrl.objectives import functional
+from veorl_torchrl.objectives.actor_critic import (
+    OMEGA_DEFAULTS,
+    ImaginationActorLoss,
+    ImaginationValueLoss,
+    start_states,
+)
 from veorl_torchrl.objectives.behavior_abstraction import BehaviorAbstractionLoss
 from veorl_torchrl.objectives.mmd import MMDLoss
 from veorl_torchrl.objectives.plan_net import PlanNetLoss, build_shortcut_sequence
@@ -9,7 +15,10 @@ from veorl_torchrl.objectives.two_stream import TwoStreamWorldModelLoss
 from veorl_torchrl.objectives.vq import VQLoss
 
 __all__ = [
+    "OMEGA_DEFAULTS",
     "BehaviorAbstractionLoss",
+    "ImaginationActorLoss",
+    "ImaginationValueLoss",
     "MMDLoss",
     "PlanNetLoss",
     "TrunkLoss",
@@ -17,4 +26,5 @@ __all__ = [
     "VQLoss",
     "build_shortcut_sequence",
     "functional",
+    "start_states",
 ]
