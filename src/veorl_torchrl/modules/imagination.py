@@ -21,7 +21,8 @@ from typing import Literal
 
 import torch
 from tensordict import TensorDict, TensorDictBase
-from torch import Tensor, nn
+from tensordict.nn import TensorDictModuleBase
+from torch import Tensor
 
 from veorl_torchrl.modules.actor_critic import LatentActor
 from veorl_torchrl.modules.world_model import VeoRLWorldModel
@@ -29,9 +30,10 @@ from veorl_torchrl.modules.world_model import VeoRLWorldModel
 __all__ = ["TwoStreamImagination"]
 
 PlanStream = Literal["rerooted", "persistent"]
+OUT_KEYS = ("stoch", "deter", "feature", "plan_feature", "latent", "latent_index", "action", "reward")
 
 
-class TwoStreamImagination(nn.Module):
+class TwoStreamImagination(TensorDictModuleBase):
     """Roll the trunk net under the actor and the plan net under the latent behaviours, ``horizon`` steps.
 
     Args:
@@ -41,8 +43,8 @@ class TwoStreamImagination(nn.Module):
         plan_stream: ``"rerooted"`` (reference code) or ``"persistent"``.
         sample: sample the RSSM priors (True, as the reference code) or take their means.
 
-    ``forward(start)`` takes a TensorDict ``[N]`` with ``stoch`` and ``deter`` (it is flattened from any batch
-    shape) and returns a TensorDict ``[N, H + 1]``:
+    A ``TensorDictModuleBase``: ``forward(start)`` takes a TensorDict ``[N]`` with ``stoch`` and ``deter`` (any
+    batch shape is flattened) and returns a TensorDict ``[N, H + 1]``:
 
     * ``stoch``, ``deter``, ``feature``: trunk states ``s_0 .. s_H``;
     * ``plan_feature``: ``feature(s_bar_t)`` for ``t >= 1``; row 0 holds ``feature(s_0)`` (no prediction);
@@ -74,6 +76,8 @@ class TwoStreamImagination(nn.Module):
             )
         self.world_model, self.actor = world_model, actor
         self.horizon, self.plan_stream, self.sample = horizon, plan_stream, sample
+        self.in_keys = ["stoch", "deter"]
+        self.out_keys = list(OUT_KEYS)
 
     def latent_behavior(self, features: Tensor) -> tuple[Tensor, Tensor]:
         """``a_bar = quantize(F_BC(features))``: ``(vector, index)``."""
