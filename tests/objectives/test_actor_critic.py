@@ -279,3 +279,13 @@ def test_bad_arguments():
         LatentActor(4, 2, 2, distribution="beta")
     with pytest.raises(ValueError, match="pass the latent-behaviour vector"):
         critic(torch.randn(2, wm.trunk.feature_dim))
+
+
+def test_start_state_keys_can_be_moved_with_set_keys():
+    wm, _, _, loss = build()
+    start = starts(wm)
+    loss.set_keys(stoch=("start", "stoch"), deter=("start", "deter"))
+    out = loss(TensorDict({"start": start}, batch_size=[]))
+    assert out["imagination"].batch_size == (6, HORIZON)
+    with pytest.raises(KeyError, match=r"no \('start', 'stoch'\).*set_keys\(stoch=\.\.\.\)"):
+        loss(start)
