@@ -1,5 +1,6 @@
 """nn.Modules and TensorDictModules of VeoRL: the world model, the actor and critic, two-stream imagination."""
 
+from veorl_torchrl.modules.acting_policy import VeoRLActingPolicy, make_policy_env_transforms, make_policy_primer
 from veorl_torchrl.modules.actor_critic import LatentActor, LatentCritic, SlowCopy
 from veorl_torchrl.modules.behavior import BehaviorAbstractionNet
 from veorl_torchrl.modules.encoders import (
@@ -38,7 +39,10 @@ __all__ = [
     "SlowCopy",
     "TwoStreamImagination",
     "VectorQuantizer",
+    "VeoRLActingPolicy",
     "VeoRLWorldModel",
+    "make_policy_env_transforms",
+    "make_policy_primer",
     "make_rssm",
     "make_world_model",
     "make_world_model_modules",
