@@ -13,8 +13,8 @@ from veorl_torchrl.data.dataset_dir import read_metadata  # noqa: E402
 from veorl_torchrl.data.episodes import read_episode  # noqa: E402
 from veorl_torchrl.data.replay import VeoRLBatchSampler  # noqa: E402
 from veorl_torchrl.data.source_set import SourceSetConfig, build_source_set  # noqa: E402
-from veorl_torchrl.modules import make_world_model  # noqa: E402
 from veorl_torchrl.objectives import TwoStreamWorldModelLoss  # noqa: E402
+from veorl_torchrl.testing.tiny_models import tiny_world_model  # noqa: E402
 
 SIZE = 32
 
@@ -66,9 +66,7 @@ def test_sampled_batches_train_the_two_stream_world_model(data_dirs):
     batch = sampler.sample()
     assert batch[keys.TARGET, keys.PIXELS].shape == (2, 8, 3, SIZE, SIZE)
     assert batch[keys.TARGET, keys.ACTION].shape == (2, 8, 4)
-    wm = make_world_model(
-        action_dim=4, image_size=SIZE, cnn_depth=4, deter_dim=16, hidden_dim=16, stoch_dim=4, num_codes=5, units=16
-    )
+    wm = tiny_world_model(4)
     loss = TwoStreamWorldModelLoss(wm)
     out = loss(batch)
     total = sum(v for k, v in out.items() if k.startswith("loss_"))

@@ -11,19 +11,18 @@ from torchrl.envs import SerialEnv, TransformedEnv
 from torchrl.envs.utils import ExplorationType, set_exploration_type
 
 from veorl_torchrl.envs.registry import make_torchrl_env
-from veorl_torchrl.modules import make_world_model
 from veorl_torchrl.modules.acting_policy import VeoRLActingPolicy, make_policy_env_transforms
 from veorl_torchrl.modules.actor_critic import LatentActor
+from veorl_torchrl.testing.tiny_models import tiny_world_model
 
 pytest.importorskip("metaworld")
 pytest.importorskip("crafter")
 
-TINY = dict(image_size=32, cnn_depth=4, deter_dim=16, hidden_dim=16, stoch_dim=4, num_codes=5, units=16)
 STATE = ("stoch", "deter", "prev_action")
 
 
 def _models(action_dim: int, distribution: str = "truncated_normal"):
-    wm = make_world_model(action_dim=action_dim, **TINY)
+    wm = tiny_world_model(action_dim)
     actor = LatentActor(
         wm.trunk.feature_dim, wm.ban.code_dim, action_dim, units=16, layers=2, distribution=distribution
     )

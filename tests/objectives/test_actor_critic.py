@@ -6,29 +6,19 @@ import pytest
 import torch
 from tensordict import TensorDict
 
-from veorl_torchrl.modules import make_world_model
 from veorl_torchrl.modules.actor_critic import LatentActor, LatentCritic, SlowCopy
 from veorl_torchrl.modules.imagination import TwoStreamImagination
 from veorl_torchrl.objectives.actor_critic import ImaginationActorLoss, ImaginationValueLoss, start_states
 from veorl_torchrl.objectives.functional import lambda_return
 from veorl_torchrl.testing.synthetic import target_batch
+from veorl_torchrl.testing.tiny_models import tiny_world_model
 
 SIZE = 32
 HORIZON = 4
 
 
 def world_model(action_dim=2, **kw):
-    return make_world_model(
-        action_dim=action_dim,
-        image_size=SIZE,
-        cnn_depth=4,
-        deter_dim=16,
-        hidden_dim=16,
-        stoch_dim=4,
-        num_codes=5,
-        units=16,
-        **kw,
-    )
+    return tiny_world_model(action_dim, **kw)
 
 
 def build(action_dim=2, distribution="truncated_normal", use_latent=True, plan_stream="rerooted", **loss_kw):

@@ -6,7 +6,6 @@ import pytest
 import torch
 from tensordict import TensorDict
 
-from veorl_torchrl.modules import make_world_model
 from veorl_torchrl.objectives import (
     BehaviorAbstractionLoss,
     MMDLoss,
@@ -16,24 +15,14 @@ from veorl_torchrl.objectives import (
     VQLoss,
 )
 from veorl_torchrl.objectives.sequence_terms import PlanSequence, plan_sequence_terms
+from veorl_torchrl.testing.tiny_models import tiny_world_model
 
 SIZE = 32
 ACTION_DIM = 3
 
 
 def small_world_model(**kwargs):
-    defaults = dict(
-        action_dim=ACTION_DIM,
-        image_size=SIZE,
-        cnn_depth=4,
-        deter_dim=16,
-        hidden_dim=16,
-        stoch_dim=4,
-        num_codes=5,
-        units=16,
-    )
-    defaults.update(kwargs)
-    return make_world_model(**defaults)
+    return tiny_world_model(kwargs.pop("action_dim", ACTION_DIM), **kwargs)
 
 
 def pixels(*shape):
