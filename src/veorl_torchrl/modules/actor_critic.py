@@ -39,6 +39,37 @@ def _inputs(features: Tensor, latent: Tensor | None, use_latent: bool, detach: b
     return features.detach() if detach else features
 
 
+# Fused latent input (used by TwoStreamImagination and the stage-3 losses; not public API). A latent behaviour is
+# a codebook row, ``a_bar = w @ C`` with ``w`` the straight-through one-hot, so the first layer's latent half
+# ``W_l a_bar`` equals ``w @ (C W_l^T)``: a [K, units] table per forward instead of a [*, code_dim] x [code_dim, units]
+# product per state (code_dim is 2048 with the paper's identity BAN projection).
+def _splittable(module: nn.Module, feature_dim: int, code_dim: int) -> bool:
+    """True if ``module.net`` is a plain :class:`MLP` on ``cat(features, latent)`` of these sizes."""
+    net = getattr(module, "net", None)
+    return (
+        getattr(module, "use_latent", False)
+        and type(net) is MLP
+        and isinstance(net.net[0], nn.Linear)
+        and net.in_features == feature_dim + code_dim
+    )
+
+
+def _latent_rows(module: nn.Module, codes: Tensor) -> Tensor:
+    """``codes @ W_l^T``: the first layer's latent-half pre-activation for each row of ``codes`` ([K, units])."""
+    weight = module.net.net[0].weight
+    return nn.functional.linear(codes, weight[:, weight.shape[1] - codes.shape[-1] :])
+
+
+def _split_forward(net: MLP, features: Tensor, latent_hidden: Tensor) -> Tensor:
+    """``net(cat(features, latent))`` given the latent half's pre-activation ``latent_hidden`` of the first layer."""
+    layers = list(net.net)
+    first = layers[0]
+    x = nn.functional.linear(features, first.weight[:, : features.shape[-1]], first.bias) + latent_hidden
+    for layer in layers[1:]:
+        x = layer(x)
+    return x
+
+
 class LatentActor(nn.Module):
     """``pi(a_t | s_t, a_bar_t)``.
 
@@ -89,7 +120,10 @@ class LatentActor(nn.Module):
 
     def forward(self, features: Tensor, latent: Tensor | None = None) -> Distribution:
         """The action distribution; its ``rsample`` is differentiable (straight-through for one-hot)."""
-        out = self.net(_inputs(features, latent, self.use_latent))
+        return self._distribution(self.net(_inputs(features, latent, self.use_latent)))
+
+    def _distribution(self, out: Tensor) -> Distribution:
+        """The action distribution from the network's output (``forward`` is ``_distribution(net(inputs))``)."""
         if self.discrete:
             return OneHotCategorical(logits=out.float(), grad_method=ReparamGradientStrategy.PassThrough)
         mean_raw, std_raw = out.float().chunk(2, -1)

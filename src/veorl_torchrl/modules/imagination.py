@@ -22,9 +22,11 @@ from typing import Literal
 import torch
 from tensordict import TensorDict, TensorDictBase
 from tensordict.nn import TensorDictModuleBase
-from torch import Tensor
+from torch import Tensor, nn
 
-from veorl_torchrl.modules.actor_critic import LatentActor
+from veorl_torchrl.modules.actor_critic import LatentActor, _inputs, _latent_rows, _split_forward, _splittable
+from veorl_torchrl.modules.heads import BehaviorCloningHead
+from veorl_torchrl.modules.rssm import RSSM
 from veorl_torchrl.modules.world_model import VeoRLWorldModel
 
 __all__ = ["TwoStreamImagination"]
@@ -85,41 +87,131 @@ class TwoStreamImagination(TensorDictModuleBase):
         return wm.behavior_head.latent_behavior(features, wm.ban.codebook)
 
     def forward(self, start: TensorDictBase) -> TensorDict:
+        return self._rollout(start)[0]
+
+    def _fused(self) -> bool:
+        """Whether the rollout may use the codebook tables (see :meth:`_rollout`): a categorical F_BC head picks
+        exact codebook rows, and the plan net is a plain :class:`RSSM` driven by codes of the codebook's size."""
         wm = self.world_model
+        head, plan = wm.behavior_head, wm.plan
+        return (
+            type(self).latent_behavior is TwoStreamImagination.latent_behavior
+            and type(head) is BehaviorCloningHead
+            and head.mode == "categorical"
+            and type(plan).prior_step is RSSM.prior_step
+            and plan.action_dim == wm.ban.codebook.shape[-1]
+        )
+
+    def _latent(self, features: Tensor, fused: bool) -> tuple[Tensor | None, Tensor, Tensor | None]:
+        """``latent_behavior(features)`` or, when ``fused``, ``(None, index, w)`` with ``w`` the straight-through
+        one-hot weights of the code (``vector = w @ C``, computed for all states at once by :meth:`_vectors`)."""
+        if not fused:
+            return (*self.latent_behavior(features), None)
+        head = self.world_model.behavior_head
+        # BehaviorCloningHead.latent_behavior (categorical mode), keeping the weights and leaving out the vector.
+        probs = head.net(features).float().softmax(-1)
+        index = probs.argmax(-1)
+        weights = nn.functional.one_hot(index, head.num_codes).to(probs.dtype) + (probs - probs.detach())
+        return None, index, weights
+
+    def _vectors(self, weights: Tensor, dtype: torch.dtype) -> Tensor:
+        """The latent-behaviour vectors ``w @ C`` (as ``BehaviorCloningHead.latent_behavior``) of stacked weights."""
+        with torch.autocast(weights.device.type, enabled=False):
+            vectors = weights @ self.world_model.ban.codebook.float()
+        return vectors.to(dtype)
+
+    def _rollout(self, start: TensorDictBase) -> tuple[TensorDict, dict[str, Tensor | None]]:
+        """``forward``'s rollout, and what the actor loss can reuse from it (not public API).
+
+        Returns ``(trajectory, extras)`` with ``extras["actor_out"]`` the actor network's outputs at
+        ``s_0 .. s_{H-1}`` (``[N, H, *]``; the loss rebuilds the same distributions from them instead of
+        re-evaluating the actor) and ``extras["weights"]`` the straight-through one-hot weights of ``a_bar`` at
+        every state (``[N, H + 1, K]``), each None where not computed.
+
+        Speed: a latent behaviour is a codebook row ``a_bar = w @ C``, so every linear map of it is a map of the
+        ``K`` codes: the plan net's input projection is ``w @ (C W^T)`` and the actor's (detached) latent input
+        ``sg(w) @ (C W_l^T)``, one small table per rollout instead of a ``code_dim``-wide product per state and
+        step (``code_dim`` is 2048 with the paper's identity BAN projection). Same values up to float rounding,
+        same gradients (including the straight-through path into F_BC), same random draws.
+        """
+        wm, actor, plan = self.world_model, self.actor, self.world_model.plan
         stoch = start["stoch"].reshape(-1, start["stoch"].shape[-1])
         deter = start["deter"].reshape(-1, start["deter"].shape[-1])
         trunk_state = (stoch, deter)
         plan_state = trunk_state
         feature = wm.trunk.feature(trunk_state)
+        fused = self._fused()
+        keep_actor = isinstance(actor, LatentActor) and type(actor).forward is LatentActor.forward
+        split_actor = fused and keep_actor and _splittable(actor, feature.shape[-1], wm.ban.code_dim)
+        if fused:
+            codebook = wm.ban.codebook
+            plan_table = nn.functional.linear(codebook, plan.input_action.weight)  # [K, hidden]
+        if split_actor:
+            actor_table = _latent_rows(actor, codebook.detach())  # the actor's input is detached
         stochs, deters, features, plan_features = [stoch], [deter], [feature], [feature]
-        latents, indices, actions = [], [], []
+        latents, indices, actions, all_weights, actor_outs = [], [], [], [], []
         for _ in range(self.horizon):
-            latent, index = self.latent_behavior(feature)
+            latent, index, weights = self._latent(feature, fused)
             source = trunk_state if self.plan_stream == "rerooted" else plan_state
-            _, plan_state = wm.plan.prior_step(source, latent, sample=self.sample)
-            action = self.actor(feature, latent).rsample()
+            if fused:
+                plan_state = _prior_step_projected(plan, source, _plan_input(weights, plan_table, plan), self.sample)
+            else:
+                _, plan_state = plan.prior_step(source, latent, sample=self.sample)
+            if keep_actor:
+                if split_actor:  # the actor's input is detached: w.detach() is the exact one-hot of the code
+                    out = _split_forward(actor.net, feature.detach(), weights.detach() @ actor_table)
+                else:
+                    out = actor.net(_inputs(feature, latent, actor.use_latent))
+                actor_outs.append(out)
+                dist = actor._distribution(out)
+            else:
+                dist = actor(feature, latent)
+            action = dist.rsample()
             _, trunk_state = wm.trunk.prior_step(trunk_state, action.to(feature.dtype), sample=self.sample)
             feature = wm.trunk.feature(trunk_state)
             latents.append(latent)
             indices.append(index)
+            all_weights.append(weights)
             actions.append(action.to(feature.dtype))
             stochs.append(trunk_state[0])
             deters.append(trunk_state[1])
             features.append(feature)
-            plan_features.append(wm.plan.feature(plan_state))
-        last_latent, last_index = self.latent_behavior(feature)
+            plan_features.append(plan.feature(plan_state))
+        last_latent, last_index, last_weights = self._latent(feature, fused)
         latents.append(last_latent)
         indices.append(last_index)
+        all_weights.append(last_weights)
         actions.append(torch.zeros_like(actions[-1]))
         feature_seq = torch.stack(features, 1)
+        weight_seq = torch.stack(all_weights, 1) if fused else None
         out = {
             "stoch": torch.stack(stochs, 1),
             "deter": torch.stack(deters, 1),
             "feature": feature_seq,
             "plan_feature": torch.stack(plan_features, 1),
-            "latent": torch.stack(latents, 1),
+            "latent": self._vectors(weight_seq, feature.dtype) if fused else torch.stack(latents, 1),
             "latent_index": torch.stack(indices, 1),
             "action": torch.stack(actions, 1),
             "reward": wm.reward_head(feature_seq),
         }
-        return TensorDict(out, batch_size=[stoch.shape[0], self.horizon + 1])
+        extras = {
+            "actor_out": torch.stack(actor_outs, 1) if keep_actor else None,
+            "weights": weight_seq,
+        }
+        return TensorDict(out, batch_size=[stoch.shape[0], self.horizon + 1]), extras
+
+
+def _plan_input(weights: Tensor, table: Tensor, plan: RSSM) -> Tensor:
+    """``plan.input_action(weights @ C)`` from the table ``C W^T`` (the bias, if any, outside the weights)."""
+    projected = weights @ table
+    bias = plan.input_action.bias
+    return projected if bias is None else projected + bias
+
+
+def _prior_step_projected(
+    rssm: RSSM, state: tuple[Tensor, Tensor], action_proj: Tensor, sample: bool
+) -> tuple[Tensor, Tensor]:
+    """``rssm.prior_step(state, action)[1]`` given the input layer's action half ``input_action(action)``."""
+    stoch, deter = state
+    deter = rssm._recurrent(stoch, deter, action_proj)
+    return rssm.sample(rssm.prior_stats(deter), sample=sample), deter

@@ -27,7 +27,14 @@ from tensordict.utils import NestedKey
 from torch import Tensor, nn
 
 from veorl_torchrl.data import keys
-from veorl_torchrl.modules.actor_critic import LatentCritic, SlowCopy
+from veorl_torchrl.modules.actor_critic import (
+    LatentActor,
+    LatentCritic,
+    SlowCopy,
+    _latent_rows,
+    _split_forward,
+    _splittable,
+)
 from veorl_torchrl.modules.imagination import TwoStreamImagination
 from veorl_torchrl.modules.world_model import VeoRLWorldModel
 from veorl_torchrl.objectives.functional import lambda_return
@@ -146,6 +153,39 @@ class ImaginationActorLoss(KeyedLoss):
             return self.gamma * torch.sigmoid(self.world_model.discount_head(features))
         return torch.full(features.shape[:-1], self.gamma, device=features.device, dtype=features.dtype)
 
+    def _imagine(self, start: TensorDict) -> tuple[TensorDict, dict]:
+        """The rollout, plus what it computed that the loss reuses (for an unmodified TwoStreamImagination)."""
+        imagination = self.imagination
+        if type(imagination).forward is TwoStreamImagination.forward:
+            traj, extras = imagination._rollout(start)
+            if extras["actor_out"] is not None and not isinstance(imagination.actor, LatentActor):
+                extras["actor_out"] = None
+            return traj, extras
+        return imagination(start), {}
+
+    def _slow_values(self, traj: TensorDict, weights: Tensor | None) -> Tensor:
+        """``slow_critic(feature, latent, detach_input=value_stop_grad)`` on every imagined state ``[N, H + 1]``.
+
+        ``lambda_return`` reads only ``v(s_1) .. v(s_H)``, so on the fused path the start states are not valued
+        (their entry is 0).
+        """
+        slow, detach = self.slow_critic, self.value_stop_grad
+        if weights is not None and type(slow) is SlowCopy:
+            rows = slice(1, None)
+            value = _fused_values(slow.copy, traj, weights, self.world_model.ban.codebook, rows, detach)
+            if value is not None:
+                return nn.functional.pad(value, (1, 0))
+        return slow(traj["feature"], traj["latent"], detach_input=detach)
+
+    def _online_values(self, traj: TensorDict, weights: Tensor | None) -> Tensor:
+        """The online critic's (detached-input) values at ``s_0 .. s_{H-1}``: the REINFORCE baseline."""
+        rows = slice(None, -1)
+        if weights is not None:
+            value = _fused_values(self.critic, traj, weights, self.world_model.ban.codebook, rows, True)
+            if value is not None:
+                return value
+        return self.critic(traj["feature"][:, rows], traj["latent"][:, rows])
+
     def forward(self, tensordict: TensorDictBase) -> TensorDict:
         start = TensorDict(
             stoch=self._read(tensordict, "stoch").detach(),
@@ -153,23 +193,26 @@ class ImaginationActorLoss(KeyedLoss):
             batch_size=[],
         )
         with frozen(self.world_model), frozen(self.critic):
-            traj = self.imagination(start)
+            traj, extras = self._imagine(start)
             reward, task, intrinsic = self._rewards(traj)
             discount = self._discounts(traj)
-            value = self.slow_critic(traj["feature"], traj["latent"], detach_input=self.value_stop_grad)  # [N, H+1]
+            value = self._slow_values(traj, extras.get("weights"))  # [N, H + 1]
             targets = lambda_return(reward, value, discount, self.lmbda)  # [N, H]
             if self.reverse_lambda_bug:
                 targets = targets.flip(-1)
             weights = torch.cumprod(torch.cat([torch.ones_like(discount[:, :1]), discount[:, :-1]], 1), 1).detach()
             actor = self.imagination.actor
-            dist = actor(traj["feature"][:, :-1], traj["latent"][:, :-1])
+            if extras.get("actor_out") is not None:  # the rollout's own distributions at s_0 .. s_{H-1}
+                dist = actor._distribution(extras["actor_out"])
+            else:
+                dist = actor(traj["feature"][:, :-1], traj["latent"][:, :-1])
             entropy = dist.entropy()
             objective = torch.zeros_like(targets)
             if self.rho < 1.0:
                 objective = objective + (1.0 - self.rho) * targets
             log_prob = None
             if self.rho > 0.0:
-                baseline = self.critic(traj["feature"][:, :-1], traj["latent"][:, :-1])
+                baseline = self._online_values(traj, extras.get("weights"))
                 log_prob = dist.log_prob(traj["action"][:, :-1].detach())
                 objective = objective + self.rho * log_prob * (targets - baseline).detach()
             loss = -(weights * (objective + self.entropy_coef * entropy)).mean()
@@ -199,7 +242,10 @@ class ImaginationActorLoss(KeyedLoss):
 class ImaginationValueLoss(KeyedLoss):
     """``1/2 mean_t w_t (v(s_t, a_bar_t) - sg V_t)^2`` on the trajectory :class:`ImaginationActorLoss` returned.
 
-    Keys: ``("imagination", "feature" | "latent" | "target" | "weight")``.
+    Keys: ``("imagination", "feature" | "latent" | "target" | "weight")``, and optionally
+    ``("imagination", "latent_index")``: when present and every latent equals the other latents of its index
+    (as in the actor loss's trajectory, where they are codebook rows), the critic's first layer is applied
+    once per distinct latent instead of once per state; the result is the same up to float rounding.
     """
 
     @dataclass
@@ -208,16 +254,77 @@ class ImaginationValueLoss(KeyedLoss):
         latent: NestedKey = ("imagination", "latent")
         target: NestedKey = ("imagination", "target")
         weight: NestedKey = ("imagination", "weight")
+        latent_index: NestedKey = ("imagination", "latent_index")
 
     default_keys = _AcceptedKeys
+    _optional_keys = frozenset({"latent_index"})
 
     def __init__(self, critic: LatentCritic) -> None:
         super().__init__()
         self.critic = critic
 
     def forward(self, tensordict: TensorDictBase) -> TensorDict:
-        value = self.critic(self._read(tensordict, "feature"), self._read(tensordict, "latent"))
+        feature, latent = self._read(tensordict, "feature"), self._read(tensordict, "latent")
+        value = self._values(feature, latent, tensordict.get(self.tensor_keys.latent_index, None))
         target = self._read(tensordict, "target").detach()
         weight = self._read(tensordict, "weight").detach()
         loss = 0.5 * (weight * (value - target) ** 2).mean()
         return TensorDict({"loss_value": loss, "value_mean": value.detach().mean()}, batch_size=[])
+
+    def _values(self, feature: Tensor, latent: Tensor, index: Tensor | None) -> Tensor:
+        """``critic(feature, latent)``, with the latent half of the first layer per distinct latent if possible."""
+        critic = self.critic
+        if (
+            index is not None
+            and latent.dim() >= 2
+            and index.shape == latent.shape[:-1]
+            and index.numel() > 0
+            and not index.is_floating_point()
+            and type(critic).forward is LatentCritic.forward
+            and _splittable(critic, feature.shape[-1], latent.shape[-1])
+        ):
+            distinct = _distinct_rows(latent.detach(), index)
+            if distinct is not None:
+                rows, inverse = distinct
+                one_hot = nn.functional.one_hot(inverse, rows.shape[0]).to(rows.dtype)
+                hidden = one_hot @ _latent_rows(critic, rows)
+                return _split_forward(critic.net, feature.detach(), hidden).squeeze(-1)
+        return critic(feature, latent)
+
+
+def _fused_values(
+    critic: nn.Module, traj: TensorDict, weights: Tensor, codebook: Tensor, rows: slice, detach_input: bool
+) -> Tensor | None:
+    """``critic(traj["feature"][:, rows], traj["latent"][:, rows], detach_input=...)`` for a trajectory whose
+    latents are codebook rows ``weights @ codebook`` (a fused rollout), via the codebook table of the critic's
+    first layer; None if ``critic`` is not a plain :class:`LatentCritic`."""
+    feature = traj["feature"][:, rows]
+    plain = type(critic).forward is LatentCritic.forward
+    if not plain or not _splittable(critic, feature.shape[-1], codebook.shape[-1]):
+        return None
+    weights = weights[:, rows].contiguous()
+    if detach_input:  # weights.detach() is the exact one-hot of each code
+        hidden = weights.detach() @ _latent_rows(critic, codebook.detach())
+        feature = feature.detach()
+    else:
+        hidden = weights @ _latent_rows(critic, codebook)
+    return _split_forward(critic.net, feature, hidden).squeeze(-1)
+
+
+def _distinct_rows(latent: Tensor, index: Tensor) -> tuple[Tensor, Tensor] | None:
+    """``(rows, inverse)`` with ``rows[inverse] == latent`` exactly, one row per distinct ``index``; None if some
+    latents of the same index differ (then the index says nothing about the latents)."""
+    unique, inverse = torch.unique(index.reshape(-1), return_inverse=True)
+    where = torch.empty(unique.numel(), dtype=torch.long, device=index.device)
+    where.scatter_(0, inverse, torch.arange(inverse.numel(), device=index.device))
+    rows = latent[torch.unravel_index(where, index.shape)]
+    inverse = inverse.reshape(index.shape)
+    # Exact check in cache-sized slices: a - b is 0 only where a == b (NaN and inf give NaN), and a fresh
+    # ~100 MB tensor or torch.equal on it would cost more than the comparison itself.
+    step = max(1, (1 << 19) // max(1, latent[:1].numel()))
+    for begin in range(0, latent.shape[0], step):
+        diff = rows[inverse[begin : begin + step]].sub_(latent[begin : begin + step])
+        low, high = torch.aminmax(diff)
+        if not (bool(low == 0) and bool(high == 0)):
+            return None
+    return rows, inverse
