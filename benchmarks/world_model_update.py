@@ -36,11 +36,11 @@ import json
 import platform
 import resource
 import statistics
-import subprocess
 import sys
 import time
 
 import torch
+from subprocess_runs import merge, spawn
 from tensordict import TensorDict
 from torch.utils.flop_counter import FlopCounterMode
 
@@ -201,26 +201,8 @@ def run_one(args) -> dict:
     }
 
 
-def spawn(args, config: str, bf16: bool) -> dict:
-    """Run one configuration in a fresh interpreter so its peak RSS is its own."""
-    cmd = [sys.executable, __file__, "--only", config]
-    for name in ("iters", "warmup", "batch", "length", "source_length", "window", "threads", "seed"):
-        cmd += [f"--{name.replace('_', '-')}", str(getattr(args, name))]
-    proc = subprocess.run(cmd + (["--bf16"] if bf16 else []), capture_output=True, text=True)
-    lines = [line for line in proc.stdout.splitlines() if line.startswith("RESULT ")]
-    if proc.returncode != 0 or not lines:
-        error = (proc.stderr.strip().splitlines() or ["no output"])[-1]
-        return {"config": config, "precision": "bf16" if bf16 else "fp32", "error": error}
-    return json.loads(lines[-1][len("RESULT ") :])
-
-
-def merge(old: dict | None, new: dict) -> dict:
-    """Pool the timed updates of several rounds; peak RSS is the largest of the rounds' own peaks."""
-    if old is None or "error" in old or "error" in new:
-        return new if old is None or "error" in new else old
-    times = old["ms_all"] + new["ms_all"]
-    median, peak = statistics.median(times), max(old["peak_mb"], new["peak_mb"])
-    return {**new, "ms": median, "ms_all": times, "gflops": new["gflop"] / (median / 1e3), "peak_mb": peak}
+_FORWARDED = ("iters", "warmup", "batch", "length", "source_length", "window", "threads", "seed")
+_POOLED = ("ms_all",)
 
 
 def row(r: dict) -> str:
@@ -288,9 +270,9 @@ def main(argv=None) -> None:
     for round_index in range(args.rounds):
         for prec in [False, True] if args.bf16 else [False]:
             for config in CONFIGS:
-                r = spawn(args, config, prec)
+                r = spawn(__file__, args, config, prec, _FORWARDED)
                 print(f"round {round_index}: {row(r)}", file=sys.stderr, flush=True)
-                results[(config, r["precision"])] = merge(results.get((config, r["precision"])), r)
+                results[(config, r["precision"])] = merge(results.get((config, r["precision"])), r, _POOLED)
     print()
     report(args, results)
 
