@@ -1,0 +1,3 @@
+# Meta-World v3 coffee-push from 64x64 pixels (500 steps, success at any step); omega 0.05 (paper)
+name: metaworld/coffee-push
+benchmark: metaworld

@@ -1,0 +1,3 @@
+# Meta-World v3 handle-pull from 64x64 pixels (500 steps, success at any step); omega 0.05 (paper)
+name: metaworld/handle-pull
+benchmark: metaworld

@@ -1,0 +1,20 @@
+# Tiny sizes for tests and smoke runs (32 px frames).
+cnn_depth: 4
+deter_dim: 16
+hidden_dim: 16
+stoch_dim: 4
+stoch_type: gaussian
+num_classes: 4
+num_codes: 5
+ban_projection: identity
+code_dim: 8
+ban_hidden: 16
+dead_code_steps: 0
+behavior_head_mode: categorical
+units: 16
+reward_layers: 1
+discount_head: false
+actor_layers: 1
+critic_layers: 1
+separate_ban_encoder: false
+separate_plan_decoder: false

@@ -1,0 +1,20 @@
+# The paper's sizes (Meta-World/CARLA): GRU 200, hidden 200, 50 Gaussian latents, K = 50 codes, MLPs of 400.
+cnn_depth: 32
+deter_dim: 200
+hidden_dim: 200
+stoch_dim: 50
+stoch_type: gaussian
+num_classes: 32
+num_codes: 50
+ban_projection: identity
+code_dim: 8
+ban_hidden: 128
+dead_code_steps: 0
+behavior_head_mode: categorical
+units: 400
+reward_layers: 2
+discount_head: false
+actor_layers: 4
+critic_layers: 3
+separate_ban_encoder: false
+separate_plan_decoder: false

@@ -1,0 +1,20 @@
+# A CPU size: about a tenth of the paper's compute per update. Dead-code restarts keep the smaller codebook in use.
+cnn_depth: 16
+deter_dim: 128
+hidden_dim: 128
+stoch_dim: 32
+stoch_type: gaussian
+num_classes: 32
+num_codes: 16
+ban_projection: identity
+code_dim: 8
+ban_hidden: 128
+dead_code_steps: 20
+behavior_head_mode: categorical
+units: 256
+reward_layers: 2
+discount_head: false
+actor_layers: 3
+critic_layers: 3
+separate_ban_encoder: false
+separate_plan_decoder: false

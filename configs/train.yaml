@@ -1,0 +1,68 @@
+# Train VeoRL (all three stages), evaluate, and write a report folder:
+#   veorl train env=metaworld_drawer_open preset=cpu_small data.target_dir=data/metaworld/drawer-open/medium
+# Groups: env (the benchmark task), algorithm, model (sizes), logger, preset (debug | cpu_small | paper | reference).
+# Every key and its meaning: src/veorl_torchrl/config.py (TrainConfig). Bad values fail before training starts.
+defaults:
+  - train_schema
+  - algorithm: veorl
+  - model: paper
+  - logger: csv
+  - _self_
+  - preset: null
+  # last, so that what is intrinsic to an env (discrete actions, no long windows) holds under every preset
+  - env: metaworld_button_press
+
+seed: 0
+device: cpu
+threads: 2
+run_dir: runs/${env.name}/seed${seed}
+env:
+  image_size: 64
+  kwargs: {}
+# stop (with a checkpoint) after this many updates in all; a later run with the same run_dir resumes
+stop_after: null
+
+data:
+  target_dir: data/${env.name}/medium
+  source_dir: data/source/${env.benchmark}
+  cache_dir: null
+  batch_size: 16
+  batch_length: 50
+  source_batch_size: null
+  source_length: 25
+  window_length: 200
+
+optim:
+  model_lr: 3.0e-4
+  model_eps: 1.0e-5
+  actor_lr: 8.0e-5
+  value_lr: 8.0e-5
+  eps: 1.0e-5
+  grad_clip: 100.0
+
+schedule:
+  # sequential: BAN, then world model, then policy (reference code) | alternating: the paper's Algorithm 1
+  kind: sequential
+  ban_updates: 40000
+  world_model_updates: 40000
+  policy_updates: 50000
+  rounds: 4
+  # named stage hand-overs run when the first world-model phase starts (no-ops for shared modules)
+  handover: [warm_start_encoder, warm_start_decoder]
+
+eval:
+  episodes: 50
+  interval: 3000
+  record: 3
+  max_steps: null
+  imagined_video: true
+
+checkpoint:
+  interval: 1000
+  resume: true
+
+hydra:
+  run:
+    dir: ${run_dir}/hydra
+  job:
+    chdir: false

@@ -1,0 +1,383 @@
+"""Structured config schemas of a VeoRL training run, and their validation.
+
+The hydra yaml files under ``configs/`` (groups ``env``, ``algorithm``, ``model``, ``logger``, ``preset``) fill
+:class:`TrainConfig`; :func:`to_train_config` merges a composed config into the schema (unknown keys and wrong
+types are rejected by OmegaConf, naming the key) and :func:`validate` checks the values, raising
+:class:`ConfigError` with the field, the value and what is allowed. This is the only library module that imports
+hydra/OmegaConf.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Any
+
+from omegaconf import DictConfig, OmegaConf
+from omegaconf.errors import OmegaConfBaseException
+
+__all__ = [
+    "AlgorithmConfig",
+    "BanConfig",
+    "BehaviorConfig",
+    "CheckpointConfig",
+    "ConfigError",
+    "DataConfig",
+    "EnvConfig",
+    "EvalConfig",
+    "LoggerConfig",
+    "ModelConfig",
+    "OptimConfig",
+    "ScheduleConfig",
+    "TrainConfig",
+    "WorldModelLossConfig",
+    "as_dict",
+    "config_diff",
+    "register_configs",
+    "to_train_config",
+    "validate",
+]
+
+
+class ConfigError(ValueError):
+    """A config value that is not allowed; the message names the field, the value and the fix."""
+
+
+@dataclass
+class EnvConfig:
+    """The target environment (evaluation) and what its frames look like."""
+
+    name: str = "metaworld/button-press"  # metaworld/<task>, highway, crafter/<task>
+    benchmark: str = "metaworld"  # metaworld | highway | crafter: picks the paper's omega and eta defaults
+    image_size: int = 64
+    kwargs: dict[str, Any] = field(default_factory=dict)  # extra arguments of the env factory
+
+
+@dataclass
+class DataConfig:
+    """Where the target dataset and the source clips are, and the batch shapes."""
+
+    target_dir: str = "data/${env.name}/medium"
+    source_dir: str | None = "data/source/${env.benchmark}"
+    cache_dir: str | None = None
+    batch_size: int = 16  # sequences per batch
+    batch_length: int = 50  # target sequence length
+    source_batch_size: int | None = None  # None: batch_size
+    source_length: int = 25  # source clip length
+    window_length: int | None = 200  # stage-2 target window the shortcut sequences are refined from
+
+
+@dataclass
+class ModelConfig:
+    """Sizes of the world model, the actor and the critic (``make_world_model`` arguments and the MLPs)."""
+
+    cnn_depth: int = 32
+    deter_dim: int = 200
+    hidden_dim: int = 200
+    stoch_dim: int = 50
+    stoch_type: str = "gaussian"  # gaussian | categorical
+    num_classes: int = 32
+    num_codes: int = 50
+    ban_projection: str = "identity"  # identity (paper) | mlp (reference code)
+    code_dim: int = 8
+    ban_hidden: int = 128
+    dead_code_steps: int = 0
+    behavior_head_mode: str = "categorical"  # categorical (paper) | regression (reference code)
+    units: int = 400
+    reward_layers: int = 2
+    discount_head: bool = False
+    actor_layers: int = 4
+    critic_layers: int = 3
+    separate_ban_encoder: bool = False
+    separate_plan_decoder: bool = False
+
+
+@dataclass
+class BanConfig:
+    """Stage 1: ``BehaviorAbstractionLoss`` arguments."""
+
+    alpha: float = 1.0
+    beta: float = 1.0
+    vq_distance: str = "l2"  # l2 (paper) | squared (reference code)
+    mmd_weight: float = 5.0
+    mmd_kind: str = "linear"  # linear | kernel
+    behavior_cloning: bool = True  # the paper's l_plan has BC; the reference code has none in stage 1
+
+
+@dataclass
+class WorldModelLossConfig:
+    """Stage 2: ``TwoStreamWorldModelLoss`` arguments."""
+
+    mmd_weight: float = 5.0
+    mmd_kind: str = "linear"
+    use_source: bool = True
+    trunk: dict[str, Any] = field(default_factory=dict)  # TrunkLoss keyword arguments
+    plan: dict[str, Any] = field(default_factory=dict)  # PlanNetLoss keyword arguments
+
+
+@dataclass
+class BehaviorConfig:
+    """Stage 3: imagination, actor and critic (``ImaginationActorLoss`` / ``LatentActor`` arguments)."""
+
+    horizon: int = 15
+    plan_stream: str = "rerooted"  # rerooted (reference code) | persistent
+    omega: float | None = None  # None: the paper's value for env.benchmark
+    gamma: float = 0.99
+    lmbda: float = 0.95
+    rho: float | None = None  # None: 0 for continuous actions, 1 for discrete
+    entropy_coef: float = 1e-4
+    actor_dist: str | None = None  # None: truncated_normal (continuous) or onehot (discrete); normal = reference
+    use_latent: bool = True
+    slow_interval: int = 100
+    reward_alignment: str = "next"  # next | current (reference code)
+    reverse_lambda_bug: bool = False
+    value_stop_grad: bool = False
+    use_discount_head: bool = False
+
+
+@dataclass
+class AlgorithmConfig:
+    name: str = "veorl"
+    ban: BanConfig = field(default_factory=BanConfig)
+    world_model: WorldModelLossConfig = field(default_factory=WorldModelLossConfig)
+    behavior: BehaviorConfig = field(default_factory=BehaviorConfig)
+
+
+@dataclass
+class OptimConfig:
+    model_lr: float = 3e-4
+    model_eps: float = 1e-5
+    actor_lr: float = 8e-5
+    value_lr: float = 8e-5
+    eps: float = 1e-5
+    grad_clip: float = 100.0
+
+
+@dataclass
+class ScheduleConfig:
+    """How many updates each stage gets, and in what order.
+
+    ``sequential``: ``ban_updates`` BAN updates, then ``world_model_updates``, then ``policy_updates`` (the
+    reference code: 40k / 40k / 50k). ``alternating`` (the paper's Algorithm 1): ``rounds`` rounds of
+    ``ban_updates / rounds`` BAN and ``world_model_updates / rounds`` world-model updates, then the policy.
+    """
+
+    kind: str = "sequential"  # sequential | alternating
+    ban_updates: int = 40000
+    world_model_updates: int = 40000
+    policy_updates: int = 50000
+    rounds: int = 4
+    handover: list[str] = field(default_factory=lambda: ["warm_start_encoder", "warm_start_decoder"])
+
+
+@dataclass
+class EvalConfig:
+    episodes: int = 50
+    interval: int = 3000  # policy updates between evaluations (0: only at the end)
+    record: int = 3  # episodes of each evaluation written as a video
+    max_steps: int | None = None  # None: the env's own limit
+    imagined_video: bool = True
+
+
+@dataclass
+class LoggerConfig:
+    backend: str = "csv"  # csv | tensorboard | wandb | none
+    interval: int = 10  # updates between logged rows
+    progress: bool = True
+    project: str = "veorl"  # W&B project
+
+
+@dataclass
+class CheckpointConfig:
+    interval: int = 1000  # updates between checkpoints (0: only at stage ends, the end and on interrupt)
+    resume: bool = True  # continue from <run_dir>/checkpoint.pt when it exists
+
+
+@dataclass
+class TrainConfig:
+    seed: int = 0
+    device: str = "cpu"
+    threads: int | None = 2  # torch intra-op threads (None: leave torch's default)
+    run_dir: str = "runs/${env.name}/seed${seed}"
+    env: EnvConfig = field(default_factory=EnvConfig)
+    data: DataConfig = field(default_factory=DataConfig)
+    model: ModelConfig = field(default_factory=ModelConfig)
+    algorithm: AlgorithmConfig = field(default_factory=AlgorithmConfig)
+    optim: OptimConfig = field(default_factory=OptimConfig)
+    schedule: ScheduleConfig = field(default_factory=ScheduleConfig)
+    eval: EvalConfig = field(default_factory=EvalConfig)
+    logger: LoggerConfig = field(default_factory=LoggerConfig)
+    checkpoint: CheckpointConfig = field(default_factory=CheckpointConfig)
+    stop_after: int | None = None  # stop (checkpointed, resumable) after this many updates in all; for tests
+
+
+BENCHMARKS = ("metaworld", "highway", "crafter")
+_CHOICES = {
+    "env.benchmark": BENCHMARKS,
+    "model.stoch_type": ("gaussian", "categorical"),
+    "model.ban_projection": ("identity", "mlp"),
+    "model.behavior_head_mode": ("categorical", "regression"),
+    "algorithm.name": ("veorl",),
+    "algorithm.ban.vq_distance": ("l2", "squared"),
+    "algorithm.ban.mmd_kind": ("linear", "kernel"),
+    "algorithm.world_model.mmd_kind": ("linear", "kernel"),
+    "algorithm.behavior.plan_stream": ("rerooted", "persistent"),
+    "algorithm.behavior.actor_dist": (None, "truncated_normal", "normal", "onehot"),
+    "algorithm.behavior.reward_alignment": ("next", "current"),
+    "schedule.kind": ("sequential", "alternating"),
+    "logger.backend": ("csv", "tensorboard", "wandb", "none"),
+}
+HANDOVERS = ("warm_start_encoder", "warm_start_decoder")
+_POSITIVE = (
+    "env.image_size",
+    "data.batch_size",
+    "data.batch_length",
+    "data.source_length",
+    "model.cnn_depth",
+    "model.deter_dim",
+    "model.hidden_dim",
+    "model.stoch_dim",
+    "model.num_codes",
+    "model.code_dim",
+    "model.units",
+    "model.reward_layers",
+    "model.actor_layers",
+    "model.critic_layers",
+    "algorithm.behavior.horizon",
+    "algorithm.behavior.slow_interval",
+    "schedule.rounds",
+    "eval.episodes",
+    "logger.interval",
+)
+_NON_NEGATIVE = (
+    "schedule.ban_updates",
+    "schedule.world_model_updates",
+    "schedule.policy_updates",
+    "eval.interval",
+    "eval.record",
+    "checkpoint.interval",
+    "seed",
+    "model.dead_code_steps",
+)
+_RATES = ("optim.model_lr", "optim.actor_lr", "optim.value_lr", "optim.model_eps", "optim.eps", "optim.grad_clip")
+
+
+def register_configs() -> None:
+    """Register :class:`TrainConfig` in hydra's ConfigStore as ``train_schema`` (for ``defaults`` lists)."""
+    from hydra.core.config_store import ConfigStore
+
+    ConfigStore.instance().store(name="train_schema", node=TrainConfig)
+
+
+def to_train_config(cfg: DictConfig | dict) -> DictConfig:
+    """Merge a composed config into the :class:`TrainConfig` schema and resolve it; then :func:`validate` it.
+
+    Raises:
+        ConfigError: an unknown key, a value of the wrong type, or a value :func:`validate` rejects.
+    """
+    schema = OmegaConf.structured(TrainConfig)
+    # As plain containers, so that keys hydra force-added (``+key=value``) are checked against the schema too.
+    plain = OmegaConf.to_container(cfg, resolve=False) if isinstance(cfg, DictConfig) else cfg
+    try:
+        merged = OmegaConf.merge(schema, plain)
+        OmegaConf.resolve(merged)
+    except OmegaConfBaseException as err:
+        key = getattr(err, "full_key", None)
+        raise ConfigError(
+            f"config key {key!r}: {err.msg if hasattr(err, 'msg') else err}. "
+            "See configs/train.yaml and veorl_torchrl/config.py for the allowed keys and types."
+        ) from err
+    validate(merged)
+    return merged
+
+
+def _get(cfg: DictConfig, path: str) -> Any:
+    return OmegaConf.select(cfg, path, throw_on_missing=True)
+
+
+def validate(cfg: DictConfig) -> None:
+    """Check the values of a :class:`TrainConfig`; raise :class:`ConfigError` naming the field and the fix."""
+    for path, allowed in _CHOICES.items():
+        value = _get(cfg, path)
+        if value not in allowed:
+            raise ConfigError(f"{path}={value!r} is not allowed; expected one of {list(allowed)}.")
+    for path in _POSITIVE:
+        value = _get(cfg, path)
+        if value < 1:
+            raise ConfigError(f"{path}={value} must be >= 1.")
+    for path in _NON_NEGATIVE:
+        value = _get(cfg, path)
+        if value < 0:
+            raise ConfigError(f"{path}={value} must be >= 0.")
+    for path in _RATES:
+        value = _get(cfg, path)
+        if not value > 0:
+            raise ConfigError(f"{path}={value} must be > 0.")
+    behavior = cfg.algorithm.behavior
+    for name in ("gamma", "lmbda"):
+        value = behavior[name]
+        if not 0.0 <= value <= 1.0:
+            raise ConfigError(f"algorithm.behavior.{name}={value} must be in [0, 1].")
+    if behavior.rho is not None and not 0.0 <= behavior.rho <= 1.0:
+        raise ConfigError(f"algorithm.behavior.rho={behavior.rho} must be in [0, 1] (or null for the default).")
+    if behavior.omega is not None and behavior.omega < 0:
+        raise ConfigError(f"algorithm.behavior.omega={behavior.omega} must be >= 0 (0 turns the intrinsic reward off).")
+    for name in cfg.schedule.handover:
+        if name not in HANDOVERS:
+            raise ConfigError(f"schedule.handover contains {name!r}; allowed steps are {list(HANDOVERS)}.")
+    if cfg.schedule.kind == "alternating":
+        for name in ("ban_updates", "world_model_updates"):
+            if cfg.schedule[name] % cfg.schedule.rounds:
+                raise ConfigError(
+                    f"schedule.{name}={cfg.schedule[name]} is not a multiple of schedule.rounds={cfg.schedule.rounds};"
+                    " the alternating schedule splits it evenly over the rounds."
+                )
+    if cfg.data.window_length is not None and cfg.data.window_length < cfg.data.batch_length:
+        raise ConfigError(
+            f"data.window_length={cfg.data.window_length} is shorter than data.batch_length={cfg.data.batch_length};"
+            " the shortcut window must be at least a batch sequence long (or null to refine the batch sequences)."
+        )
+    if cfg.eval.max_steps is not None and cfg.eval.max_steps < 1:
+        raise ConfigError(f"eval.max_steps={cfg.eval.max_steps} must be >= 1 or null (the env's own limit).")
+    if cfg.threads is not None and cfg.threads < 1:
+        raise ConfigError(f"threads={cfg.threads} must be >= 1 or null.")
+    if cfg.algorithm.world_model.use_source and cfg.data.source_dir is None:
+        raise ConfigError(
+            "data.source_dir is null but algorithm.world_model.use_source is true; give the source clip folder or "
+            "set algorithm.world_model.use_source=false."
+        )
+    if cfg.algorithm.ban.mmd_weight > 0 and cfg.data.source_dir is None:
+        raise ConfigError(
+            "data.source_dir is null but algorithm.ban.mmd_weight > 0 (MMD needs source frames); give the source "
+            "clip folder or set algorithm.ban.mmd_weight=0."
+        )
+
+
+# Fields that may differ between a checkpoint and the run that resumes it (they do not change what is trained).
+RESUMABLE_FIELDS = ("logger", "checkpoint", "stop_after", "data.cache_dir", "eval.record", "threads")
+
+
+def _flatten(node: Any, prefix: str = "") -> dict[str, Any]:
+    if isinstance(node, dict):
+        out: dict[str, Any] = {}
+        for key, value in node.items():
+            out.update(_flatten(value, f"{prefix}{key}."))
+        return out
+    return {prefix[:-1]: node}
+
+
+def config_diff(saved: dict, current: dict, *, ignore: tuple[str, ...] = RESUMABLE_FIELDS) -> dict[str, tuple]:
+    """``{field: (saved value, current value)}`` of the dotted fields that differ, except under ``ignore``."""
+    flat_saved, flat_current = _flatten(saved), _flatten(current)
+    diff = {}
+    for key in sorted(set(flat_saved) | set(flat_current)):
+        if any(key == i or key.startswith(i + ".") for i in ignore):
+            continue
+        a, b = flat_saved.get(key, "<absent>"), flat_current.get(key, "<absent>")
+        if a != b:
+            diff[key] = (a, b)
+    return diff
+
+
+def as_dict(cfg: DictConfig) -> dict:
+    """The resolved config as plain Python containers."""
+    return OmegaConf.to_container(cfg, resolve=True)

@@ -1,0 +1,323 @@
+"""Build everything a training run needs from a validated :class:`~veorl_torchrl.config.TrainConfig`.
+
+:func:`check_inputs` opens the datasets and the env before anything trains, so a wrong path, an image size or
+an action space that does not match fails first, with the fix in the message. :func:`build_run` then makes the
+world model, the actor and critic, the losses, the three :class:`~veorl_torchrl.trainers.stages.Stage` objects,
+the schedule, the named hand-over steps, the replay buffers (one seeded generator each) and the optimizers.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import torch
+from omegaconf import DictConfig
+from torch import nn
+
+from veorl_torchrl.data import keys
+from veorl_torchrl.data.cache import DatasetCache, load_cache
+from veorl_torchrl.data.replay import make_sequence_buffer
+from veorl_torchrl.modules import LatentActor, LatentCritic, SlowCopy, TwoStreamImagination, make_world_model
+from veorl_torchrl.modules.world_model import VeoRLWorldModel
+from veorl_torchrl.objectives import (
+    OMEGA_DEFAULTS,
+    BehaviorAbstractionLoss,
+    ImaginationActorLoss,
+    ImaginationValueLoss,
+    TwoStreamWorldModelLoss,
+    start_states,
+)
+from veorl_torchrl.trainers.stages import HandOver, LossStep, Phase, Stage, first_phase_of, make_schedule
+
+__all__ = ["ActionSpace", "Run", "build_run", "check_inputs", "entropy_default", "omega_default"]
+
+# The paper's entropy weights (eta) per benchmark.
+ENTROPY_DEFAULTS = {"metaworld": 1e-4, "highway": 1e-4, "crafter": 3e-4}
+_MODEL_ONLY = ("actor_layers", "critic_layers")
+
+
+@dataclass
+class ActionSpace:
+    """The target data's action space: ``dim`` entries, one-hot (discrete) or a box ``[low, high]``."""
+
+    dim: int
+    discrete: bool
+    low: list[float]
+    high: list[float]
+
+    @classmethod
+    def from_cache(cls, cache: DatasetCache) -> ActionSpace:
+        dim = cache.action_dim
+        space = (cache.metadata or {}).get("action_space") or {}
+        if space.get("type") == "Discrete":
+            return cls(dim, True, [0.0] * dim, [1.0] * dim)
+        low, high = space.get("low", -1.0), space.get("high", 1.0)
+        low = [float(low)] * dim if not isinstance(low, list) else [float(v) for v in low]
+        high = [float(high)] * dim if not isinstance(high, list) else [float(v) for v in high]
+        return cls(dim, False, low, high)
+
+
+@dataclass
+class Run:
+    """The built pieces of a training run."""
+
+    world_model: VeoRLWorldModel
+    actor: LatentActor
+    critic: LatentCritic
+    slow_critic: SlowCopy
+    stages: dict[str, Stage]
+    schedule: list[Phase]
+    handovers: list[HandOver]
+    buffers: dict[str, Any]
+    generators: dict[str, torch.Generator]
+    optimizers: dict[str, torch.optim.Optimizer]
+    action_space: ActionSpace
+    caches: dict[str, DatasetCache] = field(default_factory=dict)
+
+    def modules(self) -> dict[str, nn.Module]:
+        return {"world_model": self.world_model, "actor": self.actor, "critic": self.critic, "slow": self.slow_critic}
+
+
+def omega_default(cfg: DictConfig) -> float:
+    omega = cfg.algorithm.behavior.omega
+    return OMEGA_DEFAULTS[cfg.env.benchmark] if omega is None else float(omega)
+
+
+def entropy_default(cfg: DictConfig) -> float:
+    return float(cfg.algorithm.behavior.entropy_coef)
+
+
+def _uses_source(cfg: DictConfig) -> bool:
+    return cfg.algorithm.world_model.use_source or cfg.algorithm.ban.mmd_weight > 0
+
+
+def _path(cfg_value: str | None, field_name: str, what: str) -> Path:
+    path = Path(cfg_value)
+    if not path.is_dir():
+        raise FileNotFoundError(
+            f"{field_name}={cfg_value!r}: no such directory. {what} Pass {field_name}=<folder> on the command line."
+        )
+    return path
+
+
+def check_inputs(cfg: DictConfig, *, progress: bool = True) -> dict[str, DatasetCache]:
+    """Open (build if needed) the caches of the target dataset and the source clips, and check them against the
+    config and the env; returns ``{"target": cache, "source": cache}`` (source absent when unused).
+
+    Raises:
+        FileNotFoundError / ValueError: a missing folder, no usable episodes, another image size or action space.
+    """
+    data = cfg.data
+    target_dir = _path(
+        data.target_dir,
+        "data.target_dir",
+        "Collect a target dataset first (veorl collect env=... out_dir=...) or point to yours.",
+    )
+    min_length = max(data.batch_length, data.window_length or 0)
+    caches = {
+        "target": load_cache(
+            target_dir, kind="target", min_length=min_length, cache_dir=data.cache_dir, progress=progress
+        )
+    }
+    if _uses_source(cfg):
+        source_dir = _path(
+            data.source_dir,
+            "data.source_dir",
+            "Build a source clip set first (veorl make-source benchmark=... out_dir=...) or point to yours.",
+        )
+        caches["source"] = load_cache(
+            source_dir, kind="source", min_length=data.source_length, cache_dir=data.cache_dir, progress=progress
+        )
+    size = cfg.env.image_size
+    for name, cache in caches.items():
+        shape = cache.image_shape
+        if shape[-1] != size or shape[-2] != size:
+            raise ValueError(
+                f"data.{name}_dir={getattr(data, name + '_dir')!r} holds "
+                f"{shape[-2]}x{shape[-1]} frames but env.image_size={size}; set env.image_size={shape[-1]} or use "
+                f"data of {size}x{size} frames."
+            )
+    return caches
+
+
+def check_env_actions(env, space: ActionSpace, env_name: str) -> None:
+    """Refuse an env whose action size differs from the dataset's."""
+    shape = env.action_spec.shape
+    dim = int(shape[-1]) if len(shape) else 1
+    if space.discrete and hasattr(env.action_spec, "n"):
+        dim = int(env.action_spec.n)
+    if dim != space.dim:
+        raise ValueError(
+            f"env.name={env_name!r} has {dim}-d actions but the target dataset has {space.dim}-d actions; "
+            "evaluate in the env the dataset was collected in."
+        )
+
+
+def _buffer(cache: DatasetCache, num_slices: int, slice_len: int, seed: int) -> tuple[Any, torch.Generator]:
+    generator = torch.Generator().manual_seed(seed)
+    return make_sequence_buffer(cache, num_slices=num_slices, slice_len=slice_len, generator=generator), generator
+
+
+def _copy_weights(dst: nn.Module, src: nn.Module, what: str) -> str:
+    if dst is src:
+        return f"skipped: {what} is shared (one module), nothing to copy"
+    dst.load_state_dict(src.state_dict())
+    return f"copied {what}"
+
+
+def build_run(cfg: DictConfig, caches: dict[str, DatasetCache]) -> Run:
+    """Make the models, losses, stages, schedule, buffers and optimizers of a run (torch seeded by the caller)."""
+    data, model, algo, optim = cfg.data, cfg.model, cfg.algorithm, cfg.optim
+    behavior = algo.behavior
+    space = ActionSpace.from_cache(caches["target"])
+    wm_kwargs = {k: v for k, v in model.items() if k not in _MODEL_ONLY}
+    world_model = make_world_model(action_dim=space.dim, image_size=cfg.env.image_size, **wm_kwargs)
+    feature_dim, code_dim = world_model.trunk.feature_dim, world_model.ban.code_dim
+    dist = behavior.actor_dist or ("onehot" if space.discrete else "truncated_normal")
+    if space.discrete and dist != "onehot":
+        raise ValueError(
+            f"algorithm.behavior.actor_dist={dist!r} but the dataset's actions are discrete (one-hot); use onehot."
+        )
+    bounds = {} if space.discrete else {"low": torch.tensor(space.low), "high": torch.tensor(space.high)}
+    actor = LatentActor(
+        feature_dim,
+        code_dim,
+        space.dim,
+        distribution=dist,
+        layers=model.actor_layers,
+        units=model.units,
+        use_latent=behavior.use_latent,
+        **bounds,
+    )
+    critic = LatentCritic(
+        feature_dim, code_dim, layers=model.critic_layers, units=model.units, use_latent=behavior.use_latent
+    )
+    device = torch.device(cfg.device)
+    world_model.to(device)
+    actor.to(device)
+    critic.to(device)
+    slow = SlowCopy(critic, interval=behavior.slow_interval)
+
+    # ---- buffers (one generator each, seeded from the run seed)
+    seed = cfg.seed
+    buffers, generators = {}, {}
+    buffers["target"], generators["target"] = _buffer(caches["target"], data.batch_size, data.batch_length, seed + 1)
+    if "source" in caches:
+        buffers["source"], generators["source"] = _buffer(
+            caches["source"], data.source_batch_size or data.batch_size, data.source_length, seed + 2
+        )
+    if data.window_length is not None:
+        buffers["target_window"], generators["target_window"] = _buffer(
+            caches["target"], data.batch_size, data.window_length, seed + 3
+        )
+
+    # ---- losses
+    ban = algo.ban
+    ban_loss = BehaviorAbstractionLoss(
+        world_model,
+        alpha=ban.alpha,
+        beta=ban.beta,
+        vq_distance=ban.vq_distance,
+        mmd_weight=ban.mmd_weight,
+        mmd_kind=ban.mmd_kind,
+        behavior_cloning=ban.behavior_cloning,
+    )
+    wml = algo.world_model
+    plan_kwargs = dict(wml.plan)
+    plan_kwargs.setdefault("target_max_length", data.batch_length)
+    wm_loss = TwoStreamWorldModelLoss(
+        world_model,
+        mmd_weight=wml.mmd_weight,
+        mmd_kind=wml.mmd_kind,
+        use_source=wml.use_source,
+        trunk_kwargs=dict(wml.trunk),
+        plan_kwargs=plan_kwargs,
+    )
+    if data.window_length is None:  # refine the shortcut sequences from the batch sequences themselves
+        wm_loss.set_keys(target_pixels=(keys.TARGET, keys.PIXELS), target_is_init=(keys.TARGET, keys.IS_INIT))
+    imagination = TwoStreamImagination(world_model, actor, horizon=behavior.horizon, plan_stream=behavior.plan_stream)
+    rho = behavior.rho if behavior.rho is not None else (1.0 if space.discrete else 0.0)
+    actor_loss = ImaginationActorLoss(
+        imagination,
+        critic,
+        slow,
+        omega=omega_default(cfg),
+        gamma=behavior.gamma,
+        lmbda=behavior.lmbda,
+        rho=rho,
+        entropy_coef=entropy_default(cfg),
+        use_discount_head=behavior.use_discount_head,
+        reward_alignment=behavior.reward_alignment,
+        reverse_lambda_bug=behavior.reverse_lambda_bug,
+        value_stop_grad=behavior.value_stop_grad,
+    )
+    value_loss = ImaginationValueLoss(critic)
+
+    # ---- stages as data
+    ban_members = ("target", "source") if ban.mmd_weight > 0 else ("target",)
+    wm_members = (
+        ("target",)
+        + (("source",) if wml.use_source else ())
+        + (("target_window",) if data.window_length is not None else ())
+    )
+    stages = {
+        "ban": Stage("ban", [LossStep("ban", ban_loss, "model")], ban_members),
+        "world_model": Stage(
+            "world_model",
+            [LossStep("world_model", wm_loss, "model")],
+            wm_members,
+            trainable=tuple(n for n in world_model.parameter_groups() if n not in ("ban", "ban_encoder")),
+        ),
+        "policy": Stage(
+            "policy",
+            [LossStep("actor", actor_loss, "actor"), LossStep("value", value_loss, "value", reads="actor")],
+            ("target",),
+            prepare=lambda batch: start_states(world_model, batch[keys.TARGET]),
+            after_update=[("slow_critic", slow.step)],
+        ),
+    }
+    sched = cfg.schedule
+    schedule = make_schedule(
+        sched.kind,
+        ban_updates=sched.ban_updates,
+        world_model_updates=sched.world_model_updates,
+        policy_updates=sched.policy_updates,
+        rounds=sched.rounds,
+    )
+    handovers = []
+    first_wm = first_phase_of(schedule, "world_model")
+    if first_wm is not None and first_wm > 0:  # only after some BAN training
+        steps = {
+            "warm_start_encoder": lambda: _copy_weights(
+                world_model.encoder, world_model.ban_encoder, "the BAN encoder into the trunk encoder"
+            ),
+            "warm_start_decoder": lambda: _copy_weights(
+                world_model.decoder, world_model.plan_decoder, "the stage-1 (plan-net) decoder into the trunk decoder"
+            ),
+        }
+        handovers = [HandOver(name, first_wm, steps[name]) for name in sched.handover]
+
+    def adam(params, lr, eps):
+        return torch.optim.Adam(params, lr=lr, eps=eps)
+
+    optimizers = {
+        "model": adam(world_model.parameters(), optim.model_lr, optim.model_eps),
+        "actor": adam(actor.parameters(), optim.actor_lr, optim.eps),
+        "value": adam(critic.parameters(), optim.value_lr, optim.eps),
+    }
+    return Run(
+        world_model=world_model,
+        actor=actor,
+        critic=critic,
+        slow_critic=slow,
+        stages=stages,
+        schedule=schedule,
+        handovers=handovers,
+        buffers=buffers,
+        generators=generators,
+        optimizers=optimizers,
+        action_space=space,
+        caches=caches,
+    )

@@ -1,0 +1,100 @@
+"""Atomic training checkpoints that load with ``torch.load(weights_only=True)``.
+
+A checkpoint is a plain dict of tensors, numbers, strings, lists and dicts: module and optimizer state dicts,
+the position in the schedule, the random-number states (torch, numpy, Python and each replay buffer's
+generator) and the run history as JSON text. It is written to a temporary file in the same folder, flushed to
+disk and renamed over the old one, so a crash never leaves a half-written checkpoint. Loading compares the saved
+resolved config with the current one and refuses a mismatch, naming the fields.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import random
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+
+from veorl_torchrl.config import config_diff
+
+__all__ = ["CheckpointMismatch", "load_checkpoint", "rng_state", "save_checkpoint", "set_rng_state"]
+
+FORMAT = 1
+
+
+class CheckpointMismatch(ValueError):
+    """The checkpoint was written by a run with another config (or format)."""
+
+
+def rng_state() -> dict[str, Any]:
+    """The global torch, numpy and Python random states, as weights-only-loadable values."""
+    kind, keys, pos, has_gauss, gauss = np.random.get_state()
+    version, internal, gauss_py = random.getstate()
+    return {
+        "torch": torch.get_rng_state(),
+        "numpy": {
+            "kind": str(kind),
+            "keys": torch.from_numpy(np.asarray(keys, dtype=np.int64)),
+            "pos": int(pos),
+            "has_gauss": int(has_gauss),
+            "gauss": float(gauss),
+        },
+        "python": {"version": int(version), "internal": list(internal), "gauss": gauss_py},
+    }
+
+
+def set_rng_state(state: dict[str, Any]) -> None:
+    """Restore what :func:`rng_state` returned."""
+    torch.set_rng_state(state["torch"])
+    n = state["numpy"]
+    np.random.set_state((n["kind"], n["keys"].numpy().astype(np.uint32), n["pos"], n["has_gauss"], n["gauss"]))
+    p = state["python"]
+    random.setstate((p["version"], tuple(p["internal"]), p["gauss"]))
+
+
+def save_checkpoint(path: str | os.PathLike, state: dict[str, Any], config: dict) -> Path:
+    """Write ``state`` plus the resolved ``config`` to ``path`` atomically; returns the path."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    payload = {"format": FORMAT, "config": json.dumps(config, sort_keys=True), **state}
+    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
+    try:
+        with open(tmp, "wb") as f:
+            torch.save(payload, f)
+            f.flush()
+            os.fsync(f.fileno())
+        os.replace(tmp, path)
+    finally:
+        if tmp.exists():
+            tmp.unlink()
+    return path
+
+
+def load_checkpoint(path: str | os.PathLike, config: dict | None = None) -> dict[str, Any]:
+    """Load a checkpoint with ``weights_only=True``; if ``config`` is given, refuse one written with another.
+
+    Raises:
+        FileNotFoundError: no file at ``path``.
+        CheckpointMismatch: another format, or config fields that differ (listed with both values).
+    """
+    path = Path(path)
+    if not path.is_file():
+        raise FileNotFoundError(f"checkpoint {path} does not exist.")
+    state = torch.load(path, map_location="cpu", weights_only=True)
+    if state.get("format") != FORMAT:
+        raise CheckpointMismatch(f"checkpoint {path} has format {state.get('format')!r}; this version reads {FORMAT}.")
+    saved = json.loads(state["config"])
+    state["config"] = saved
+    if config is not None:
+        diff = config_diff(saved, config)
+        if diff:
+            lines = "\n".join(f"  {k}: checkpoint {a!r}, now {b!r}" for k, (a, b) in diff.items())
+            raise CheckpointMismatch(
+                f"checkpoint {path} was written with another config; these fields differ:\n{lines}\n"
+                "Resume with the same settings, or start a new run in another run_dir (or set checkpoint.resume=false "
+                "to start this one over)."
+            )
+    return state

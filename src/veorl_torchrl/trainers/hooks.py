@@ -1,0 +1,95 @@
+"""Trainer hooks: evaluation of the acting policy in the real env during the policy stage."""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+from torchrl.envs import EnvBase, TransformedEnv
+
+from veorl_torchrl.modules.acting_policy import VeoRLActingPolicy
+from veorl_torchrl.trainers.evaluation import evaluate_policy
+from veorl_torchrl.trainers.video import write_video
+
+__all__ = ["EvaluationHook"]
+
+
+class EvaluationHook:
+    """Evaluate ``policy`` every ``interval`` policy updates (and on :meth:`evaluate` calls).
+
+    Each evaluation builds a fresh env with ``make_env()`` (so every round sees the same episode seeds), runs
+    ``episodes`` deterministic episodes under its own random seed (``torch.random.fork_rng``: evaluating does
+    not move the training random stream, and the same round gives the same result after a resume), writes the
+    first ``record`` episodes to ``<video_dir>/eval_<policy updates>.mp4``, logs ``eval/*`` scalars and appends
+    its summary to ``trainer.records["evaluations"]`` (kept in checkpoints).
+    """
+
+    def __init__(
+        self,
+        make_env: Callable[[], EnvBase],
+        policy: VeoRLActingPolicy,
+        *,
+        episodes: int,
+        interval: int,
+        record: int = 0,
+        max_steps: int | None = None,
+        video_dir: str | Path | None = None,
+        seed: int = 0,
+        progress: bool = True,
+    ) -> None:
+        self.make_env, self.policy = make_env, policy
+        self.episodes, self.interval, self.record, self.max_steps = episodes, interval, record, max_steps
+        self.video_dir = Path(video_dir) if video_dir is not None else None
+        self.seed, self.progress = seed, progress
+        self.trainer: Any = None
+
+    def register(self, trainer, name: str = "evaluation") -> None:
+        self.trainer = trainer
+        trainer.register_op("post_optim", self)
+
+    @property
+    def evaluations(self) -> list[dict]:
+        return self.trainer.records.setdefault("evaluations", [])
+
+    def __call__(self) -> None:
+        trainer = self.trainer
+        if trainer.current_stage != "policy" or not self.interval:
+            return
+        done = trainer.stage_updates["policy"]
+        if done % self.interval == 0:
+            self.evaluate()
+
+    def evaluate(self) -> dict:
+        """Run one evaluation now (skipped, returning the last one, if this policy update count was evaluated)."""
+        trainer = self.trainer
+        done = trainer.stage_updates.get("policy", 0)
+        if self.evaluations and self.evaluations[-1]["policy_updates"] == done:
+            return self.evaluations[-1]
+        with torch.random.fork_rng(devices=[]):
+            torch.manual_seed(self.seed)
+            env = TransformedEnv(self.make_env(), self.policy.env_transforms())
+            try:
+                result = evaluate_policy(
+                    env,
+                    self.policy,
+                    episodes=self.episodes,
+                    max_steps=self.max_steps,
+                    record=self.record,
+                    progress=self.progress,
+                    desc=f"eval @ {done} policy updates",
+                )
+            finally:
+                env.close()
+        summary = {"update": trainer.update, "policy_updates": done, **result.summary()}
+        if self.video_dir is not None and result.frames:
+            path = write_video(np.concatenate(result.frames), self.video_dir / f"eval_{done:07d}.mp4")
+            summary["video"] = str(path)
+        self.evaluations.append(summary)
+        if trainer.logger is not None:
+            for key in ("success_rate", "return_mean", "return_std", "length_mean"):
+                if summary.get(key) is not None:
+                    trainer.logger.log_scalar(f"eval/{key}", float(summary[key]), step=trainer.update)
+        return summary

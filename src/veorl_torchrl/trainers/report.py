@@ -1,0 +1,108 @@
+"""The report of a run: loss curves and evaluation curves as PNG, the history as CSV, ``metrics.json``."""
+
+from __future__ import annotations
+
+import csv
+import math
+import os
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+from matplotlib.figure import Figure
+
+from veorl_torchrl.data.dataset_dir import write_json_atomic
+
+__all__ = ["plot_evaluations", "plot_history", "write_history_csv", "write_metrics"]
+
+# The curves drawn per stage: (panel title, scalar names).
+PANELS = {
+    "ban": [
+        ("plan-net image NLL", ["ban/loss_plan_image"]),
+        ("VQ", ["ban/loss_vq_codebook", "ban/loss_vq_commitment"]),
+        ("plan KL / BC / MMD", ["ban/loss_plan_kl", "ban/loss_plan_bc", "ban/loss_mmd"]),
+        ("codebook", ["ban/perplexity", "ban/codes_in_use"]),
+    ],
+    "world_model": [
+        ("image NLL", ["world_model/loss_trunk_image", "world_model/loss_plan_target_image",
+                       "world_model/loss_plan_source_image"]),
+        ("reward NLL", ["world_model/loss_trunk_reward"]),
+        ("KL", ["world_model/trunk_kl", "world_model/plan_target_kl", "world_model/plan_source_kl"]),
+        ("behaviour cloning", ["world_model/loss_plan_target_bc", "world_model/loss_plan_source_bc",
+                               "world_model/loss_mmd"]),
+    ],
+    "policy": [
+        ("actor", ["actor/loss_actor"]),
+        ("critic", ["value/loss_value", "value/value_mean"]),
+        ("imagined return", ["actor/return_mean"]),
+        ("rewards (task / intrinsic)", ["actor/reward_task", "actor/reward_intrinsic", "actor/entropy"]),
+    ],
+}  # fmt: skip
+
+
+def _atomic_save(fig: Figure, path: Path) -> Path:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(f".{path.stem}.{os.getpid()}.tmp{path.suffix}")
+    fig.savefig(tmp, dpi=100)
+    os.replace(tmp, path)
+    return path
+
+
+def plot_history(history: Sequence[dict[str, Any]], path: str | os.PathLike) -> Path:
+    """Loss curves: one row of panels per stage that has rows in ``history``, over the update count."""
+    stages = [s for s in PANELS if any(r.get("stage") == s for r in history)]
+    fig = Figure(figsize=(16, 3.2 * max(1, len(stages))), layout="constrained")
+    axes = fig.subplots(max(1, len(stages)), 4, squeeze=False)
+    for row_axes, stage in zip(axes, stages, strict=False):
+        rows = [r for r in history if r.get("stage") == stage]
+        for ax, (title, names) in zip(row_axes, PANELS[stage], strict=True):
+            for name in names:
+                points = [(r["update"], r[name]) for r in rows if name in r and math.isfinite(r[name])]
+                if points:
+                    x, y = zip(*points, strict=True)
+                    ax.plot(x, y, label=name.split("/", 1)[1], marker="." if len(points) < 20 else None)
+            ax.set_title(f"{stage}: {title}", fontsize=9)
+            ax.set_xlabel("update")
+            if ax.lines:
+                ax.legend(fontsize=7)
+    if not stages:
+        axes[0][0].set_title("no training rows yet")
+    return _atomic_save(fig, Path(path))
+
+
+def plot_evaluations(evaluations: Sequence[dict[str, Any]], path: str | os.PathLike) -> Path:
+    """Success rate and return (mean +- std over episodes) against the number of policy updates."""
+    fig = Figure(figsize=(10, 3.5), layout="constrained")
+    ax_s, ax_r = fig.subplots(1, 2)
+    x = [e["policy_updates"] for e in evaluations]
+    if evaluations and evaluations[0].get("success_rate") is not None:
+        ax_s.plot(x, [e["success_rate"] for e in evaluations], marker="o")
+        ax_s.set_ylim(-0.05, 1.05)
+    ax_s.set_title(f"success rate ({evaluations[0]['episodes'] if evaluations else 0} episodes)")
+    mean = [e["return_mean"] for e in evaluations]
+    std = [e["return_std"] for e in evaluations]
+    ax_r.errorbar(x, mean, yerr=std, marker="o", capsize=3)
+    ax_r.set_title("return (mean +- std)")
+    for ax in (ax_s, ax_r):
+        ax.set_xlabel("policy updates")
+    return _atomic_save(fig, Path(path))
+
+
+def write_history_csv(history: Sequence[dict[str, Any]], path: str | os.PathLike) -> Path:
+    """All rows of ``history`` in one CSV (columns: the union of the rows' keys, in first-seen order)."""
+    path = Path(path)
+    fields: list[str] = []
+    for row in history:
+        fields += [k for k in row if k not in fields]
+    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
+    with open(tmp, "w", newline="") as f:
+        writer = csv.DictWriter(f, fieldnames=fields)
+        writer.writeheader()
+        writer.writerows(history)
+    os.replace(tmp, path)
+    return path
+
+
+def write_metrics(path: str | os.PathLike, metrics: dict[str, Any]) -> Path:
+    """``metrics.json``, written atomically."""
+    return write_json_atomic(path, metrics)

@@ -1,0 +1,238 @@
+"""One training run from a config: check the inputs, build, train (resuming), evaluate, write the report.
+
+The run folder (``run_dir``) holds::
+
+    config.yaml          the resolved config
+    checkpoint.pt        the latest checkpoint (atomic; resumed from when present)
+    logs/                the TorchRL logger's files (CSV by default)
+    history.csv          every logged row (losses and diagnostics averaged over logger.interval updates)
+    losses.png           loss curves per stage
+    eval.png             success rate and return against policy updates
+    videos/eval_*.mp4    the first eval.record episodes of each evaluation
+    imagined.mp4         ground truth, trunk reconstruction/prediction and plan-net prediction side by side
+    metrics.json         final evaluation, every evaluation, last losses, wall times, hand-overs
+"""
+
+from __future__ import annotations
+
+import random
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+from omegaconf import DictConfig, OmegaConf
+
+from veorl_torchrl.config import as_dict, to_train_config
+from veorl_torchrl.data.replay import make_sequence_buffer
+from veorl_torchrl.envs.registry import env_config, make_torchrl_env
+from veorl_torchrl.modules.acting_policy import VeoRLActingPolicy
+from veorl_torchrl.trainers.build import Run, build_run, check_env_actions, check_inputs
+from veorl_torchrl.trainers.checkpoint import load_checkpoint
+from veorl_torchrl.trainers.evaluation import imagined_rollout_frames
+from veorl_torchrl.trainers.hooks import EvaluationHook
+from veorl_torchrl.trainers.report import plot_evaluations, plot_history, write_history_csv, write_metrics
+from veorl_torchrl.trainers.trainer import VeoRLTrainer
+from veorl_torchrl.trainers.video import write_video
+
+__all__ = ["evaluate_checkpoint", "make_logger", "prepare_run", "train"]
+
+EVAL_SEED_OFFSET = 10_000
+CHECKPOINT = "checkpoint.pt"
+
+
+def make_logger(cfg: DictConfig, run_dir: Path):
+    """The TorchRL logger of ``logger.backend`` writing under ``<run_dir>/logs`` (None for ``none``)."""
+    backend = cfg.logger.backend
+    if backend == "none":
+        return None
+    from torchrl.record.loggers import get_logger
+
+    kwargs: dict[str, Any] = {}
+    if backend == "wandb":
+        kwargs["project"] = cfg.logger.project
+    try:
+        return get_logger(backend, logger_name=str(run_dir / "logs"), experiment_name="veorl", **kwargs)
+    except ImportError as err:
+        package = {"tensorboard": "tensorboard", "wandb": "wandb"}.get(backend, backend)
+        raise ImportError(
+            f"logger.backend={backend!r} needs the package {package!r} ({err}); pip install {package}, or use "
+            "logger.backend=csv."
+        ) from err
+
+
+def _seed_everything(seed: int) -> None:
+    torch.manual_seed(seed)
+    np.random.seed(seed)
+    random.seed(seed)
+
+
+def _eval_env_factory(cfg: DictConfig):
+    name, size, kwargs = cfg.env.name, cfg.env.image_size, dict(cfg.env.kwargs)
+    seed = cfg.seed + EVAL_SEED_OFFSET
+
+    def make_env():
+        return make_torchrl_env(name, seed=seed, image_size=size, **kwargs)
+
+    return make_env
+
+
+def prepare_run(cfg: DictConfig | dict, *, progress: bool | None = None) -> tuple[DictConfig, Run, Any, Any]:
+    """Validate the config and the inputs (paths, data, env) and build the run; nothing is trained yet.
+
+    Returns ``(cfg, run, make_env, action_spec)``.
+    """
+    cfg = to_train_config(cfg)
+    progress = cfg.logger.progress if progress is None else progress
+    env_config(cfg.env.name, image_size=cfg.env.image_size, **cfg.env.kwargs)  # unknown env or kwargs: fails here
+    run_dir = Path(cfg.run_dir)
+    checkpoint = run_dir / CHECKPOINT
+    if checkpoint.exists():
+        if not cfg.checkpoint.resume:
+            raise FileExistsError(
+                f"run_dir={str(run_dir)!r} already holds a checkpoint and checkpoint.resume=false; pick another "
+                "run_dir, delete the old run, or set checkpoint.resume=true to continue it."
+            )
+        load_checkpoint(checkpoint, as_dict(cfg))  # a config mismatch fails before anything is built
+    if cfg.threads is not None:
+        torch.set_num_threads(cfg.threads)
+    caches = check_inputs(cfg, progress=progress)
+    _seed_everything(cfg.seed)
+    run = build_run(cfg, caches)
+    make_env = _eval_env_factory(cfg)
+    env = make_env()
+    try:
+        check_env_actions(env, run.action_space, cfg.env.name)
+        action_spec = env.action_spec.clone()
+    finally:
+        env.close()
+    return cfg, run, make_env, action_spec
+
+
+def _imagined_video(cfg: DictConfig, run: Run, path: Path) -> Path | None:
+    cache = run.caches["target"]
+    length = cfg.data.batch_length
+    buffer = make_sequence_buffer(
+        cache, num_slices=4, slice_len=length, generator=torch.Generator().manual_seed(cfg.seed + 7)
+    )
+    with torch.random.fork_rng(devices=[]):
+        torch.manual_seed(cfg.seed + 7)
+        frames = imagined_rollout_frames(run.world_model, buffer.sample(), context=min(5, length - 1))
+    return write_video(frames, path, fps=10)
+
+
+def train(cfg: DictConfig | dict, *, progress: bool | None = None) -> dict[str, Any]:
+    """Train a run to the end (or to ``stop_after``), evaluate it and write its report; returns the metrics.
+
+    A run folder with a checkpoint is resumed (``checkpoint.resume=true``, the default) if its config matches.
+    """
+    started = time.perf_counter()
+    cfg, run, make_env, action_spec = prepare_run(cfg, progress=progress)
+    progress = cfg.logger.progress if progress is None else progress
+    run_dir = Path(cfg.run_dir)
+    run_dir.mkdir(parents=True, exist_ok=True)
+    (run_dir / "config.yaml").write_text(OmegaConf.to_yaml(cfg))
+    config = as_dict(cfg)
+    trainer = VeoRLTrainer(
+        stages=run.stages,
+        schedule=run.schedule,
+        buffers=run.buffers,
+        optimizers=run.optimizers,
+        generators=run.generators,
+        world_model=run.world_model,
+        handovers=run.handovers,
+        grad_clip=cfg.optim.grad_clip,
+        logger=make_logger(cfg, run_dir),
+        log_interval=cfg.logger.interval,
+        checkpoint_path=run_dir / CHECKPOINT,
+        checkpoint_interval=cfg.checkpoint.interval,
+        config=config,
+        stop_after=cfg.stop_after,
+        progress=progress,
+        device=cfg.device,
+    )
+    for name, module in run.modules().items():
+        trainer.register_module(name, module)
+    policy = VeoRLActingPolicy(run.world_model, run.actor, deterministic=True, action_spec=action_spec)
+    hook = EvaluationHook(
+        make_env,
+        policy,
+        episodes=cfg.eval.episodes,
+        interval=cfg.eval.interval,
+        record=cfg.eval.record,
+        max_steps=cfg.eval.max_steps,
+        video_dir=run_dir / "videos",
+        seed=cfg.seed + EVAL_SEED_OFFSET,
+        progress=progress,
+    )
+    hook.register(trainer)
+    resumed_at = trainer.update if trainer.resume() else None
+    finished = trainer.train()
+    write_history_csv(trainer.history, run_dir / "history.csv")
+    plot_history(trainer.history, run_dir / "losses.png")
+    if not finished:
+        return {"status": "stopped", "update": trainer.update, "resumed_at": resumed_at}
+    final = hook.evaluate()
+    trainer.save()
+    files = {"losses": "losses.png", "history": "history.csv", "config": "config.yaml"}
+    evaluations = trainer.records.get("evaluations", [])
+    plot_evaluations(evaluations, run_dir / "eval.png")
+    files["eval_plot"] = "eval.png"
+    if cfg.eval.imagined_video:
+        _imagined_video(cfg, run, run_dir / "imagined.mp4")
+        files["imagined_video"] = "imagined.mp4"
+    last = {}
+    for row in trainer.history:
+        last.setdefault(row["stage"], {}).update({k: v for k, v in row.items() if k not in ("stage",)})
+    metrics = {
+        "status": "finished",
+        "env": cfg.env.name,
+        "seed": cfg.seed,
+        "updates": trainer.update,
+        "stage_updates": trainer.stage_updates,
+        "final_eval": {k: v for k, v in final.items() if k not in ("returns", "successes", "lengths")},
+        "final_eval_episodes": {k: final[k] for k in ("returns", "successes", "lengths")},
+        "evaluations": [{k: v for k, v in e.items() if k not in ("returns", "successes", "lengths")}
+                        for e in evaluations],
+        "last_losses": last,
+        "handovers": trainer.handover_log,
+        "train_time_s": trainer.train_time_s,
+        "wall_time_s": time.perf_counter() - started,
+        "resumed_at_update": resumed_at,
+        "files": files,
+    }  # fmt: skip
+    write_metrics(run_dir / "metrics.json", metrics)
+    return metrics
+
+
+def evaluate_checkpoint(cfg: DictConfig | dict, *, checkpoint: str | None = None, out: str | None = None) -> dict:
+    """Evaluate the actor of a run's checkpoint (``<run_dir>/checkpoint.pt`` by default); writes ``out`` JSON."""
+    cfg, run, make_env, action_spec = prepare_run(cfg)
+    path = Path(checkpoint) if checkpoint else Path(cfg.run_dir) / CHECKPOINT
+    state = load_checkpoint(path, as_dict(cfg))
+    for name, module in run.modules().items():
+        module.load_state_dict(state["modules"][name])
+    policy = VeoRLActingPolicy(run.world_model, run.actor, deterministic=True, action_spec=action_spec)
+
+    class _Trainer:  # the hook's view of a trainer
+        records: dict = {}
+        stage_updates = state["stage_updates"]
+        update = state["position"]["update"]
+        logger = None
+
+    hook = EvaluationHook(
+        make_env,
+        policy,
+        episodes=cfg.eval.episodes,
+        interval=0,
+        record=cfg.eval.record,
+        max_steps=cfg.eval.max_steps,
+        video_dir=Path(out).parent if out else Path(cfg.run_dir) / "videos",
+        seed=cfg.seed + EVAL_SEED_OFFSET,
+        progress=cfg.logger.progress,
+    )
+    hook.trainer = _Trainer()
+    summary = hook.evaluate()
+    write_metrics(Path(out) if out else Path(cfg.run_dir) / "evaluation.json", summary)
+    return summary

@@ -1,0 +1,348 @@
+"""The offline trainer: walks a schedule of stages, runs their updates, calls hooks, logs and checkpoints.
+
+It keeps TorchRL's trainer contract (``register_op(dest, op)``, hook objects with a ``register(trainer)``
+method, ``register_module(name, module)`` for what a checkpoint holds, ``state_dict``/``load_state_dict``) but
+has no collector: every update samples its batch from the replay buffers its stage names. Hook points:
+
+* ``setup()`` before the first update and ``shutdown()`` after the last (also after an interrupt);
+* ``pre_stage(phase)`` / ``post_stage(phase)`` when a phase starts (not when it is resumed mid-way) and ends;
+* ``batch_process(batch) -> batch`` on each sampled batch, before the stage's ``prepare``;
+* ``post_loss(step_name, out)`` after each loss forward;
+* ``post_optim()`` after each update (evaluation hooks go here; they read ``trainer.update``,
+  ``trainer.stage_updates`` and ``trainer.current_stage``);
+* ``post_optim_log(scalars) -> dict | None``: extra scalars to log for this update.
+
+Scalars of the updates are averaged over ``log_interval`` updates into rows of :attr:`history` (kept in the
+checkpoint, so a resumed run reports the same rows as one that ran straight through) and written to the
+TorchRL logger. A checkpoint is written every ``checkpoint_interval`` updates, at every phase end, when
+``stop_after`` updates are reached, and on ``KeyboardInterrupt``.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import json
+import math
+import time
+from collections.abc import Callable, Iterator
+from pathlib import Path
+from typing import Any
+
+import torch
+from tensordict import TensorDict, TensorDictBase
+from torch import nn
+from tqdm import tqdm
+
+from veorl_torchrl.modules.world_model import VeoRLWorldModel
+from veorl_torchrl.trainers.checkpoint import load_checkpoint, rng_state, save_checkpoint, set_rng_state
+from veorl_torchrl.trainers.stages import HandOver, Phase, Stage
+
+__all__ = ["HOOK_POINTS", "VeoRLTrainer"]
+
+HOOK_POINTS = (
+    "setup",
+    "pre_stage",
+    "batch_process",
+    "post_loss",
+    "post_optim",
+    "post_optim_log",
+    "post_stage",
+    "shutdown",
+)
+_BOOKKEEPING = ("index", "collector")
+# Scalars shown in the progress bar of each stage (when present).
+_SHOWN = {
+    "ban": ("ban/loss_plan_image", "ban/loss_vq_codebook", "ban/codes_in_use"),
+    "world_model": ("world_model/loss_trunk_image", "world_model/loss_trunk_reward", "world_model/trunk_kl"),
+    "policy": ("actor/return_mean", "value/loss_value", "actor/reward_intrinsic"),
+}
+
+
+@contextlib.contextmanager
+def _frozen_parts(world_model: VeoRLWorldModel | None, trainable: tuple[str, ...] | None) -> Iterator[None]:
+    """Freeze the world-model parts not in ``trainable`` (all of them trainable when None)."""
+    if world_model is None or trainable is None:
+        yield
+        return
+    frozen = [
+        p
+        for name, params in world_model.parameter_groups().items()
+        if name not in trainable
+        for p in params
+        if p.requires_grad
+    ]
+    for p in frozen:
+        p.requires_grad_(False)
+    try:
+        yield
+    finally:
+        for p in frozen:
+            p.requires_grad_(True)
+
+
+class VeoRLTrainer:
+    """Runs ``schedule`` (a list of :class:`~veorl_torchrl.trainers.stages.Phase`) over ``stages``.
+
+    Args:
+        stages: ``{name: Stage}``.
+        schedule: the phases in order.
+        buffers: ``{member: replay buffer}`` the stages sample from (``"target"``, ``"source"``, ...).
+        optimizers: ``{name: torch optimizer}`` that the stages' loss steps name.
+        generators: the replay buffers' ``torch.Generator`` objects (their states are checkpointed).
+        world_model: frees/freezes the parts a stage does not train (``Stage.trainable``).
+        handovers: named steps run when their phase starts.
+        grad_clip: gradient-norm clip of every step (100).
+        logger: a TorchRL logger (``torchrl.record.loggers``) or None.
+        log_interval: updates per logged row.
+        checkpoint_path: where checkpoints go (None: none are written).
+        checkpoint_interval: updates between checkpoints (0: only at phase ends, stops and interrupts).
+        config: the resolved run config (saved in checkpoints; a checkpoint with another one is refused).
+        stop_after: stop after this many updates in all (a checkpoint is written; ``train`` returns False).
+        progress: show a progress bar per phase.
+        device: where the sampled batches go (the modules must be there already).
+    """
+
+    def __init__(
+        self,
+        *,
+        stages: dict[str, Stage],
+        schedule: list[Phase],
+        buffers: dict[str, Any],
+        optimizers: dict[str, torch.optim.Optimizer],
+        generators: dict[str, torch.Generator] | None = None,
+        world_model: VeoRLWorldModel | None = None,
+        handovers: list[HandOver] | None = None,
+        grad_clip: float = 100.0,
+        logger: Any = None,
+        log_interval: int = 10,
+        checkpoint_path: str | Path | None = None,
+        checkpoint_interval: int = 0,
+        config: dict | None = None,
+        stop_after: int | None = None,
+        progress: bool = True,
+        device: str | torch.device = "cpu",
+    ) -> None:
+        for phase in schedule:
+            if phase.stage not in stages:
+                raise ValueError(f"VeoRLTrainer: the schedule names stage {phase.stage!r}; stages are {list(stages)}.")
+            for member in stages[phase.stage].members:
+                if member not in buffers:
+                    raise ValueError(
+                        f"VeoRLTrainer: stage {phase.stage!r} samples {member!r} but no such buffer was given "
+                        f"(buffers: {list(buffers)})."
+                    )
+            for step in stages[phase.stage].steps:
+                if step.optimizer not in optimizers:
+                    raise ValueError(
+                        f"VeoRLTrainer: loss step {step.name!r} uses optimizer {step.optimizer!r}; "
+                        f"optimizers are {list(optimizers)}."
+                    )
+        if log_interval < 1:
+            raise ValueError(f"VeoRLTrainer: log_interval={log_interval}; expected >= 1.")
+        self.stages, self.schedule, self.buffers, self.optimizers = stages, schedule, buffers, optimizers
+        self.generators = generators or {}
+        self.world_model, self.handovers, self.grad_clip = world_model, handovers or [], grad_clip
+        self.logger, self.log_interval = logger, log_interval
+        self.checkpoint_path = Path(checkpoint_path) if checkpoint_path is not None else None
+        self.checkpoint_interval, self.config, self.stop_after = checkpoint_interval, config, stop_after
+        self.progress, self.device = progress, torch.device(device)
+        self.modules: dict[str, nn.Module] = {}
+        self._ops: dict[str, list[tuple[Callable, dict]]] = {name: [] for name in HOOK_POINTS}
+        # position and history (checkpointed)
+        self.phase_index, self.phase_update, self.update = 0, 0, 0
+        self.stage_updates: dict[str, int] = {name: 0 for name in stages}
+        self.history: list[dict[str, float]] = []
+        self.records: dict[str, list] = {}  # hook-owned lists (e.g. evaluations), checkpointed as JSON
+        self.handover_log: list[str] = []
+        self.train_time_s = 0.0
+        self._pending: dict[str, list[float]] = {}
+
+    # ------------------------------------------------------------------ TorchRL-style registration
+    def register_op(self, dest: str, op: Callable, **kwargs) -> None:
+        """Add ``op`` at hook point ``dest`` (one of :data:`HOOK_POINTS`)."""
+        if dest not in self._ops:
+            raise ValueError(f"register_op: dest={dest!r}; expected one of {list(HOOK_POINTS)}.")
+        self._ops[dest].append((op, kwargs))
+
+    register_hook = register_op
+
+    def register_module(self, name: str, module: nn.Module) -> None:
+        """Include ``module``'s state dict in checkpoints under ``name``."""
+        if name in self.modules:
+            raise ValueError(f"register_module: a module named {name!r} is already registered.")
+        self.modules[name] = module
+
+    def _call(self, dest: str, *args) -> list:
+        return [op(*args, **kwargs) for op, kwargs in self._ops[dest]]
+
+    @property
+    def current_stage(self) -> str | None:
+        return self.schedule[self.phase_index].stage if self.phase_index < len(self.schedule) else None
+
+    @property
+    def total_updates(self) -> int:
+        return sum(p.updates for p in self.schedule)
+
+    # ------------------------------------------------------------------ state
+    def state_dict(self) -> dict[str, Any]:
+        return {
+            "position": {"phase_index": self.phase_index, "phase_update": self.phase_update, "update": self.update},
+            "stage_updates": dict(self.stage_updates),
+            "modules": {name: m.state_dict() for name, m in self.modules.items()},
+            "optimizers": {name: o.state_dict() for name, o in self.optimizers.items()},
+            "generators": {name: g.get_state() for name, g in self.generators.items()},
+            "rng": rng_state(),
+            "history": json.dumps(self.history),
+            "records": json.dumps(self.records),
+            "handover_log": list(self.handover_log),
+            "pending": json.dumps(self._pending),
+            "train_time_s": float(self.train_time_s),
+            "logger": self._logger_state(),
+        }
+
+    def load_state_dict(self, state: dict[str, Any]) -> None:
+        position = state["position"]
+        self.phase_index, self.phase_update = position["phase_index"], position["phase_update"]
+        self.update = position["update"]
+        self.stage_updates.update(state["stage_updates"])
+        for name, module in self.modules.items():
+            module.load_state_dict(state["modules"][name])
+        for name, opt in self.optimizers.items():
+            opt.load_state_dict(state["optimizers"][name])
+        for name, gen in self.generators.items():
+            gen.set_state(state["generators"][name])
+        set_rng_state(state["rng"])
+        self.history = json.loads(state["history"])
+        self.records = json.loads(state["records"])
+        self.handover_log = list(state["handover_log"])
+        self._pending = json.loads(state["pending"])
+        self.train_time_s = state["train_time_s"]
+
+    def _logger_state(self) -> dict:
+        getter = getattr(self.logger, "state_dict", None)
+        try:
+            return json.loads(json.dumps(getter())) if getter is not None else {}
+        except (TypeError, ValueError, NotImplementedError):
+            return {}
+
+    def save(self) -> Path | None:
+        """Write a checkpoint now (if a path was given)."""
+        if self.checkpoint_path is None:
+            return None
+        return save_checkpoint(self.checkpoint_path, self.state_dict(), self.config or {})
+
+    def resume(self, path: str | Path | None = None) -> bool:
+        """Load the checkpoint at ``path`` (default ``checkpoint_path``) if it exists; True if one was loaded."""
+        path = Path(path) if path is not None else self.checkpoint_path
+        if path is None or not path.is_file():
+            return False
+        self.load_state_dict(load_checkpoint(path, self.config))
+        return True
+
+    # ------------------------------------------------------------------ the loop
+    def train(self) -> bool:
+        """Run the remaining schedule; True when it finished, False when ``stop_after`` stopped it."""
+        self._call("setup")
+        try:
+            finished = self._run()
+        except KeyboardInterrupt:
+            self.save()
+            raise
+        finally:
+            self._call("shutdown")
+        return finished
+
+    def _run(self) -> bool:
+        while self.phase_index < len(self.schedule):
+            phase = self.schedule[self.phase_index]
+            stage = self.stages[phase.stage]
+            if self.phase_update == 0:
+                for handover in self.handovers:
+                    if handover.phase_index == self.phase_index:
+                        self.handover_log.append(f"{handover.name} (before phase {self.phase_index}): {handover.run()}")
+                self._call("pre_stage", phase)
+            desc = f"{self.phase_index + 1}/{len(self.schedule)} {phase.stage}"
+            with tqdm(
+                total=phase.updates, initial=self.phase_update, desc=desc, disable=not self.progress, dynamic_ncols=True
+            ) as bar:
+                while self.phase_update < phase.updates:
+                    started = time.perf_counter()
+                    scalars = self._update(stage)
+                    self.train_time_s += time.perf_counter() - started
+                    self.phase_update += 1
+                    self.update += 1
+                    self.stage_updates[phase.stage] += 1
+                    for extra in self._call("post_optim_log", scalars):
+                        if extra:
+                            scalars.update(extra)
+                    self._accumulate(scalars, phase.stage)
+                    self._call("post_optim")
+                    bar.update(1)
+                    shown = {k.split("/", 1)[1]: scalars[k] for k in _SHOWN.get(phase.stage, ()) if k in scalars}
+                    bar.set_postfix({k: f"{v:.3g}" for k, v in shown.items()}, refresh=False)
+                    if self.stop_after is not None and self.update >= self.stop_after:
+                        self.save()
+                        return False
+                    if self.checkpoint_interval and self.update % self.checkpoint_interval == 0:
+                        self.save()
+            self._call("post_stage", phase)
+            self._flush(phase.stage)
+            self.phase_index += 1
+            self.phase_update = 0
+            self.save()
+        return True
+
+    def _sample(self, stage: Stage) -> TensorDict:
+        members = {m: self.buffers[m].sample().exclude(*_BOOKKEEPING) for m in stage.members}
+        return TensorDict(members, batch_size=[]).to(self.device)
+
+    def _update(self, stage: Stage) -> dict[str, float]:
+        batch = self._sample(stage)
+        for op, kwargs in self._ops["batch_process"]:
+            batch = op(batch, **kwargs)
+        data = stage.prepare(batch) if stage.prepare is not None else batch
+        outputs: dict[str, TensorDictBase] = {}
+        scalars: dict[str, float] = {}
+        with _frozen_parts(self.world_model, stage.trainable):
+            for step in stage.steps:
+                source = data if step.reads == "batch" else outputs[step.reads]
+                out = step.loss(source)
+                self._call("post_loss", step.name, out)
+                loss = sum(out[k] for k in out.keys() if isinstance(k, str) and k.startswith("loss_"))
+                optimizer = self.optimizers[step.optimizer]
+                optimizer.zero_grad(set_to_none=True)
+                loss.backward()
+                params = [p for group in optimizer.param_groups for p in group["params"] if p.grad is not None]
+                grad_norm = torch.nn.utils.clip_grad_norm_(params, self.grad_clip) if params else torch.zeros(())
+                optimizer.step()
+                outputs[step.name] = out
+                for key, value in out.items():
+                    if isinstance(value, torch.Tensor) and value.numel() == 1:
+                        scalars[f"{step.name}/{key}"] = float(value)
+                scalars[f"{step.name}/loss"] = float(loss)
+                scalars[f"{step.name}/grad_norm"] = float(grad_norm)
+        for _, fn in stage.after_update:
+            fn()
+        return scalars
+
+    # ------------------------------------------------------------------ logging
+    def _accumulate(self, scalars: dict[str, float], stage: str) -> None:
+        for key, value in scalars.items():
+            self._pending.setdefault(key, []).append(value)
+        if self.phase_update % self.log_interval == 0:
+            self._flush(stage)
+
+    def _flush(self, stage: str) -> None:
+        if not self._pending:
+            return
+        row: dict[str, Any] = {"update": self.update, "stage": stage, "stage_update": self.stage_updates[stage]}
+        for key, values in self._pending.items():
+            finite = [v for v in values if math.isfinite(v)]
+            row[key] = sum(finite) / len(finite) if finite else float("nan")
+        row["train_time_s"] = self.train_time_s
+        self._pending = {}
+        self.history.append(row)
+        if self.logger is not None:
+            for key, value in row.items():
+                if key != "stage" and isinstance(value, float | int):
+                    self.logger.log_scalar(key, float(value), step=self.update)
