@@ -16,6 +16,7 @@ import torch
 from omegaconf import DictConfig
 from torch import nn
 
+from veorl_torchrl.config import ConfigError
 from veorl_torchrl.data import keys
 from veorl_torchrl.data.cache import DatasetCache, load_cache
 from veorl_torchrl.data.replay import make_sequence_buffer
@@ -134,7 +135,7 @@ def check_inputs(cfg: DictConfig, *, progress: bool = True) -> dict[str, Dataset
     for name, cache in caches.items():
         shape = cache.image_shape
         if shape[-1] != size or shape[-2] != size:
-            raise ValueError(
+            raise ConfigError(
                 f"data.{name}_dir={getattr(data, name + '_dir')!r} holds "
                 f"{shape[-2]}x{shape[-1]} frames but env.image_size={size}; set env.image_size={shape[-1]} or use "
                 f"data of {size}x{size} frames."
@@ -149,7 +150,7 @@ def check_env_actions(env, space: ActionSpace, env_name: str) -> None:
     if space.discrete and hasattr(env.action_spec, "n"):
         dim = int(env.action_spec.n)
     if dim != space.dim:
-        raise ValueError(
+        raise ConfigError(
             f"env.name={env_name!r} has {dim}-d actions but the target dataset has {space.dim}-d actions; "
             "evaluate in the env the dataset was collected in."
         )
@@ -177,7 +178,7 @@ def build_run(cfg: DictConfig, caches: dict[str, DatasetCache]) -> Run:
     feature_dim, code_dim = world_model.trunk.feature_dim, world_model.ban.code_dim
     dist = behavior.actor_dist or ("onehot" if space.discrete else "truncated_normal")
     if space.discrete and dist != "onehot":
-        raise ValueError(
+        raise ConfigError(
             f"algorithm.behavior.actor_dist={dist!r} but the dataset's actions are discrete (one-hot); use onehot."
         )
     bounds = {} if space.discrete else {"low": torch.tensor(space.low), "high": torch.tensor(space.high)}

@@ -86,7 +86,7 @@ class EvaluationHook:
         summary = {"update": trainer.update, "policy_updates": done, **result.summary()}
         if self.video_dir is not None and result.frames:
             path = write_video(np.concatenate(result.frames), self.video_dir / f"eval_{done:07d}.mp4")
-            summary["video"] = str(path)
+            summary["video"] = str(path.relative_to(self.video_dir.parent))  # relative: the same in every run
         self.evaluations.append(summary)
         if trainer.logger is not None:
             for key in ("success_rate", "return_mean", "return_std", "length_mean"):

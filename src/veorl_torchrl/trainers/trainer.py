@@ -318,8 +318,8 @@ class VeoRLTrainer:
                 outputs[step.name] = out
                 for key, value in out.items():
                     if isinstance(value, torch.Tensor) and value.numel() == 1:
-                        scalars[f"{step.name}/{key}"] = float(value)
-                scalars[f"{step.name}/loss"] = float(loss)
+                        scalars[f"{step.name}/{key}"] = float(value.detach())
+                scalars[f"{step.name}/loss"] = float(loss.detach())
                 scalars[f"{step.name}/grad_norm"] = float(grad_norm)
         for _, fn in stage.after_update:
             fn()

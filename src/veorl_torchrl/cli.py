@@ -1,0 +1,141 @@
+"""The ``veorl`` command line (also ``python -m veorl_torchrl``): ``veorl <command> [hydra overrides ...]``.
+
+Commands: ``collect``, ``make-source``, ``train``, ``evaluate``, ``demo``. Overrides use hydra's syntax
+(``key=value``, ``group=option``, ``+new_key=value``) on the command's config in the package's ``configs/``
+folder (or ``--config-dir DIR``). ``--print-config`` prints the composed config and exits.
+"""
+
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+
+from hydra import compose, initialize_config_dir
+from hydra.errors import HydraException
+from omegaconf import OmegaConf
+
+from veorl_torchrl import commands
+from veorl_torchrl.config import ConfigError, register_configs
+from veorl_torchrl.trainers.checkpoint import CheckpointMismatch
+
+__all__ = ["main"]
+
+COMMANDS = {
+    "collect": ("collect", "collect an offline target dataset with a scripted behaviour policy"),
+    "make-source": ("make_source", "build (or import) an action-free source clip set"),
+    "train": ("train", "train all three stages, evaluate and write the report folder"),
+    "evaluate": ("train", "evaluate a run's checkpoint (same overrides as train; checkpoint=PATH optional)"),
+    "demo": ("demo", "collect a small Meta-World dataset and source set, train with preset=cpu_small, report"),
+}
+USAGE = "usage: veorl <command> [--config-dir DIR] [--print-config] [overrides ...]\n\ncommands:\n" + "\n".join(
+    f"  {name:<12} {help_}" for name, (_, help_) in COMMANDS.items()
+)
+
+
+def config_dir() -> Path:
+    """The packaged hydra config folder."""
+    return Path(__file__).resolve().parent / "configs"
+
+
+def _compose(directory: Path, name: str, overrides: list[str]):
+    with initialize_config_dir(config_dir=str(directory), version_base=None):
+        return compose(config_name=name, overrides=overrides)
+
+
+def _split_options(args: list[str]) -> tuple[Path, bool, list[str]]:
+    directory, show, rest = config_dir(), False, []
+    i = 0
+    while i < len(args):
+        arg = args[i]
+        if arg == "--config-dir":
+            if i + 1 >= len(args):
+                raise SystemExit("--config-dir needs a folder")
+            directory = Path(args[i + 1]).resolve()
+            i += 2
+            continue
+        if arg.startswith("--config-dir="):
+            directory = Path(arg.split("=", 1)[1]).resolve()
+        elif arg == "--print-config":
+            show = True
+        else:
+            rest.append(arg)
+        i += 1
+    if not (directory / "train.yaml").is_file():
+        raise SystemExit(f"--config-dir {directory}: no train.yaml there; copy the package's configs/ folder first.")
+    return directory, show, rest
+
+
+def _pop(overrides: list[str], key: str) -> tuple[str | None, list[str]]:
+    value, rest = None, []
+    for item in overrides:
+        if item.startswith(f"{key}="):
+            value = item.split("=", 1)[1]
+        else:
+            rest.append(item)
+    return value, rest
+
+
+def _demo_configs(directory: Path, overrides: list[str]):
+    train_overrides = [o[len("train.") :] for o in overrides if o.startswith("train.")]
+    demo_cfg = _compose(directory, "demo", [o for o in overrides if not o.startswith("train.")])
+    OmegaConf.resolve(demo_cfg)
+    task = demo_cfg.task
+    train_cfg = _compose(
+        directory,
+        "train",
+        [
+            "preset=cpu_small",
+            f"env=metaworld_{task.replace('-', '_')}",
+            f"seed={demo_cfg.seed}",
+            f"data.target_dir={demo_cfg.collect.out_dir}",
+            f"data.source_dir={demo_cfg.source.out_dir}",
+            f"run_dir={demo_cfg.root}/run",
+            *train_overrides,
+        ],
+    )
+    return demo_cfg, train_cfg
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = list(sys.argv[1:] if argv is None else argv)
+    if not args or args[0] in ("-h", "--help", "help"):
+        print(USAGE)
+        return 0
+    command, rest = args[0], args[1:]
+    if command not in COMMANDS:
+        print(f"veorl: unknown command {command!r}.\n{USAGE}", file=sys.stderr)
+        return 2
+    directory, show, overrides = _split_options(rest)
+    register_configs()
+    try:
+        if command == "demo":
+            demo_cfg, train_cfg = _demo_configs(directory, overrides)
+            if show:
+                print(OmegaConf.to_yaml(demo_cfg) + "---\n" + OmegaConf.to_yaml(train_cfg))
+                return 0
+            commands.demo(demo_cfg.collect, demo_cfg.source, train_cfg)
+            return 0
+        checkpoint = out = None
+        if command == "evaluate":
+            checkpoint, overrides = _pop(overrides, "checkpoint")
+            out, overrides = _pop(overrides, "out")
+        cfg = _compose(directory, COMMANDS[command][0], overrides)
+        if show:
+            print(OmegaConf.to_yaml(cfg))
+            return 0
+        if command == "collect":
+            commands.collect(cfg)
+        elif command == "make-source":
+            commands.make_source(cfg)
+        elif command == "train":
+            commands.train_run(cfg)
+        else:
+            commands.evaluate_run(cfg, checkpoint=checkpoint, out=out)
+    except (ConfigError, CheckpointMismatch, HydraException, FileNotFoundError, FileExistsError) as err:
+        print(f"veorl {command}: {err}", file=sys.stderr)
+        return 1
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,204 @@
+"""End to end: real tiny Meta-World data, the ``debug`` preset, the ``veorl`` command line, resume, determinism."""
+
+from __future__ import annotations
+
+import json
+import shutil
+from pathlib import Path
+
+import pytest
+import torch
+
+from veorl_torchrl.cli import main
+from veorl_torchrl.data.collect import CollectConfig, collect_dataset
+from veorl_torchrl.data.source_set import SourceSetConfig, build_source_set
+
+pytest.importorskip("metaworld")
+pytest.importorskip("av")
+
+EVAL_KEYS = ("returns", "successes", "lengths", "return_mean", "success_rate", "episodes")
+
+
+@pytest.fixture(scope="module")
+def data(tmp_path_factory) -> dict[str, Path]:
+    root = tmp_path_factory.mktemp("pipeline")
+    target, source = root / "target", root / "source"
+    collect_dataset(
+        CollectConfig(
+            env="metaworld/button-press", recipe="medium", episodes=3, out_dir=str(target), image_size=32, max_steps=30
+        ),
+        progress=False,
+    )
+    build_source_set(
+        SourceSetConfig(
+            benchmark="metaworld",
+            clips=3,
+            out_dir=str(source),
+            clip_length=20,
+            min_length=10,
+            image_size=32,
+            scenes=["metaworld/reach/corner2", "metaworld/push/corner3"],
+        ),
+        progress=False,
+    )
+    return {"target": target, "source": source, "root": root}
+
+
+def _train(data, run_dir: Path, *extra: str) -> int:
+    return main(
+        [
+            "train",
+            "preset=debug",
+            f"data.target_dir={data['target']}",
+            f"data.source_dir={data['source']}",
+            f"run_dir={run_dir}",
+            *extra,
+        ]
+    )
+
+
+def _metrics(run_dir: Path) -> dict:
+    return json.loads((run_dir / "metrics.json").read_text())
+
+
+def _comparable(metrics: dict) -> dict:
+    """The metrics without wall times and the resume marker."""
+    drop = ("train_time_s", "wall_time_s", "resumed_at_update")
+    out = {k: v for k, v in metrics.items() if k not in drop}
+    out["last_losses"] = {
+        s: {k: v for k, v in row.items() if k != "train_time_s"} for s, row in out["last_losses"].items()
+    }
+    return out
+
+
+def _parameters(run_dir: Path) -> dict[str, torch.Tensor]:
+    state = torch.load(run_dir / "checkpoint.pt", weights_only=True)
+    return {f"{m}.{k}": v for m, sd in state["modules"].items() for k, v in sd.items()}
+
+
+@pytest.fixture(scope="module")
+def straight(data) -> Path:
+    run_dir = data["root"] / "straight"
+    assert _train(data, run_dir) == 0
+    return run_dir
+
+
+def test_debug_run_writes_the_report(straight):
+    for name in (
+        "config.yaml",
+        "checkpoint.pt",
+        "history.csv",
+        "losses.png",
+        "eval.png",
+        "imagined.mp4",
+        "metrics.json",
+    ):
+        assert (straight / name).is_file() and (straight / name).stat().st_size > 0, name
+    assert sorted(p.name for p in (straight / "videos").glob("*.mp4")) == ["eval_0000002.mp4", "eval_0000004.mp4"]
+    assert any((straight / "logs").rglob("*.csv")), "the TorchRL CSV logger wrote nothing"
+    metrics = _metrics(straight)
+    assert metrics["status"] == "finished"
+    assert metrics["updates"] == 12
+    assert metrics["stage_updates"] == {"ban": 4, "world_model": 4, "policy": 4}
+    final = metrics["final_eval"]
+    assert final["episodes"] == 2 and final["policy_updates"] == 4
+    assert 0.0 <= final["success_rate"] <= 1.0
+    assert len(metrics["final_eval_episodes"]["lengths"]) == 2
+    assert all(length == 20 for length in metrics["final_eval_episodes"]["lengths"])  # eval.max_steps
+    assert [e["policy_updates"] for e in metrics["evaluations"]] == [2, 4]
+    for stage, key in (("ban", "ban/loss_vq_codebook"), ("world_model", "world_model/loss_trunk_image"),
+                       ("policy", "actor/loss_actor")):  # fmt: skip
+        assert key in metrics["last_losses"][stage]
+    assert len(metrics["handovers"]) == 2 and all("shared" in line for line in metrics["handovers"])
+
+
+def test_same_seed_same_metrics(data, straight):
+    again = data["root"] / "again"
+    assert _train(data, again) == 0
+    assert _comparable(_metrics(again)) == _comparable(_metrics(straight))
+    a, b = _parameters(again), _parameters(straight)
+    assert a.keys() == b.keys()
+    assert all(torch.equal(a[k], b[k]) for k in a)
+
+
+def test_other_seed_other_parameters(data, straight):
+    other = data["root"] / "other_seed"
+    assert _train(data, other, "seed=1") == 0
+    a, b = _parameters(other), _parameters(straight)
+    assert any(not torch.equal(a[k], b[k]) for k in a if a[k].is_floating_point())
+
+
+def test_interrupted_and_resumed_equals_straight_through(data, straight):
+    run_dir = data["root"] / "resumed"
+    assert _train(data, run_dir, "stop_after=6") == 0  # mid world-model stage
+    state = torch.load(run_dir / "checkpoint.pt", weights_only=True)
+    assert state["position"] == {"phase_index": 1, "phase_update": 2, "update": 6}
+    assert not (run_dir / "metrics.json").exists()
+    assert _train(data, run_dir) == 0
+    resumed = _metrics(run_dir)
+    assert resumed["resumed_at_update"] == 6
+    assert _comparable(resumed) == _comparable(_metrics(straight))
+    a, b = _parameters(run_dir), _parameters(straight)
+    assert all(torch.allclose(a[k].float(), b[k].float(), atol=1e-6) for k in a)
+
+
+def test_resume_in_the_policy_stage(data, straight):
+    run_dir = data["root"] / "resumed_policy"
+    assert _train(data, run_dir, "stop_after=11") == 0  # after the first evaluation
+    assert _train(data, run_dir) == 0
+    assert _comparable(_metrics(run_dir)) == _comparable(_metrics(straight))
+
+
+def test_resume_with_another_config_is_refused(data, straight, capsys):
+    run_dir = data["root"] / "mismatch"
+    shutil.copytree(straight, run_dir)
+    assert _train(data, run_dir, "optim.model_lr=0.5") == 1
+    err = capsys.readouterr().err
+    assert "optim.model_lr" in err and "0.5" in err and "another config" in err
+
+
+def test_existing_run_without_resume_is_refused(data, straight, capsys):
+    assert _train(data, straight, "checkpoint.resume=false") == 1
+    assert "checkpoint.resume=false" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize(
+    ("override", "expected"),
+    [
+        ("data.target_dir=/no/such/folder", "data.target_dir='/no/such/folder': no such directory"),
+        ("data.source_dir=/no/such/clips", "data.source_dir='/no/such/clips': no such directory"),
+        ("schedule.kind=zigzag", "schedule.kind='zigzag' is not allowed"),
+        ("env.image_size=64", "holds 32x32 frames but env.image_size=64"),
+        ("env=highway", "has 2-d actions but the target dataset has 4-d actions"),
+    ],
+)
+def test_bad_inputs_fail_before_training(data, tmp_path, capsys, override, expected):
+    run_dir = tmp_path / "bad"
+    assert _train(data, run_dir, override) == 1
+    assert expected in capsys.readouterr().err
+    assert not (run_dir / "checkpoint.pt").exists()
+
+
+def test_evaluate_command_reproduces_the_final_evaluation(data, straight, tmp_path):
+    out = tmp_path / "eval.json"
+    code = main(
+        [
+            "evaluate",
+            "preset=debug",
+            f"data.target_dir={data['target']}",
+            f"data.source_dir={data['source']}",
+            f"run_dir={straight}",
+            f"out={out}",
+        ]
+    )
+    assert code == 0
+    summary = json.loads(out.read_text())
+    final = _metrics(straight)["final_eval_episodes"]
+    assert summary["returns"] == final["returns"] and summary["lengths"] == final["lengths"]
+
+
+def test_print_config_and_unknown_command(capsys):
+    assert main(["train", "preset=debug", "--print-config"]) == 0
+    assert "image_size: 32" in capsys.readouterr().out
+    assert main(["fly"]) == 2
+    assert "unknown command 'fly'" in capsys.readouterr().err
