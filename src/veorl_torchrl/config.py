@@ -239,6 +239,8 @@ _POSITIVE = (
     "model.num_codes",
     "model.code_dim",
     "model.units",
+    "model.num_classes",
+    "model.ban_hidden",
     "model.reward_layers",
     "model.actor_layers",
     "model.critic_layers",
@@ -257,6 +259,13 @@ _NON_NEGATIVE = (
     "checkpoint.interval",
     "seed",
     "model.dead_code_steps",
+)
+_WEIGHTS = (
+    "algorithm.ban.alpha",
+    "algorithm.ban.beta",
+    "algorithm.ban.mmd_weight",
+    "algorithm.world_model.mmd_weight",
+    "algorithm.behavior.entropy_coef",
 )
 _RATES = ("optim.model_lr", "optim.actor_lr", "optim.value_lr", "optim.model_eps", "optim.eps", "optim.grad_clip")
 
@@ -282,8 +291,9 @@ def to_train_config(cfg: DictConfig | dict) -> DictConfig:
         OmegaConf.resolve(merged)
     except OmegaConfBaseException as err:
         key = getattr(err, "full_key", None)
+        message = str(getattr(err, "msg", err)).splitlines()[0]
         raise ConfigError(
-            f"config key {key!r}: {err.msg if hasattr(err, 'msg') else err}. "
+            f"config key {key!r}: {message}. "
             "See configs/train.yaml and veorl_torchrl/config.py for the allowed keys and types."
         ) from err
     validate(merged)
@@ -308,6 +318,16 @@ def validate(cfg: DictConfig) -> None:
         value = _get(cfg, path)
         if value < 0:
             raise ConfigError(f"{path}={value} must be >= 0.")
+    for path in _WEIGHTS:
+        value = _get(cfg, path)
+        if value < 0:
+            raise ConfigError(f"{path}={value} must be >= 0.")
+    if cfg.data.source_batch_size is not None and cfg.data.source_batch_size < 1:
+        raise ConfigError(f"data.source_batch_size={cfg.data.source_batch_size} must be >= 1 or null (batch_size).")
+    if cfg.eval.record > cfg.eval.episodes:
+        raise ConfigError(
+            f"eval.record={cfg.eval.record} exceeds eval.episodes={cfg.eval.episodes}; record at most every episode."
+        )
     for path in _RATES:
         value = _get(cfg, path)
         if not value > 0:
@@ -353,11 +373,11 @@ def validate(cfg: DictConfig) -> None:
 
 
 # Fields that may differ between a checkpoint and the run that resumes it (they do not change what is trained).
-RESUMABLE_FIELDS = ("logger", "checkpoint", "stop_after", "data.cache_dir", "eval.record", "threads")
+RESUMABLE_FIELDS = ("logger", "checkpoint", "stop_after", "data.cache_dir", "eval.record", "threads", "device")
 
 
 def _flatten(node: Any, prefix: str = "") -> dict[str, Any]:
-    if isinstance(node, dict):
+    if isinstance(node, dict) and node:
         out: dict[str, Any] = {}
         for key, value in node.items():
             out.update(_flatten(value, f"{prefix}{key}."))

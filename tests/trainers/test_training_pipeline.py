@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import importlib.util
 import json
 import shutil
 from pathlib import Path
@@ -170,6 +171,16 @@ def test_existing_run_without_resume_is_refused(data, straight, capsys):
         ("schedule.kind=zigzag", "schedule.kind='zigzag' is not allowed"),
         ("env.image_size=64", "holds 32x32 frames but env.image_size=64"),
         ("env=highway", "has 2-d actions but the target dataset has 4-d actions"),
+        pytest.param(
+            "device=cuda",
+            "torch sees no CUDA device here; set device=cpu",
+            marks=pytest.mark.skipif(torch.cuda.is_available(), reason="a CUDA device is present"),
+        ),
+        pytest.param(
+            "logger=tensorboard",
+            "needs the package 'tensorboard': pip install tensorboard",
+            marks=pytest.mark.skipif(importlib.util.find_spec("tensorboard") is not None, reason="installed"),
+        ),
     ],
 )
 def test_bad_inputs_fail_before_training(data, tmp_path, capsys, override, expected):
@@ -195,6 +206,11 @@ def test_evaluate_command_reproduces_the_final_evaluation(data, straight, tmp_pa
     summary = json.loads(out.read_text())
     final = _metrics(straight)["final_eval_episodes"]
     assert summary["returns"] == final["returns"] and summary["lengths"] == final["lengths"]
+    more = tmp_path / "eval3.json"  # other eval settings are allowed; the first two episodes are the same
+    assert main(["evaluate", "preset=debug", f"data.target_dir={data['target']}", f"data.source_dir={data['source']}",
+                 f"run_dir={straight}", f"out={more}", "eval.episodes=3"]) == 0  # fmt: skip
+    three = json.loads(more.read_text())
+    assert three["lengths"] == [20, 20, 20] and three["returns"][:2] == final["returns"]
 
 
 def test_print_config_and_unknown_command(capsys):

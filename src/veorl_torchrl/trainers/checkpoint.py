@@ -12,13 +12,14 @@ from __future__ import annotations
 import json
 import os
 import random
+import threading
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 import torch
 
-from veorl_torchrl.config import config_diff
+from veorl_torchrl.config import RESUMABLE_FIELDS, config_diff
 
 __all__ = ["CheckpointMismatch", "load_checkpoint", "rng_state", "save_checkpoint", "set_rng_state"]
 
@@ -60,7 +61,7 @@ def save_checkpoint(path: str | os.PathLike, state: dict[str, Any], config: dict
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     payload = {"format": FORMAT, "config": json.dumps(config, sort_keys=True), **state}
-    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
+    tmp = path.with_name(f".{path.name}.{os.getpid()}.{threading.get_ident()}.tmp")
     try:
         with open(tmp, "wb") as f:
             torch.save(payload, f)
@@ -73,8 +74,11 @@ def save_checkpoint(path: str | os.PathLike, state: dict[str, Any], config: dict
     return path
 
 
-def load_checkpoint(path: str | os.PathLike, config: dict | None = None) -> dict[str, Any]:
-    """Load a checkpoint with ``weights_only=True``; if ``config`` is given, refuse one written with another.
+def load_checkpoint(
+    path: str | os.PathLike, config: dict | None = None, *, ignore: tuple[str, ...] = RESUMABLE_FIELDS
+) -> dict[str, Any]:
+    """Load a checkpoint with ``weights_only=True``; if ``config`` is given, refuse one written with another
+    (fields under ``ignore`` may differ).
 
     Raises:
         FileNotFoundError: no file at ``path``.
@@ -84,12 +88,13 @@ def load_checkpoint(path: str | os.PathLike, config: dict | None = None) -> dict
     if not path.is_file():
         raise FileNotFoundError(f"checkpoint {path} does not exist.")
     state = torch.load(path, map_location="cpu", weights_only=True)
-    if state.get("format") != FORMAT:
-        raise CheckpointMismatch(f"checkpoint {path} has format {state.get('format')!r}; this version reads {FORMAT}.")
+    if not isinstance(state, dict) or state.get("format") != FORMAT:
+        found = state.get("format") if isinstance(state, dict) else type(state).__name__
+        raise CheckpointMismatch(f"checkpoint {path} has format {found!r}; this version reads {FORMAT}.")
     saved = json.loads(state["config"])
     state["config"] = saved
     if config is not None:
-        diff = config_diff(saved, config)
+        diff = config_diff(saved, config, ignore=ignore)
         if diff:
             lines = "\n".join(f"  {k}: checkpoint {a!r}, now {b!r}" for k, (a, b) in diff.items())
             raise CheckpointMismatch(

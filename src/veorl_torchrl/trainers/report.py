@@ -43,9 +43,16 @@ PANELS = {
 def _atomic_save(fig: Figure, path: Path) -> Path:
     path.parent.mkdir(parents=True, exist_ok=True)
     tmp = path.with_name(f".{path.stem}.{os.getpid()}.tmp{path.suffix}")
-    fig.savefig(tmp, dpi=100)
-    os.replace(tmp, path)
+    try:
+        fig.savefig(tmp, dpi=100)
+        os.replace(tmp, path)
+    finally:
+        tmp.unlink(missing_ok=True)
     return path
+
+
+def _number(value: Any) -> bool:
+    return isinstance(value, int | float) and not isinstance(value, bool) and math.isfinite(value)
 
 
 def plot_history(history: Sequence[dict[str, Any]], path: str | os.PathLike) -> Path:
@@ -57,7 +64,7 @@ def plot_history(history: Sequence[dict[str, Any]], path: str | os.PathLike) -> 
         rows = [r for r in history if r.get("stage") == stage]
         for ax, (title, names) in zip(row_axes, PANELS[stage], strict=True):
             for name in names:
-                points = [(r["update"], r[name]) for r in rows if name in r and math.isfinite(r[name])]
+                points = [(r["update"], r[name]) for r in rows if _number(r.get(name))]
                 if points:
                     x, y = zip(*points, strict=True)
                     ax.plot(x, y, label=name.split("/", 1)[1], marker="." if len(points) < 20 else None)
@@ -75,8 +82,9 @@ def plot_evaluations(evaluations: Sequence[dict[str, Any]], path: str | os.PathL
     fig = Figure(figsize=(10, 3.5), layout="constrained")
     ax_s, ax_r = fig.subplots(1, 2)
     x = [e["policy_updates"] for e in evaluations]
-    if evaluations and evaluations[0].get("success_rate") is not None:
-        ax_s.plot(x, [e["success_rate"] for e in evaluations], marker="o")
+    rated = [(e["policy_updates"], e["success_rate"]) for e in evaluations if e.get("success_rate") is not None]
+    if rated:
+        ax_s.plot(*zip(*rated, strict=True), marker="o")
         ax_s.set_ylim(-0.05, 1.05)
     ax_s.set_title(f"success rate ({evaluations[0]['episodes'] if evaluations else 0} episodes)")
     mean = [e["return_mean"] for e in evaluations]
@@ -91,15 +99,19 @@ def plot_evaluations(evaluations: Sequence[dict[str, Any]], path: str | os.PathL
 def write_history_csv(history: Sequence[dict[str, Any]], path: str | os.PathLike) -> Path:
     """All rows of ``history`` in one CSV (columns: the union of the rows' keys, in first-seen order)."""
     path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
     fields: list[str] = []
     for row in history:
         fields += [k for k in row if k not in fields]
     tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
-    with open(tmp, "w", newline="") as f:
-        writer = csv.DictWriter(f, fieldnames=fields)
-        writer.writeheader()
-        writer.writerows(history)
-    os.replace(tmp, path)
+    try:
+        with open(tmp, "w", newline="") as f:
+            writer = csv.DictWriter(f, fieldnames=fields)
+            writer.writeheader()
+            writer.writerows(history)
+        os.replace(tmp, path)
+    finally:
+        tmp.unlink(missing_ok=True)
     return path
 
 

@@ -15,16 +15,18 @@ The run folder (``run_dir``) holds::
 
 from __future__ import annotations
 
+import importlib.util
 import random
 import time
 from pathlib import Path
+from types import SimpleNamespace
 from typing import Any
 
 import numpy as np
 import torch
 from omegaconf import DictConfig, OmegaConf
 
-from veorl_torchrl.config import as_dict, to_train_config
+from veorl_torchrl.config import RESUMABLE_FIELDS, ConfigError, as_dict, to_train_config
 from veorl_torchrl.data.replay import make_sequence_buffer
 from veorl_torchrl.envs.registry import env_config, make_torchrl_env
 from veorl_torchrl.modules.acting_policy import VeoRLActingPolicy
@@ -62,6 +64,15 @@ def make_logger(cfg: DictConfig, run_dir: Path):
         ) from err
 
 
+def _check_logger_backend(backend: str) -> None:
+    package = {"tensorboard": "tensorboard", "wandb": "wandb"}.get(backend)
+    if package is not None and importlib.util.find_spec(package) is None:
+        raise ConfigError(
+            f"logger.backend={backend!r} needs the package {package!r}: pip install {package}, or use "
+            "logger.backend=csv."
+        )
+
+
 def _seed_everything(seed: int) -> None:
     torch.manual_seed(seed)
     np.random.seed(seed)
@@ -78,8 +89,12 @@ def _eval_env_factory(cfg: DictConfig):
     return make_env
 
 
-def prepare_run(cfg: DictConfig | dict, *, progress: bool | None = None) -> tuple[DictConfig, Run, Any, Any]:
+def prepare_run(
+    cfg: DictConfig | dict, *, progress: bool | None = None, resuming: bool = True
+) -> tuple[DictConfig, Run, Any, Any]:
     """Validate the config and the inputs (paths, data, env) and build the run; nothing is trained yet.
+
+    ``resuming``: check an existing checkpoint in ``run_dir`` against the config (training does).
 
     Returns ``(cfg, run, make_env, action_spec)``.
     """
@@ -88,18 +103,21 @@ def prepare_run(cfg: DictConfig | dict, *, progress: bool | None = None) -> tupl
     env_config(cfg.env.name, image_size=cfg.env.image_size, **cfg.env.kwargs)  # unknown env or kwargs: fails here
     run_dir = Path(cfg.run_dir)
     checkpoint = run_dir / CHECKPOINT
-    if checkpoint.exists():
+    if resuming and checkpoint.exists():
         if not cfg.checkpoint.resume:
             raise FileExistsError(
                 f"run_dir={str(run_dir)!r} already holds a checkpoint and checkpoint.resume=false; pick another "
                 "run_dir, delete the old run, or set checkpoint.resume=true to continue it."
             )
         load_checkpoint(checkpoint, as_dict(cfg))  # a config mismatch fails before anything is built
+    if torch.device(cfg.device).type == "cuda" and not torch.cuda.is_available():
+        raise ConfigError(f"device={cfg.device!r} but torch sees no CUDA device here; set device=cpu.")
     if cfg.threads is not None:
         torch.set_num_threads(cfg.threads)
     caches = check_inputs(cfg, progress=progress)
     _seed_everything(cfg.seed)
     run = build_run(cfg, caches)
+    _check_logger_backend(cfg.logger.backend)
     make_env = _eval_env_factory(cfg)
     env = make_env()
     try:
@@ -172,7 +190,12 @@ def train(cfg: DictConfig | dict, *, progress: bool | None = None) -> dict[str, 
     write_history_csv(trainer.history, run_dir / "history.csv")
     plot_history(trainer.history, run_dir / "losses.png")
     if not finished:
-        return {"status": "stopped", "update": trainer.update, "resumed_at": resumed_at}
+        return {
+            "status": "stopped",
+            "reason": trainer.stopped_because,
+            "update": trainer.update,
+            "resumed_at": resumed_at,
+        }
     final = hook.evaluate()
     trainer.save()
     files = {"losses": "losses.png", "history": "history.csv", "config": "config.yaml"}
@@ -208,19 +231,16 @@ def train(cfg: DictConfig | dict, *, progress: bool | None = None) -> dict[str, 
 
 def evaluate_checkpoint(cfg: DictConfig | dict, *, checkpoint: str | None = None, out: str | None = None) -> dict:
     """Evaluate the actor of a run's checkpoint (``<run_dir>/checkpoint.pt`` by default); writes ``out`` JSON."""
-    cfg, run, make_env, action_spec = prepare_run(cfg)
+    cfg, run, make_env, action_spec = prepare_run(cfg, resuming=False)
     path = Path(checkpoint) if checkpoint else Path(cfg.run_dir) / CHECKPOINT
-    state = load_checkpoint(path, as_dict(cfg))
+    state = load_checkpoint(path, as_dict(cfg), ignore=(*RESUMABLE_FIELDS, "eval"))  # eval.* may differ
     for name, module in run.modules().items():
         module.load_state_dict(state["modules"][name])
     policy = VeoRLActingPolicy(run.world_model, run.actor, deterministic=True, action_spec=action_spec)
 
-    class _Trainer:  # the hook's view of a trainer
-        records: dict = {}
-        stage_updates = state["stage_updates"]
-        update = state["position"]["update"]
-        logger = None
-
+    view = SimpleNamespace(  # what the hook reads of a trainer
+        records={}, stage_updates=state["stage_updates"], update=state["position"]["update"], logger=None
+    )
     hook = EvaluationHook(
         make_env,
         policy,
@@ -232,7 +252,7 @@ def evaluate_checkpoint(cfg: DictConfig | dict, *, checkpoint: str | None = None
         seed=cfg.seed + EVAL_SEED_OFFSET,
         progress=cfg.logger.progress,
     )
-    hook.trainer = _Trainer()
+    hook.trainer = view
     summary = hook.evaluate()
     write_metrics(Path(out) if out else Path(cfg.run_dir) / "evaluation.json", summary)
     return summary

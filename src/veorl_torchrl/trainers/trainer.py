@@ -9,13 +9,16 @@ has no collector: every update samples its batch from the replay buffers its sta
 * ``batch_process(batch) -> batch`` on each sampled batch, before the stage's ``prepare``;
 * ``post_loss(step_name, out)`` after each loss forward;
 * ``post_optim()`` after each update (evaluation hooks go here; they read ``trainer.update``,
-  ``trainer.stage_updates`` and ``trainer.current_stage``);
-* ``post_optim_log(scalars) -> dict | None``: extra scalars to log for this update.
+  ``trainer.stage_updates`` and ``trainer.current_stage``), then
+* ``post_optim_log(scalars) -> dict | None``: extra scalars to log for this update (TorchRL's order).
 
 Scalars of the updates are averaged over ``log_interval`` updates into rows of :attr:`history` (kept in the
 checkpoint, so a resumed run reports the same rows as one that ran straight through) and written to the
-TorchRL logger. A checkpoint is written every ``checkpoint_interval`` updates, at every phase end, when
-``stop_after`` updates are reached, and on ``KeyboardInterrupt``.
+TorchRL logger. A checkpoint is written every ``checkpoint_interval`` updates, at every phase end, and when the
+run stops early: at ``stop_after`` updates, or on SIGINT (Ctrl-C) / SIGTERM, which stop the run at the next
+update boundary, so the checkpoint never holds a half-done update (a second Ctrl-C interrupts at once; a
+``KeyboardInterrupt`` raised outside an update, for example in an evaluation hook, also checkpoints). Hand-overs
+that have run are recorded and never run again on resume.
 """
 
 from __future__ import annotations
@@ -23,6 +26,8 @@ from __future__ import annotations
 import contextlib
 import json
 import math
+import signal
+import threading
 import time
 from collections.abc import Callable, Iterator
 from pathlib import Path
@@ -154,8 +159,12 @@ class VeoRLTrainer:
         self.history: list[dict[str, float]] = []
         self.records: dict[str, list] = {}  # hook-owned lists (e.g. evaluations), checkpointed as JSON
         self.handover_log: list[str] = []
+        self.handovers_done: list[int] = []
         self.train_time_s = 0.0
         self._pending: dict[str, list[float]] = {}
+        self._in_update = False
+        self._stop_reason: str | None = None
+        self.stopped_because: str | None = None
 
     # ------------------------------------------------------------------ TorchRL-style registration
     def register_op(self, dest: str, op: Callable, **kwargs) -> None:
@@ -195,9 +204,9 @@ class VeoRLTrainer:
             "history": json.dumps(self.history),
             "records": json.dumps(self.records),
             "handover_log": list(self.handover_log),
+            "handovers_done": list(self.handovers_done),
             "pending": json.dumps(self._pending),
             "train_time_s": float(self.train_time_s),
-            "logger": self._logger_state(),
         }
 
     def load_state_dict(self, state: dict[str, Any]) -> None:
@@ -215,15 +224,9 @@ class VeoRLTrainer:
         self.history = json.loads(state["history"])
         self.records = json.loads(state["records"])
         self.handover_log = list(state["handover_log"])
+        self.handovers_done = list(state["handovers_done"])
         self._pending = json.loads(state["pending"])
         self.train_time_s = state["train_time_s"]
-
-    def _logger_state(self) -> dict:
-        getter = getattr(self.logger, "state_dict", None)
-        try:
-            return json.loads(json.dumps(getter())) if getter is not None else {}
-        except (TypeError, ValueError, NotImplementedError):
-            return {}
 
     def save(self) -> Path | None:
         """Write a checkpoint now (if a path was given)."""
@@ -241,24 +244,54 @@ class VeoRLTrainer:
 
     # ------------------------------------------------------------------ the loop
     def train(self) -> bool:
-        """Run the remaining schedule; True when it finished, False when ``stop_after`` stopped it."""
+        """Run the remaining schedule; True when it finished, False when it stopped early (``stop_after``, or a
+        SIGINT/SIGTERM, which take effect at the next update boundary after writing a checkpoint)."""
         self._call("setup")
+        previous = self._install_signal_handlers()
         try:
             finished = self._run()
         except KeyboardInterrupt:
-            self.save()
+            if not self._in_update:  # between updates the state is consistent: keep it
+                self.save()
             raise
         finally:
+            for signum, handler in previous.items():
+                signal.signal(signum, handler)
             self._call("shutdown")
         return finished
+
+    def request_stop(self, reason: str = "requested") -> None:
+        """Stop at the next update boundary, with a checkpoint (as TorchRL's ``Trainer.request_stop``)."""
+        self._stop_reason = reason
+
+    def _install_signal_handlers(self) -> dict:
+        """SIGINT and SIGTERM request a stop at the next update boundary; a second SIGINT interrupts at once."""
+        if threading.current_thread() is not threading.main_thread():
+            return {}
+
+        def on_signal(signum, frame):
+            if self._stop_reason is not None and signum == signal.SIGINT:
+                raise KeyboardInterrupt
+            self.request_stop(f"signal {signum}")
+
+        return {signum: signal.signal(signum, on_signal) for signum in (signal.SIGINT, signal.SIGTERM)}
+
+    def _stop_now(self) -> bool:
+        if self._stop_reason is None and not (self.stop_after is not None and self.update >= self.stop_after):
+            return False
+        self.stopped_because = self._stop_reason or f"stop_after={self.stop_after}"
+        self._stop_reason = None
+        self.save()
+        return True
 
     def _run(self) -> bool:
         while self.phase_index < len(self.schedule):
             phase = self.schedule[self.phase_index]
             stage = self.stages[phase.stage]
             if self.phase_update == 0:
-                for handover in self.handovers:
-                    if handover.phase_index == self.phase_index:
+                for index, handover in enumerate(self.handovers):
+                    if handover.phase_index == self.phase_index and index not in self.handovers_done:
+                        self.handovers_done.append(index)
                         self.handover_log.append(f"{handover.name} (before phase {self.phase_index}): {handover.run()}")
                 self._call("pre_stage", phase)
             desc = f"{self.phase_index + 1}/{len(self.schedule)} {phase.stage}"
@@ -266,27 +299,28 @@ class VeoRLTrainer:
                 total=phase.updates, initial=self.phase_update, desc=desc, disable=not self.progress, dynamic_ncols=True
             ) as bar:
                 while self.phase_update < phase.updates:
+                    if self._stop_now():
+                        return False
                     started = time.perf_counter()
+                    self._in_update = True
                     scalars = self._update(stage)
-                    self.train_time_s += time.perf_counter() - started
                     self.phase_update += 1
                     self.update += 1
                     self.stage_updates[phase.stage] += 1
+                    self._in_update = False
+                    self.train_time_s += time.perf_counter() - started
+                    self._call("post_optim")
                     for extra in self._call("post_optim_log", scalars):
                         if extra:
                             scalars.update(extra)
                     self._accumulate(scalars, phase.stage)
-                    self._call("post_optim")
                     bar.update(1)
                     shown = {k.split("/", 1)[1]: scalars[k] for k in _SHOWN.get(phase.stage, ()) if k in scalars}
                     bar.set_postfix({k: f"{v:.3g}" for k, v in shown.items()}, refresh=False)
-                    if self.stop_after is not None and self.update >= self.stop_after:
-                        self.save()
-                        return False
                     if self.checkpoint_interval and self.update % self.checkpoint_interval == 0:
                         self.save()
-            self._call("post_stage", phase)
             self._flush(phase.stage)
+            self._call("post_stage", phase)
             self.phase_index += 1
             self.phase_update = 0
             self.save()
@@ -308,7 +342,13 @@ class VeoRLTrainer:
                 source = data if step.reads == "batch" else outputs[step.reads]
                 out = step.loss(source)
                 self._call("post_loss", step.name, out)
-                loss = sum(out[k] for k in out.keys() if isinstance(k, str) and k.startswith("loss_"))
+                terms = [out[k] for k in out.keys() if isinstance(k, str) and k.startswith("loss_")]
+                if not terms:
+                    raise ValueError(
+                        f"loss step {step.name!r}: {type(step.loss).__name__} returned no 'loss_*' entry "
+                        f"(keys: {list(out.keys())}); a stage's losses must return their terms as loss_<name>."
+                    )
+                loss = sum(terms)
                 optimizer = self.optimizers[step.optimizer]
                 optimizer.zero_grad(set_to_none=True)
                 loss.backward()

@@ -1,0 +1,412 @@
+"""Tests of the training config schema, its validation and the hydra yaml files (veorl_torchrl.config, configs/)."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import hydra
+import pytest
+from omegaconf import DictConfig, OmegaConf
+
+from veorl_torchrl.config import (
+    HANDOVERS,
+    RESUMABLE_FIELDS,
+    ConfigError,
+    TrainConfig,
+    as_dict,
+    config_diff,
+    register_configs,
+    to_train_config,
+)
+
+CONFIG_DIR = Path(__file__).resolve().parents[2] / "configs"
+ENVS = {
+    "metaworld_button_press": ("metaworld/button-press", "metaworld"),
+    "metaworld_coffee_push": ("metaworld/coffee-push", "metaworld"),
+    "metaworld_drawer_open": ("metaworld/drawer-open", "metaworld"),
+    "metaworld_handle_press": ("metaworld/handle-press", "metaworld"),
+    "metaworld_handle_pull": ("metaworld/handle-pull", "metaworld"),
+    "metaworld_plate_slide": ("metaworld/plate-slide", "metaworld"),
+    "highway": ("highway", "highway"),
+    "crafter": ("crafter/harvest_log", "crafter"),
+}
+PRESETS = ("debug", "cpu_small", "paper", "reference")
+
+
+@pytest.fixture(scope="module")
+def compose():
+    """``compose(*overrides)`` -> the validated TrainConfig of ``train.yaml`` with those hydra overrides."""
+    register_configs()
+    with hydra.initialize_config_dir(config_dir=str(CONFIG_DIR), version_base=None):
+
+        def _compose(*overrides: str) -> DictConfig:
+            return to_train_config(hydra.compose("train", overrides=list(overrides)))
+
+        yield _compose
+
+
+@pytest.fixture(scope="module")
+def check(compose):
+    """``check(*overrides)``: like ``compose`` but merges dotted overrides into the composed default config
+    without another hydra composition (fast; for the many validation cases)."""
+    base = OmegaConf.to_container(hydra.compose("train"), resolve=False)
+
+    def _check(*overrides: str) -> DictConfig:
+        return to_train_config(OmegaConf.merge(OmegaConf.create(base), OmegaConf.from_dotlist(list(overrides))))
+
+    return _check
+
+
+def _preset(name: str) -> dict:
+    """The values a preset yaml sets (without its defaults list)."""
+    values = OmegaConf.to_container(OmegaConf.load(CONFIG_DIR / "preset" / f"{name}.yaml"))
+    values.pop("defaults", None)
+    return values
+
+
+def test_the_yaml_groups_are_the_tested_ones():
+    assert sorted(p.stem for p in (CONFIG_DIR / "env").glob("*.yaml")) == sorted(ENVS)
+    assert sorted(p.stem for p in (CONFIG_DIR / "preset").glob("*.yaml")) == sorted(PRESETS)
+
+
+# ---------------------------------------------------------------- composition and precedence
+def test_default_config_is_the_paper_form(compose):
+    cfg = compose()
+    assert isinstance(cfg, DictConfig)
+    assert cfg.env.name == "metaworld/button-press" and cfg.env.benchmark == "metaworld"
+    assert cfg.run_dir == "runs/metaworld/button-press/seed0"  # interpolations are resolved
+    assert cfg.data.target_dir == "data/metaworld/button-press/medium"
+    assert cfg.data.source_dir == "data/source/metaworld"
+    # bugs and reference-code forms are never defaults
+    assert cfg.algorithm.behavior.reverse_lambda_bug is False
+    assert cfg.algorithm.behavior.value_stop_grad is False
+    assert cfg.algorithm.behavior.omega is None
+    assert cfg.model.ban_projection == "identity"
+    assert cfg.model.behavior_head_mode == "categorical"
+    assert cfg.algorithm.ban.vq_distance == "l2"
+    assert cfg.model.cnn_depth == 32 and cfg.model.deter_dim == 200  # model: paper
+    assert cfg.schedule.kind == "sequential"
+    assert list(cfg.schedule.handover) == list(HANDOVERS)
+    assert cfg.stop_after is None
+
+
+def test_yaml_defaults_match_the_dataclass_defaults(compose):
+    """Without a preset, train.yaml + its default groups give exactly the schema's defaults (one source of truth)."""
+    from_yaml = as_dict(compose())
+    from_schema = as_dict(OmegaConf.structured(TrainConfig))
+    assert config_diff(from_schema, from_yaml, ignore=()) == {}
+
+
+@pytest.mark.parametrize(
+    ("env", "preset"),
+    [(env, None) for env in sorted(ENVS)]
+    + [(env, preset) for preset in PRESETS for env in ("metaworld_drawer_open", "highway", "crafter")],
+)
+def test_every_env_and_preset_composes_and_validates(compose, env, preset):
+    overrides = [f"env={env}"] + ([f"preset={preset}"] if preset else [])
+    cfg = compose(*overrides)
+    name, benchmark = ENVS[env]
+    assert cfg.env.name == name
+    assert cfg.env.benchmark == benchmark
+    assert cfg.run_dir == f"runs/{name}/seed0"
+    assert cfg.data.source_dir == f"data/source/{benchmark}"
+    if benchmark in ("highway", "crafter"):  # no long shortcut windows there, whatever the preset says
+        assert cfg.data.window_length is None
+    if benchmark == "crafter":
+        assert cfg.model.stoch_type == "categorical"
+    if preset is not None:  # the preset's schedule is used
+        sizes = _preset(preset).get("schedule", {})
+        for key, value in sizes.items():
+            assert cfg.schedule[key] == value
+
+
+def test_env_settings_hold_under_a_preset(compose):
+    cfg = compose("env=crafter", "preset=cpu_small")
+    # what is intrinsic to the env wins over the preset ...
+    assert cfg.model.stoch_type == "categorical"
+    assert cfg.model.discount_head is True
+    assert cfg.algorithm.behavior.use_discount_head is True
+    assert cfg.data.window_length is None  # cpu_small says 64
+    # ... and the preset's sizes still apply
+    assert cfg.model.cnn_depth == 16  # model: small
+    preset = _preset("cpu_small")
+    assert preset["data"]["window_length"] is not None
+    assert cfg.data.batch_length == preset["data"]["batch_length"]
+    assert cfg.data.batch_size == preset["data"]["batch_size"]
+    assert cfg.schedule.ban_updates == preset["schedule"]["ban_updates"]
+    assert cfg.optim.model_lr == preset["optim"]["model_lr"]
+    # and without crafter, the preset's window is used
+    assert compose("preset=cpu_small").data.window_length == preset["data"]["window_length"]
+
+
+def test_reference_preset_turns_on_the_reference_forms(compose):
+    cfg = compose("preset=reference")
+    behavior = cfg.algorithm.behavior
+    assert behavior.reverse_lambda_bug is True
+    assert behavior.omega == 1.0
+    assert behavior.actor_dist == "normal"
+    assert behavior.reward_alignment == "current"
+    assert behavior.value_stop_grad is True
+    assert cfg.model.ban_projection == "mlp"
+    assert cfg.model.behavior_head_mode == "regression"
+    assert cfg.model.separate_ban_encoder is True and cfg.model.separate_plan_decoder is True
+    assert cfg.algorithm.ban.vq_distance == "squared"
+    assert cfg.algorithm.ban.behavior_cloning is False
+    assert dict(cfg.algorithm.world_model.plan) == {"form": "reference", "mask_kl": False, "bc_detach_input": True}
+    assert cfg.data.batch_size == 50
+
+
+def test_debug_preset_is_tiny(compose):
+    cfg = compose("preset=debug")
+    assert cfg.env.image_size == 32
+    assert cfg.model.cnn_depth == 4 and cfg.model.deter_dim == 16  # model: debug
+    preset = _preset("debug")
+    assert cfg.threads == preset["threads"]
+    assert dict(cfg.schedule) == {**dict(compose().schedule), **preset["schedule"]}
+    assert cfg.eval.max_steps == preset["eval"]["max_steps"]
+    assert cfg.logger.progress is False
+
+
+def test_paper_preset(compose):
+    cfg = compose("preset=paper")
+    assert cfg.device == "cuda" and cfg.threads is None
+    assert cfg.model.units == 400 and cfg.data.window_length == 200
+
+
+def test_command_line_overrides_win_over_the_preset(compose):
+    cfg = compose("preset=debug", "env.image_size=48", "model.cnn_depth=8", "seed=3")
+    assert cfg.env.image_size == 48
+    assert cfg.model.cnn_depth == 8
+    assert cfg.run_dir == "runs/metaworld/button-press/seed3"
+
+
+def test_alternating_debug_schedule_validates(compose):
+    cfg = compose("preset=debug", "schedule.kind=alternating")
+    assert cfg.schedule.kind == "alternating" and cfg.schedule.rounds == 2
+
+
+# ---------------------------------------------------------------- ConfigError
+@pytest.mark.parametrize(
+    ("override", "parts"),
+    [
+        ("model.stoch_type=fancy", ["model.stoch_type", "'fancy'", "['gaussian', 'categorical']"]),
+        ("schedule.kind=random", ["schedule.kind", "'random'", "['sequential', 'alternating']"]),
+        ("logger.backend=mlflow", ["logger.backend", "'mlflow'", "['csv', 'tensorboard', 'wandb', 'none']"]),
+        ("env.benchmark=dmc", ["env.benchmark", "'dmc'", "['metaworld', 'highway', 'crafter']"]),
+        (
+            "algorithm.behavior.actor_dist=beta",
+            ["algorithm.behavior.actor_dist", "'beta'", "[None, 'truncated_normal', 'normal', 'onehot']"],
+        ),
+    ],
+)
+def test_value_outside_a_choice_list(check, override, parts):
+    with pytest.raises(ConfigError) as info:
+        check(override)
+    message = str(info.value)
+    for part in parts:
+        assert part in message
+    assert "is not allowed" in message
+
+
+def test_choice_error_through_hydra(compose):
+    with pytest.raises(ConfigError, match=r"^model\.stoch_type='fancy' is not allowed; expected one of \['gaussian', "):
+        compose("model.stoch_type=fancy")
+
+
+@pytest.mark.parametrize(
+    "override", ["data.batch_size=0", "model.cnn_depth=-2", "env.image_size=0", "algorithm.behavior.horizon=0"]
+)
+def test_non_positive_size(check, override):
+    field, value = override.split("=")
+    with pytest.raises(ConfigError, match=rf"^{field}={value} must be >= 1\.$"):
+        check(override)
+
+
+@pytest.mark.parametrize(
+    "field", ["schedule.ban_updates", "schedule.world_model_updates", "schedule.policy_updates", "eval.interval"]
+)
+def test_negative_update_counts(check, field):
+    with pytest.raises(ConfigError, match=rf"^{field}=-1 must be >= 0\.$"):
+        check(f"{field}=-1")
+
+
+def test_zero_update_counts_are_allowed(check):
+    cfg = check("schedule.ban_updates=0", "schedule.policy_updates=0")
+    assert cfg.schedule.ban_updates == 0 and cfg.schedule.policy_updates == 0
+
+
+@pytest.mark.parametrize("value", ["1.5", "-0.1"])
+@pytest.mark.parametrize("name", ["gamma", "lmbda"])
+def test_discounts_outside_unit_interval(check, name, value):
+    with pytest.raises(ConfigError, match=rf"algorithm\.behavior\.{name}={value} must be in \[0, 1\]"):
+        check(f"algorithm.behavior.{name}={value}")
+
+
+def test_gamma_bounds_are_inclusive(check):
+    assert check("algorithm.behavior.gamma=1.0").algorithm.behavior.gamma == 1.0
+    assert check("algorithm.behavior.gamma=0.0").algorithm.behavior.gamma == 0.0
+
+
+def test_rates_must_be_positive(check):
+    with pytest.raises(ConfigError, match=r"optim\.model_lr=0\.0 must be > 0"):
+        check("optim.model_lr=0.0")
+
+
+def test_unknown_handover(compose):
+    with pytest.raises(ConfigError) as info:
+        compose("schedule.handover=[warm_start_encoder,warm_start_everything]")
+    message = str(info.value)
+    assert "schedule.handover" in message and "'warm_start_everything'" in message
+    assert "['warm_start_encoder', 'warm_start_decoder']" in message
+
+
+def test_empty_handover_is_allowed(check):
+    assert list(check("schedule.handover=[]").schedule.handover) == []
+
+
+@pytest.mark.parametrize("field", ["ban_updates", "world_model_updates"])
+def test_alternating_counts_must_divide_into_rounds(check, field):
+    with pytest.raises(ConfigError) as info:
+        check("schedule.kind=alternating", "schedule.rounds=4", f"schedule.{field}=10")
+    message = str(info.value)
+    assert f"schedule.{field}=10" in message and "schedule.rounds=4" in message
+
+
+def test_sequential_counts_need_not_divide_into_rounds(check):
+    assert check("schedule.rounds=3", "schedule.ban_updates=10").schedule.ban_updates == 10
+
+
+def test_window_shorter_than_batch_length(check):
+    with pytest.raises(ConfigError) as info:
+        check("data.batch_length=50", "data.window_length=49")
+    message = str(info.value)
+    assert "data.window_length=49" in message and "data.batch_length=50" in message
+    # equal lengths and no window are fine
+    assert check("data.batch_length=50", "data.window_length=50").data.window_length == 50
+    assert check("data.window_length=null").data.window_length is None
+
+
+def test_unknown_key_forced_in(compose):
+    with pytest.raises(ConfigError) as info:
+        compose("+model.foo=1")
+    assert "'model.foo'" in str(info.value)
+
+
+def test_unknown_top_level_key_in_a_plain_dict():
+    with pytest.raises(ConfigError) as info:
+        to_train_config({"nonsense": 1})
+    assert "'nonsense'" in str(info.value)
+
+
+def test_wrong_type_in_a_plain_dict():
+    with pytest.raises(ConfigError) as info:
+        to_train_config({"model": {"cnn_depth": "deep"}})
+    assert "'model.cnn_depth'" in str(info.value)
+
+
+def test_plain_dict_fills_the_schema_defaults():
+    cfg = to_train_config({"env": {"name": "highway", "benchmark": "highway"}, "seed": 7})
+    assert cfg.run_dir == "runs/highway/seed7"
+    assert cfg.data.source_dir == "data/source/highway"
+    assert cfg.model.cnn_depth == 32
+
+
+def test_source_dir_null_with_use_source(compose):
+    with pytest.raises(ConfigError) as info:
+        compose("data.source_dir=null")
+    message = str(info.value)
+    assert "data.source_dir" in message and "algorithm.world_model.use_source" in message
+
+
+def test_source_dir_null_with_mmd(check):
+    with pytest.raises(ConfigError) as info:
+        check("data.source_dir=null", "algorithm.world_model.use_source=false")
+    message = str(info.value)
+    assert "data.source_dir" in message and "algorithm.ban.mmd_weight" in message
+
+
+def test_source_dir_null_is_fine_without_source_users(check):
+    cfg = check("data.source_dir=null", "algorithm.world_model.use_source=false", "algorithm.ban.mmd_weight=0")
+    assert cfg.data.source_dir is None
+
+
+@pytest.mark.parametrize(
+    ("override", "part"),
+    [
+        ("eval.max_steps=0", "eval.max_steps=0 must be >= 1 or null"),
+        ("threads=0", "threads=0 must be >= 1 or null"),
+        ("algorithm.behavior.rho=2.0", "algorithm.behavior.rho=2.0 must be in [0, 1]"),
+        ("algorithm.behavior.omega=-1.0", "algorithm.behavior.omega=-1.0 must be >= 0"),
+    ],
+)
+def test_other_range_checks(check, override, part):
+    with pytest.raises(ConfigError) as info:
+        check(override)
+    assert part in str(info.value)
+
+
+# ---------------------------------------------------------------- config_diff
+def test_config_diff_lists_exactly_the_differing_dotted_fields():
+    saved = {
+        "seed": 0,
+        "model": {"cnn_depth": 32, "units": 400, "stoch_type": "gaussian"},
+        "algorithm": {"behavior": {"gamma": 0.99, "omega": None}, "ban": {"alpha": 1.0}},
+        "schedule": {"handover": ["warm_start_encoder"]},
+        "old": 1,
+    }
+    current = {
+        "seed": 0,
+        "model": {"cnn_depth": 16, "units": 400, "stoch_type": "gaussian"},
+        "algorithm": {"behavior": {"gamma": 0.99, "omega": 0.05}, "ban": {"alpha": 1.0}},
+        "schedule": {"handover": ["warm_start_encoder", "warm_start_decoder"]},
+        "new": {"x": 2},
+    }
+    assert config_diff(saved, current) == {
+        "algorithm.behavior.omega": (None, 0.05),
+        "model.cnn_depth": (32, 16),
+        "new.x": ("<absent>", 2),
+        "old": (1, "<absent>"),
+        "schedule.handover": (["warm_start_encoder"], ["warm_start_encoder", "warm_start_decoder"]),
+    }
+    assert config_diff(saved, saved) == {}
+
+
+def test_config_diff_ignores_the_resumable_fields():
+    saved = {
+        "logger": {"backend": "csv", "interval": 10},
+        "checkpoint": {"interval": 100},
+        "stop_after": 5,
+        "data": {"cache_dir": "a", "batch_size": 16},
+        "eval": {"record": 3, "episodes": 50},
+        "threads": 2,
+        "seed": 0,
+    }
+    current = {
+        "logger": {"backend": "wandb", "interval": 1, "project": "x"},
+        "checkpoint": {"interval": 7},
+        "stop_after": None,
+        "data": {"cache_dir": None, "batch_size": 16},
+        "eval": {"record": 0, "episodes": 50},
+        "seed": 0,
+    }
+    assert config_diff(saved, current) == {}
+    assert set(RESUMABLE_FIELDS) >= {"logger", "stop_after"}
+    # ... but only those: a sibling with the same prefix, or another field of the same group, is compared
+    saved["logger_extra"], current["logger_extra"] = 1, 2
+    current["eval"]["episodes"] = 10
+    assert config_diff(saved, current) == {"eval.episodes": (50, 10), "logger_extra": (1, 2)}
+
+
+def test_config_diff_custom_ignore():
+    saved, current = {"a": {"b": 1, "c": 2}, "d": 3}, {"a": {"b": 5, "c": 6}, "d": 4}
+    assert config_diff(saved, current, ignore=("a",)) == {"d": (3, 4)}
+    assert config_diff(saved, current, ignore=("a.b",)) == {"a.c": (2, 6), "d": (3, 4)}
+    assert config_diff(saved, current, ignore=()) == {"a.b": (1, 5), "a.c": (2, 6), "d": (3, 4)}
+
+
+def test_config_diff_of_composed_configs(compose):
+    a, b = as_dict(compose()), as_dict(compose("preset=debug", "logger.interval=5"))
+    diff = config_diff(a, b)
+    assert diff["env.image_size"] == (64, 32)
+    assert diff["model.cnn_depth"] == (32, 4)
+    assert not any(k.startswith("logger.") or k == "threads" for k in diff)
