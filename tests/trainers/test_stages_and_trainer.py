@@ -273,9 +273,9 @@ def test_register_op_passes_its_keyword_arguments():
 def test_register_op_unknown_destination():
     trainer = _build().trainer
     with pytest.raises(ValueError) as info:
-        trainer.register_op("post_steps", lambda: None)
+        trainer.register_op("pre_steps_log", lambda: None)
     message = str(info.value)
-    assert "dest='post_steps'" in message
+    assert "dest='pre_steps_log'" in message
     assert str(list(HOOK_POINTS)) in message
 
 
@@ -716,3 +716,35 @@ def test_stage_trainable_unfreezes_after_an_interrupt():
     with pytest.raises(KeyboardInterrupt):
         trainer.train()
     assert all(p.requires_grad for p in wm.parameters())
+
+
+def test_torchrl_hook_objects_register_under_torchrl_names(tmp_path):
+    """A hook written for torchrl.trainers.Trainer (register(trainer, name) -> register_op("post_steps", ...) and
+    register_module) runs after every update and has its state checkpointed."""
+
+    class CountingHook:  # the shape of torchrl.trainers.TargetNetUpdaterHook / LRSchedulerHook
+        def __init__(self):
+            self.calls = 0
+
+        def register(self, trainer, name="counter"):
+            trainer.register_op("post_steps", self)
+            trainer.register_module(name, self)
+
+        def __call__(self, batch=None):
+            self.calls += 1
+
+        def state_dict(self):
+            return {"calls": self.calls}
+
+        def load_state_dict(self, state):
+            self.calls = state["calls"]
+
+    run = _build(tmp_path, stop_after=2)
+    hook = CountingHook()
+    hook.register(run.trainer)
+    assert run.trainer.train() is False
+    assert hook.calls == 2
+    resumed = _build(tmp_path)
+    other = CountingHook()
+    other.register(resumed.trainer)
+    assert resumed.trainer.resume() and other.calls == 2

@@ -218,3 +218,15 @@ def test_print_config_and_unknown_command(capsys):
     assert "image_size: 32" in capsys.readouterr().out
     assert main(["fly"]) == 2
     assert "unknown command 'fly'" in capsys.readouterr().err
+
+
+def test_alternating_schedule_runs_the_paper_rounds(data, tmp_path):
+    run_dir = tmp_path / "alternating"
+    assert _train(data, run_dir, "schedule.kind=alternating", "eval.interval=0", "eval.imagined_video=false") == 0
+    metrics = _metrics(run_dir)
+    assert metrics["stage_updates"] == {"ban": 4, "world_model": 4, "policy": 4}
+    history = [line.split(",")[1] for line in (run_dir / "history.csv").read_text().splitlines()[1:]]
+    # 2 rounds of (2 BAN, 2 world-model updates), then the policy; rows every 2 updates
+    assert history == ["ban", "world_model", "ban", "world_model", "policy", "policy"]
+    assert len(metrics["evaluations"]) == 1  # eval.interval=0: only the final evaluation
+    assert not (run_dir / "imagined.mp4").exists()

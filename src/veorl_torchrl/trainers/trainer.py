@@ -42,7 +42,7 @@ from veorl_torchrl.modules.world_model import VeoRLWorldModel
 from veorl_torchrl.trainers.checkpoint import load_checkpoint, rng_state, save_checkpoint, set_rng_state
 from veorl_torchrl.trainers.stages import HandOver, Phase, Stage
 
-__all__ = ["HOOK_POINTS", "VeoRLTrainer"]
+__all__ = ["HOOK_POINTS", "TORCHRL_ALIASES", "VeoRLTrainer"]
 
 HOOK_POINTS = (
     "setup",
@@ -54,6 +54,13 @@ HOOK_POINTS = (
     "post_stage",
     "shutdown",
 )
+# TorchRL's names of the equivalent points (an offline update is one batch): hooks written for
+# torchrl.trainers.Trainer, e.g. TargetNetUpdaterHook, register themselves here unchanged.
+TORCHRL_ALIASES = {
+    "process_optim_batch": "batch_process",
+    "post_steps": "post_optim",
+    "post_steps_log": "post_optim_log",
+}
 _BOOKKEEPING = ("index", "collector")
 # Scalars shown in the progress bar of each stage (when present).
 _SHOWN = {
@@ -168,15 +175,21 @@ class VeoRLTrainer:
 
     # ------------------------------------------------------------------ TorchRL-style registration
     def register_op(self, dest: str, op: Callable, **kwargs) -> None:
-        """Add ``op`` at hook point ``dest`` (one of :data:`HOOK_POINTS`)."""
+        """Add ``op`` at hook point ``dest`` (one of :data:`HOOK_POINTS`, or a TorchRL name in
+        :data:`TORCHRL_ALIASES`)."""
+        dest = TORCHRL_ALIASES.get(dest, dest)
         if dest not in self._ops:
-            raise ValueError(f"register_op: dest={dest!r}; expected one of {list(HOOK_POINTS)}.")
+            raise ValueError(
+                f"register_op: dest={dest!r}; expected one of {list(HOOK_POINTS)} (or TorchRL's "
+                f"{list(TORCHRL_ALIASES)})."
+            )
         self._ops[dest].append((op, kwargs))
 
     register_hook = register_op
 
     def register_module(self, name: str, module: nn.Module) -> None:
-        """Include ``module``'s state dict in checkpoints under ``name``."""
+        """Include ``module``'s state dict in checkpoints under ``name`` (anything with ``state_dict`` and
+        ``load_state_dict``, as TorchRL's stateful hooks)."""
         if name in self.modules:
             raise ValueError(f"register_module: a module named {name!r} is already registered.")
         self.modules[name] = module
