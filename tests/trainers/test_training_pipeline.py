@@ -230,3 +230,11 @@ def test_alternating_schedule_runs_the_paper_rounds(data, tmp_path):
     assert history == ["ban", "world_model", "ban", "world_model", "policy", "policy"]
     assert len(metrics["evaluations"]) == 1  # eval.interval=0: only the final evaluation
     assert not (run_dir / "imagined.mp4").exists()
+
+
+def test_module_entry_point_prints_the_commands():
+    import subprocess
+    import sys
+
+    out = subprocess.run([sys.executable, "-m", "veorl_torchrl", "--help"], capture_output=True, text=True, check=True)
+    assert all(command in out.stdout for command in ("collect", "make-source", "train", "evaluate", "demo"))
