@@ -1,6 +1,7 @@
 # Train VeoRL (all three stages), evaluate, and write a report folder:
 #   veorl train env=metaworld_drawer_open preset=cpu_small data.target_dir=data/metaworld/drawer-open/medium
-# Groups: env (the benchmark task), algorithm, model (sizes), logger, preset (debug | cpu_small | paper | reference).
+# Groups: env (the benchmark task), algorithm (veorl | dreamerv2 | veorl_no_latent | veorl_no_intrinsic |
+# veorl_no_source | veorl_no_mmd), model (sizes), logger, preset (debug | cpu_small | paper | reference).
 # Every key and its meaning: src/veorl_torchrl/config.py (TrainConfig). Bad values fail before training starts.
 defaults:
   - train_schema
@@ -31,6 +32,8 @@ data:
   source_batch_size: null
   source_length: 25
   window_length: 200
+  # the first fraction of the source clips (an ablation: 0.25, 0.5, 1)
+  source_fraction: 1.0
 
 optim:
   model_lr: 3.0e-4
@@ -60,6 +63,11 @@ eval:
 checkpoint:
   interval: 1000
   resume: true
+
+# cross-task codebook transfer: load the BAN (and codebook) of another run, e.g. init.ban_from=runs/<task A>/seed0
+init:
+  ban_from: null
+  freeze_ban: true
 
 hydra:
   run:

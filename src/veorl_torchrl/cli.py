@@ -26,6 +26,8 @@ COMMANDS = {
     "train": ("train", "train all three stages, evaluate and write the report folder"),
     "evaluate": ("train", "evaluate a run's checkpoint (same overrides as train; checkpoint=PATH optional)"),
     "demo": ("demo", "collect a small Meta-World dataset and source set, train with preset=cpu_small, report"),
+    "benchmark": ("", "run a protocol's algorithms x tasks x seeds (resumable) and aggregate (--help for options)"),
+    "analyze": ("", "latent-behaviour analysis of a run: codebook usage, t-SNE of action chunks, NMI (--help)"),
 }
 USAGE = "usage: veorl <command> [--config-dir DIR] [--print-config] [overrides ...]\n\ncommands:\n" + "\n".join(
     f"  {name:<12} {help_}" for name, (_, help_) in COMMANDS.items()
@@ -96,6 +98,40 @@ def _demo_configs(directory: Path, overrides: list[str]):
     return demo_cfg, train_cfg
 
 
+def _analyze(args: list[str]) -> int:
+    import argparse
+
+    parser = argparse.ArgumentParser(prog="veorl analyze", description=COMMANDS["analyze"][1])
+    parser.add_argument("run_dir", help="a run folder (with checkpoint.pt)")
+    parser.add_argument("--out", help="output folder (default: the run folder)")
+    parser.add_argument("--target-dir", help="the target dataset, if it moved since training")
+    parser.add_argument("--source-dir", help="the source clips, if they moved since training")
+    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--chunk-length", type=int, default=4, help="actions per chunk of constant latent behaviour")
+    options = parser.parse_args(args)
+    from veorl_torchrl.analysis.latent_behaviors import analyze_run
+
+    try:
+        summary = analyze_run(
+            options.run_dir,
+            out_dir=options.out,
+            seed=options.seed,
+            target_dir=options.target_dir,
+            source_dir=options.source_dir,
+            chunk_length=options.chunk_length,
+        )
+    except (ConfigError, FileNotFoundError, ValueError, ModuleNotFoundError) as err:
+        print(f"veorl analyze: {err}", file=sys.stderr)
+        return 1
+    target = summary["target"]
+    print(
+        f"target: {target['codes_in_use']} codes in use, perplexity {target['perplexity']:.2f}; "
+        f"{summary['num_chunks']} constant-code chunks, NMI with k={summary['k']} action clusters {summary['nmi']:.3f}"
+    )
+    print(f"figure: {summary['files']['figure']}, summary: {summary['files']['summary']}")
+    return 0
+
+
 def main(argv: list[str] | None = None) -> int:
     args = list(sys.argv[1:] if argv is None else argv)
     if not args or args[0] in ("-h", "--help", "help"):
@@ -105,6 +141,12 @@ def main(argv: list[str] | None = None) -> int:
     if command not in COMMANDS:
         print(f"veorl: unknown command {command!r}.\n{USAGE}", file=sys.stderr)
         return 2
+    if command == "benchmark":  # its own options (not hydra overrides)
+        from veorl_torchrl.benchmarking.harness import main as benchmark_main
+
+        return benchmark_main(rest)
+    if command == "analyze":
+        return _analyze(rest)
     directory, show, overrides = _split_options(rest)
     register_configs()
     try:

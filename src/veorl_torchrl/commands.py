@@ -57,9 +57,12 @@ def make_source(cfg: DictConfig) -> dict:
 def summarize_metrics(metrics: dict[str, Any], run_dir: str | Path) -> str:
     """A few lines on a finished (or stopped) run for the terminal."""
     if metrics.get("status") != "finished":
+        again = "again"
+        if str(metrics.get("reason")).startswith("stop_after"):
+            again = "again without stop_after (or with a larger one)"
         return (
-            f"stopped after {metrics['update']} updates ({metrics.get('reason')}); run the same command again to "
-            f"resume ({run_dir})."
+            f"stopped after {metrics['update']} updates ({metrics.get('reason')}); run the same command {again} "
+            f"to resume ({run_dir})."
         )
     final = metrics["final_eval"]
     success = "n/a" if final.get("success_rate") is None else f"{final['success_rate']:.2f}"

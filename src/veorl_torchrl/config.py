@@ -64,6 +64,7 @@ class DataConfig:
     source_batch_size: int | None = None  # None: batch_size
     source_length: int = 25  # source clip length
     window_length: int | None = 200  # stage-2 target window the shortcut sequences are refined from
+    source_fraction: float = 1.0  # use the first fraction of the source clips (an ablation: 0.25, 0.5, 1)
 
 
 @dataclass
@@ -119,7 +120,7 @@ class BehaviorConfig:
     """Stage 3: imagination, actor and critic (``ImaginationActorLoss`` / ``LatentActor`` arguments)."""
 
     horizon: int = 15
-    plan_stream: str = "rerooted"  # rerooted (reference code) | persistent
+    plan_stream: str = "rerooted"  # rerooted (reference code) | persistent | none (trunk only: dreamerv2)
     omega: float | None = None  # None: the paper's value for env.benchmark
     gamma: float = 0.99
     lmbda: float = 0.95
@@ -136,6 +137,10 @@ class BehaviorConfig:
 
 @dataclass
 class AlgorithmConfig:
+    """``name``: ``veorl`` (BAN, two-stream world model, latent-conditioned behaviour) or ``dreamerv2`` (the
+    paper's offline DreamerV2 baseline: the same trunk net, actor and critic; no BAN, plan net, source videos,
+    latent input or intrinsic reward)."""
+
     name: str = "veorl"
     ban: BanConfig = field(default_factory=BanConfig)
     world_model: WorldModelLossConfig = field(default_factory=WorldModelLossConfig)
@@ -193,6 +198,14 @@ class CheckpointConfig:
 
 
 @dataclass
+class InitConfig:
+    """Start from trained parts of another run (the paper's cross-task codebook transfer)."""
+
+    ban_from: str | None = None  # a run folder or checkpoint.pt whose BAN (and codebook) is loaded
+    freeze_ban: bool = True  # keep the loaded BAN fixed: no BAN stage, frozen in the world-model stage
+
+
+@dataclass
 class TrainConfig:
     seed: int = 0
     device: str = "cpu"
@@ -207,6 +220,7 @@ class TrainConfig:
     eval: EvalConfig = field(default_factory=EvalConfig)
     logger: LoggerConfig = field(default_factory=LoggerConfig)
     checkpoint: CheckpointConfig = field(default_factory=CheckpointConfig)
+    init: InitConfig = field(default_factory=InitConfig)
     stop_after: int | None = None  # stop (checkpointed, resumable) after this many updates in all; for tests
 
 
@@ -216,11 +230,11 @@ _CHOICES = {
     "model.stoch_type": ("gaussian", "categorical"),
     "model.ban_projection": ("identity", "mlp"),
     "model.behavior_head_mode": ("categorical", "regression"),
-    "algorithm.name": ("veorl",),
+    "algorithm.name": ("veorl", "dreamerv2"),
     "algorithm.ban.vq_distance": ("l2", "squared"),
     "algorithm.ban.mmd_kind": ("linear", "kernel"),
     "algorithm.world_model.mmd_kind": ("linear", "kernel"),
-    "algorithm.behavior.plan_stream": ("rerooted", "persistent"),
+    "algorithm.behavior.plan_stream": ("rerooted", "persistent", "none"),
     "algorithm.behavior.actor_dist": (None, "truncated_normal", "normal", "onehot"),
     "algorithm.behavior.reward_alignment": ("next", "current"),
     "schedule.kind": ("sequential", "alternating"),
@@ -300,6 +314,10 @@ def to_train_config(cfg: DictConfig | dict) -> DictConfig:
     return merged
 
 
+def behavior_uses_discount(cfg: DictConfig) -> bool:
+    return bool(cfg.algorithm.behavior.use_discount_head)
+
+
 def _get(cfg: DictConfig, path: str) -> Any:
     return OmegaConf.select(cfg, path, throw_on_missing=True)
 
@@ -318,6 +336,13 @@ def validate(cfg: DictConfig) -> None:
         value = _get(cfg, path)
         if value < 0:
             raise ConfigError(f"{path}={value} must be >= 0.")
+    for path in ("data.batch_length", "data.source_length", "model.num_codes"):
+        if _get(cfg, path) < 2:
+            raise ConfigError(f"{path}={_get(cfg, path)} must be >= 2 (frame pairs / more than one latent behaviour).")
+    if behavior_uses_discount(cfg) and not cfg.model.discount_head:
+        raise ConfigError(
+            "algorithm.behavior.use_discount_head=true needs model.discount_head=true (a head to predict it)."
+        )
     for path in _WEIGHTS:
         value = _get(cfg, path)
         if value < 0:
@@ -356,6 +381,9 @@ def validate(cfg: DictConfig) -> None:
             f"data.window_length={cfg.data.window_length} is shorter than data.batch_length={cfg.data.batch_length};"
             " the shortcut window must be at least a batch sequence long (or null to refine the batch sequences)."
         )
+    if not 0.0 < cfg.data.source_fraction <= 1.0:
+        raise ConfigError(f"data.source_fraction={cfg.data.source_fraction} must be in (0, 1].")
+    _validate_algorithm(cfg)
     if cfg.eval.max_steps is not None and cfg.eval.max_steps < 1:
         raise ConfigError(f"eval.max_steps={cfg.eval.max_steps} must be >= 1 or null (the env's own limit).")
     if cfg.threads is not None and cfg.threads < 1:
@@ -372,8 +400,48 @@ def validate(cfg: DictConfig) -> None:
         )
 
 
+# What the offline DreamerV2 baseline must have (it has no BAN, plan net, source videos or latent behaviours).
+DREAMER_SETTINGS = {
+    "algorithm.behavior.plan_stream": "none",
+    "algorithm.behavior.use_latent": False,
+    "algorithm.behavior.omega": 0.0,
+    "algorithm.world_model.use_source": False,
+    "algorithm.ban.mmd_weight": 0.0,
+    "algorithm.world_model.mmd_weight": 0.0,
+}
+
+
+def _validate_algorithm(cfg: DictConfig) -> None:
+    behavior = cfg.algorithm.behavior
+    if cfg.algorithm.name == "dreamerv2":
+        for path, expected in DREAMER_SETTINGS.items():
+            value = _get(cfg, path)
+            if value != expected:
+                raise ConfigError(
+                    f"algorithm.name=dreamerv2 needs {path}={expected!r}, got {value!r}: the baseline has no BAN, "
+                    "plan net, source videos or latent behaviours (use algorithm=dreamerv2, which sets them)."
+                )
+        if cfg.init.ban_from is not None:
+            raise ConfigError("init.ban_from is set but algorithm.name=dreamerv2 has no BAN; remove init.ban_from.")
+    elif behavior.plan_stream == "none":
+        raise ConfigError(
+            "algorithm.behavior.plan_stream='none' (trunk only) is the dreamerv2 baseline; with algorithm.name=veorl "
+            "use 'rerooted' or 'persistent'."
+        )
+
+
 # Fields that may differ between a checkpoint and the run that resumes it (they do not change what is trained).
-RESUMABLE_FIELDS = ("logger", "checkpoint", "stop_after", "data.cache_dir", "eval.record", "threads", "device")
+# (threads and device may change float rounding, nothing else; run_dir may move.)
+RESUMABLE_FIELDS = (
+    "logger",
+    "checkpoint",
+    "stop_after",
+    "data.cache_dir",
+    "eval.record",
+    "threads",
+    "device",
+    "run_dir",
+)
 
 
 def _flatten(node: Any, prefix: str = "") -> dict[str, Any]:

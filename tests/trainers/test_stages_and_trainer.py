@@ -546,8 +546,10 @@ def test_resume_without_a_checkpoint(tmp_path):
     assert _build().trainer.resume() is False  # no checkpoint_path at all
 
 
-def test_keyboard_interrupt_writes_a_checkpoint_and_propagates(tmp_path):
-    run = _build(tmp_path)
+def test_keyboard_interrupt_in_a_hook_propagates_without_a_half_done_checkpoint(tmp_path):
+    """A KeyboardInterrupt in post_optim (say, during an evaluation) comes before that update's hooks and logging
+    finished: saving then would lose the evaluation on resume, so the last complete checkpoint stays."""
+    run = _build(tmp_path, checkpoint_interval=2)
     events = []
 
     def post_optim():
@@ -559,9 +561,20 @@ def test_keyboard_interrupt_writes_a_checkpoint_and_propagates(tmp_path):
     with pytest.raises(KeyboardInterrupt):
         run.trainer.train()
     assert events == ["shutdown"]
-    state = load_checkpoint(tmp_path / "checkpoint.pt")
-    assert state["position"] == {"phase_index": 0, "phase_update": 3, "update": 3}
-    assert torch.equal(state["modules"]["loss_a"]["lin.weight"], run.loss_a.lin.weight.detach())
+    assert load_checkpoint(tmp_path / "checkpoint.pt")["position"]["update"] == 2
+
+
+def test_keyboard_interrupt_between_updates_writes_a_checkpoint(tmp_path):
+    run = _build(tmp_path)
+
+    def pre_stage(phase):
+        if phase.stage == "second":
+            raise KeyboardInterrupt
+
+    run.trainer.register_op("pre_stage", pre_stage)
+    with pytest.raises(KeyboardInterrupt):
+        run.trainer.train()
+    assert load_checkpoint(tmp_path / "checkpoint.pt")["position"]["phase_index"] == 1
 
 
 @pytest.mark.parametrize("signum", [signal.SIGTERM, signal.SIGINT])

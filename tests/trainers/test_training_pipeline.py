@@ -11,38 +11,12 @@ import pytest
 import torch
 
 from veorl_torchrl.cli import main
-from veorl_torchrl.data.collect import CollectConfig, collect_dataset
-from veorl_torchrl.data.source_set import SourceSetConfig, build_source_set
 
 pytest.importorskip("metaworld")
 pytest.importorskip("av")
+# the `data` fixture (real tiny Meta-World target data and source clips) is in conftest.py
 
 EVAL_KEYS = ("returns", "successes", "lengths", "return_mean", "success_rate", "episodes")
-
-
-@pytest.fixture(scope="module")
-def data(tmp_path_factory) -> dict[str, Path]:
-    root = tmp_path_factory.mktemp("pipeline")
-    target, source = root / "target", root / "source"
-    collect_dataset(
-        CollectConfig(
-            env="metaworld/button-press", recipe="medium", episodes=3, out_dir=str(target), image_size=32, max_steps=30
-        ),
-        progress=False,
-    )
-    build_source_set(
-        SourceSetConfig(
-            benchmark="metaworld",
-            clips=3,
-            out_dir=str(source),
-            clip_length=20,
-            min_length=10,
-            image_size=32,
-            scenes=["metaworld/reach/corner2", "metaworld/push/corner3"],
-        ),
-        progress=False,
-    )
-    return {"target": target, "source": source, "root": root}
 
 
 def _train(data, run_dir: Path, *extra: str) -> int:

@@ -205,7 +205,7 @@ class VeoRLActingPolicy(TensorDictModuleBase):
         embed = wm.encoder(obs)
         _, stoch = trunk.posterior_step(deter, embed.to(dtype), sample=self.sample_posterior)
         feature = trunk.feature((stoch, deter))
-        latent, _ = wm.behavior_head.latent_behavior(feature, wm.ban.codebook)
+        latent = wm.behavior_head.latent_behavior(feature, wm.ban.codebook)[0] if self.actor.use_latent else None
         dist = self.actor(feature, latent)
         action = (self.actor.mode(dist) if self.use_mode() else dist.sample()).to(dtype)
         action = self._clamp(action)

@@ -31,8 +31,9 @@ from veorl_torchrl.modules.world_model import VeoRLWorldModel
 
 __all__ = ["TwoStreamImagination"]
 
-PlanStream = Literal["rerooted", "persistent"]
+PlanStream = Literal["rerooted", "persistent", "none"]
 OUT_KEYS = ("stoch", "deter", "feature", "plan_feature", "latent", "latent_index", "action", "reward")
+TRUNK_KEYS = ("stoch", "deter", "feature", "action", "reward")
 
 
 class TwoStreamImagination(TensorDictModuleBase):
@@ -42,7 +43,9 @@ class TwoStreamImagination(TensorDictModuleBase):
         world_model: the trained :class:`~veorl_torchrl.modules.world_model.VeoRLWorldModel`.
         actor: the :class:`~veorl_torchrl.modules.actor_critic.LatentActor`.
         horizon: imagination horizon ``H`` (15).
-        plan_stream: ``"rerooted"`` (reference code) or ``"persistent"``.
+        plan_stream: ``"rerooted"`` (reference code), ``"persistent"``, or ``"none"``: the trunk net alone, no
+            latent behaviour and no plan-net prediction (offline DreamerV2, the paper's baseline; the actor must be
+            built with ``use_latent=False``, and the output has no ``plan_feature``, ``latent``, ``latent_index``).
         sample: sample the RSSM priors (True, as the reference code) or take their means.
 
     A ``TensorDictModuleBase``: ``forward(start)`` takes a TensorDict ``[N]`` with ``stoch`` and ``deter`` (any
@@ -67,8 +70,15 @@ class TwoStreamImagination(TensorDictModuleBase):
         super().__init__()
         if horizon < 1:
             raise ValueError(f"TwoStreamImagination: horizon={horizon}; expected >= 1.")
-        if plan_stream not in ("rerooted", "persistent"):
-            raise ValueError(f"TwoStreamImagination: plan_stream={plan_stream!r}; expected 'rerooted' or 'persistent'.")
+        if plan_stream not in ("rerooted", "persistent", "none"):
+            raise ValueError(
+                f"TwoStreamImagination: plan_stream={plan_stream!r}; expected 'rerooted', 'persistent' or 'none'."
+            )
+        if plan_stream == "none" and getattr(actor, "use_latent", False):
+            raise ValueError(
+                "TwoStreamImagination: plan_stream='none' computes no latent behaviour, but the actor was built with "
+                "use_latent=True; build it with use_latent=False."
+            )
         trunk, plan = world_model.trunk, world_model.plan
         if (trunk.stoch_size, trunk.deter_dim) != (plan.stoch_size, plan.deter_dim):
             raise ValueError(
@@ -79,7 +89,7 @@ class TwoStreamImagination(TensorDictModuleBase):
         self.world_model, self.actor = world_model, actor
         self.horizon, self.plan_stream, self.sample = horizon, plan_stream, sample
         self.in_keys = ["stoch", "deter"]
-        self.out_keys = list(OUT_KEYS)
+        self.out_keys = [k for k in OUT_KEYS if plan_stream != "none" or k in TRUNK_KEYS]
 
     def latent_behavior(self, features: Tensor) -> tuple[Tensor, Tensor]:
         """``a_bar = quantize(F_BC(features))``: ``(vector, index)``."""
@@ -120,6 +130,42 @@ class TwoStreamImagination(TensorDictModuleBase):
             vectors = weights @ self.world_model.ban.codebook.float()
         return vectors.to(dtype)
 
+    def _trunk_rollout(self, start: TensorDictBase) -> tuple[TensorDict, dict[str, Tensor | None]]:
+        """``plan_stream="none"``: the actor drives the trunk net alone (no F_BC, no plan step)."""
+        wm, actor = self.world_model, self.actor
+        trunk_state = (
+            start["stoch"].reshape(-1, start["stoch"].shape[-1]),
+            start["deter"].reshape(-1, start["deter"].shape[-1]),
+        )
+        feature = wm.trunk.feature(trunk_state)
+        keep_actor = isinstance(actor, LatentActor) and type(actor).forward is LatentActor.forward
+        stochs, deters, features, actions, actor_outs = [trunk_state[0]], [trunk_state[1]], [feature], [], []
+        for _ in range(self.horizon):
+            if keep_actor:
+                out = actor.net(feature.detach())
+                actor_outs.append(out)
+                dist = actor._distribution(out)
+            else:
+                dist = actor(feature, None)
+            action = dist.rsample().to(feature.dtype)
+            _, trunk_state = wm.trunk.prior_step(trunk_state, action, sample=self.sample)
+            feature = wm.trunk.feature(trunk_state)
+            actions.append(action)
+            stochs.append(trunk_state[0])
+            deters.append(trunk_state[1])
+            features.append(feature)
+        actions.append(torch.zeros_like(actions[-1]))
+        feature_seq = torch.stack(features, 1)
+        out = {
+            "stoch": torch.stack(stochs, 1),
+            "deter": torch.stack(deters, 1),
+            "feature": feature_seq,
+            "action": torch.stack(actions, 1),
+            "reward": wm.reward_head(feature_seq),
+        }
+        extras = {"actor_out": torch.stack(actor_outs, 1) if keep_actor else None, "weights": None}
+        return TensorDict(out, batch_size=[feature.shape[0], self.horizon + 1]), extras
+
     def _rollout(self, start: TensorDictBase) -> tuple[TensorDict, dict[str, Tensor | None]]:
         """``forward``'s rollout, and what the actor loss can reuse from it (not public API).
 
@@ -134,6 +180,8 @@ class TwoStreamImagination(TensorDictModuleBase):
         step (``code_dim`` is 2048 with the paper's identity BAN projection). Same values up to float rounding,
         same gradients (including the straight-through path into F_BC), same random draws.
         """
+        if self.plan_stream == "none":
+            return self._trunk_rollout(start)
         wm, actor, plan = self.world_model, self.actor, self.world_model.plan
         stoch = start["stoch"].reshape(-1, start["stoch"].shape[-1])
         deter = start["deter"].reshape(-1, start["deter"].shape[-1])

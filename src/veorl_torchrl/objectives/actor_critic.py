@@ -126,6 +126,11 @@ class ImaginationActorLoss(KeyedLoss):
             raise ValueError(
                 f"ImaginationActorLoss: reward_alignment={reward_alignment!r}; expected 'next' or 'current'."
             )
+        if omega > 0 and getattr(imagination, "plan_stream", None) == "none":
+            raise ValueError(
+                f"ImaginationActorLoss: omega={omega} but the rollout has no plan stream (plan_stream='none'), so "
+                "there is no intrinsic reward; set omega=0."
+            )
         if use_discount_head and imagination.world_model.discount_head is None:
             raise ValueError("ImaginationActorLoss: use_discount_head=True but the world model has no discount head.")
         self.imagination, self.critic, self.slow_critic = imagination, critic, slow_critic
@@ -139,8 +144,11 @@ class ImaginationActorLoss(KeyedLoss):
 
     def _rewards(self, traj: TensorDict) -> tuple[Tensor, Tensor, Tensor]:
         """``(reward [N, H], task reward [N, H], intrinsic reward [N, H])`` of the transitions."""
-        intrinsic = -(traj["feature"] - traj["plan_feature"]).norm(dim=-1)
-        intrinsic = torch.cat([torch.zeros_like(intrinsic[:, :1]), intrinsic[:, 1:]], 1)  # row 0: no prediction
+        if "plan_feature" in traj.keys():
+            intrinsic = -(traj["feature"] - traj["plan_feature"]).norm(dim=-1)
+            intrinsic = torch.cat([torch.zeros_like(intrinsic[:, :1]), intrinsic[:, 1:]], 1)  # row 0: no prediction
+        else:  # a trunk-only rollout (plan_stream="none"): no plan-net prediction, no intrinsic reward
+            intrinsic = torch.zeros_like(traj["reward"])
         rows = slice(1, None) if self.reward_alignment == "next" else slice(None, -1)
         task, intrinsic = traj["reward"][:, rows], intrinsic[:, rows]
         reward = task + self.omega * intrinsic if self.omega else task
@@ -175,7 +183,7 @@ class ImaginationActorLoss(KeyedLoss):
             value = _fused_values(slow.copy, traj, weights, self.world_model.ban.codebook, rows, detach)
             if value is not None:
                 return nn.functional.pad(value, (1, 0))
-        return slow(traj["feature"], traj["latent"], detach_input=detach)
+        return slow(traj["feature"], traj.get("latent", None), detach_input=detach)
 
     def _online_values(self, traj: TensorDict, weights: Tensor | None) -> Tensor:
         """The online critic's (detached-input) values at ``s_0 .. s_{H-1}``: the REINFORCE baseline."""
@@ -184,7 +192,8 @@ class ImaginationActorLoss(KeyedLoss):
             value = _fused_values(self.critic, traj, weights, self.world_model.ban.codebook, rows, True)
             if value is not None:
                 return value
-        return self.critic(traj["feature"][:, rows], traj["latent"][:, rows])
+        latent = traj.get("latent", None)
+        return self.critic(traj["feature"][:, rows], None if latent is None else latent[:, rows])
 
     def forward(self, tensordict: TensorDictBase) -> TensorDict:
         start = TensorDict(
@@ -205,7 +214,8 @@ class ImaginationActorLoss(KeyedLoss):
             if extras.get("actor_out") is not None:  # the rollout's own distributions at s_0 .. s_{H-1}
                 dist = actor._distribution(extras["actor_out"])
             else:
-                dist = actor(traj["feature"][:, :-1], traj["latent"][:, :-1])
+                latent = traj.get("latent", None)
+                dist = actor(traj["feature"][:, :-1], None if latent is None else latent[:, :-1])
             entropy = dist.entropy()
             objective = torch.zeros_like(targets)
             if self.rho < 1.0:
@@ -218,13 +228,14 @@ class ImaginationActorLoss(KeyedLoss):
             loss = -(weights * (objective + self.entropy_coef * entropy)).mean()
         imagination = TensorDict(
             feature=traj["feature"][:, :-1].detach(),
-            latent=traj["latent"][:, :-1].detach(),
-            latent_index=traj["latent_index"][:, :-1],
             action=traj["action"][:, :-1].detach(),
             target=targets.detach(),
             weight=weights,
             batch_size=[traj.shape[0], self.imagination.horizon],
         )
+        for key in ("latent", "latent_index"):  # absent from a trunk-only rollout
+            if key in traj.keys():
+                imagination[key] = traj[key][:, :-1].detach()
         out = {
             "loss_actor": loss,
             "imagination": imagination,
@@ -242,10 +253,11 @@ class ImaginationActorLoss(KeyedLoss):
 class ImaginationValueLoss(KeyedLoss):
     """``1/2 mean_t w_t (v(s_t, a_bar_t) - sg V_t)^2`` on the trajectory :class:`ImaginationActorLoss` returned.
 
-    Keys: ``("imagination", "feature" | "latent" | "target" | "weight")``, and optionally
-    ``("imagination", "latent_index")``: when present and every latent equals the other latents of its index
-    (as in the actor loss's trajectory, where they are codebook rows), the critic's first layer is applied
-    once per distinct latent instead of once per state; the result is the same up to float rounding.
+    Keys: ``("imagination", "feature" | "latent" | "target" | "weight")`` (``latent`` only for a critic with
+    ``use_latent=True``), and optionally ``("imagination", "latent_index")``: when present and every latent equals
+    the other latents of its index (as in the actor loss's trajectory, where they are codebook rows), the critic's
+    first layer is applied once per distinct latent instead of once per state; the result is the same up to float
+    rounding.
     """
 
     @dataclass
@@ -260,12 +272,18 @@ class ImaginationValueLoss(KeyedLoss):
     _optional_keys = frozenset({"latent_index"})
 
     def __init__(self, critic: LatentCritic) -> None:
+        if not getattr(critic, "use_latent", True):
+            self._optional_keys = frozenset({"latent_index", "latent"})
         super().__init__()
         self.critic = critic
 
     def forward(self, tensordict: TensorDictBase) -> TensorDict:
-        feature, latent = self._read(tensordict, "feature"), self._read(tensordict, "latent")
-        value = self._values(feature, latent, tensordict.get(self.tensor_keys.latent_index, None))
+        feature = self._read(tensordict, "feature")
+        if "latent" in self._optional_keys:  # a critic without the latent input
+            value = self.critic(feature)
+        else:
+            latent = self._read(tensordict, "latent")
+            value = self._values(feature, latent, tensordict.get(self.tensor_keys.latent_index, None))
         target = self._read(tensordict, "target").detach()
         weight = self._read(tensordict, "weight").detach()
         loss = 0.5 * (weight * (value - target) ** 2).mean()

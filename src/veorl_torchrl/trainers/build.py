@@ -8,6 +8,8 @@ the schedule, the named hand-over steps, the replay buffers (one seeded generato
 
 from __future__ import annotations
 
+import inspect
+import math
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -27,15 +29,16 @@ from veorl_torchrl.objectives import (
     BehaviorAbstractionLoss,
     ImaginationActorLoss,
     ImaginationValueLoss,
+    PlanNetLoss,
+    TrunkLoss,
     TwoStreamWorldModelLoss,
     start_states,
 )
+from veorl_torchrl.trainers.checkpoint import load_checkpoint
 from veorl_torchrl.trainers.stages import HandOver, LossStep, Phase, Stage, first_phase_of, make_schedule
 
 __all__ = ["ActionSpace", "Run", "build_run", "check_inputs", "entropy_default", "omega_default"]
 
-# The paper's entropy weights (eta) per benchmark.
-ENTROPY_DEFAULTS = {"metaworld": 1e-4, "highway": 1e-4, "crafter": 3e-4}
 _MODEL_ONLY = ("actor_layers", "critic_layers")
 
 
@@ -76,9 +79,15 @@ class Run:
     optimizers: dict[str, torch.optim.Optimizer]
     action_space: ActionSpace
     caches: dict[str, DatasetCache] = field(default_factory=dict)
+    notes: list[str] = field(default_factory=list)
 
     def modules(self) -> dict[str, nn.Module]:
         return {"world_model": self.world_model, "actor": self.actor, "critic": self.critic, "slow": self.slow_critic}
+
+
+def is_baseline(cfg: DictConfig) -> bool:
+    """The offline DreamerV2 baseline (trunk net, actor and critic only)."""
+    return cfg.algorithm.name == "dreamerv2"
 
 
 def omega_default(cfg: DictConfig) -> float:
@@ -103,6 +112,18 @@ def _path(cfg_value: str | None, field_name: str, what: str) -> Path:
     return path
 
 
+def check_loss_options(cfg: DictConfig) -> None:
+    """Refuse keys of ``algorithm.world_model.trunk`` / ``.plan`` that the loss modules do not take."""
+    for name, cls in (("trunk", TrunkLoss), ("plan", PlanNetLoss)):
+        accepted = [k for k, p in inspect.signature(cls).parameters.items() if p.kind is p.KEYWORD_ONLY]
+        unknown = sorted(set(cfg.algorithm.world_model[name]) - set(accepted) - {"use_source"})
+        if unknown:
+            raise ConfigError(
+                f"algorithm.world_model.{name} has {unknown}, which {cls.__name__} does not take; "
+                f"it accepts {accepted}."
+            )
+
+
 def check_inputs(cfg: DictConfig, *, progress: bool = True) -> dict[str, DatasetCache]:
     """Open (build if needed) the caches of the target dataset and the source clips, and check them against the
     config and the env; returns ``{"target": cache, "source": cache}`` (source absent when unused).
@@ -116,7 +137,9 @@ def check_inputs(cfg: DictConfig, *, progress: bool = True) -> dict[str, Dataset
         "data.target_dir",
         "Collect a target dataset first (veorl collect env=... out_dir=...) or point to yours.",
     )
-    min_length = max(data.batch_length, data.window_length or 0)
+    check_loss_options(cfg)
+    window = None if is_baseline(cfg) else data.window_length  # the baseline refines no shortcut windows
+    min_length = max(data.batch_length, window or 0)
     caches = {
         "target": load_cache(
             target_dir, kind="target", min_length=min_length, cache_dir=data.cache_dir, progress=progress
@@ -156,6 +179,42 @@ def check_env_actions(env, space: ActionSpace, env_name: str) -> None:
         )
 
 
+def source_subset(cache: DatasetCache, fraction: float):
+    """The first ``ceil(fraction * clips)`` clips of a cache (in its file order; all of them for 1.0)."""
+    if fraction >= 1.0:
+        return cache
+    keep = max(1, math.ceil(fraction * cache.num_episodes))
+    if keep >= cache.num_episodes:
+        return cache
+    return cache.data[: cache.episode_starts[keep]]
+
+
+def load_ban(world_model: VeoRLWorldModel, source: str) -> str:
+    """Load the BAN (its network and codebook, and the encoder it reads) of another run's checkpoint.
+
+    With the paper's shared encoder the BAN's input embeddings come from the trunk encoder, so that encoder is
+    loaded too (as the starting point of the trunk's encoder); with a separate BAN encoder only that one is.
+    """
+    path = Path(source)
+    path = path / "checkpoint.pt" if path.is_dir() else path
+    if not path.is_file():
+        raise FileNotFoundError(f"init.ban_from={source!r}: no checkpoint there (expected a run folder or a .pt file).")
+    state = load_checkpoint(path)["modules"]["world_model"]
+    shared = world_model.ban_encoder is world_model.encoder
+    prefixes = ("ban.", "encoder.") if shared else ("ban.", "ban_encoder.")
+    subset = {k: v for k, v in state.items() if k.startswith(prefixes)}
+    own = world_model.state_dict()
+    for key, value in subset.items():
+        if key not in own or own[key].shape != value.shape:
+            raise ConfigError(
+                f"init.ban_from={source!r}: its {key} has shape {tuple(value.shape)}, this model's "
+                f"{tuple(own[key].shape) if key in own else 'has no such entry'}; build the model with the same "
+                "model.* sizes (num_codes, ban_projection, code_dim, cnn_depth, image size)."
+            )
+    world_model.load_state_dict({**own, **subset})
+    return f"loaded {len(subset)} BAN{' and encoder' if shared else ''} tensors from {path}"
+
+
 def _buffer(cache: DatasetCache, num_slices: int, slice_len: int, seed: int) -> tuple[Any, torch.Generator]:
     generator = torch.Generator().manual_seed(seed)
     return make_sequence_buffer(cache, num_slices=num_slices, slice_len=slice_len, generator=generator), generator
@@ -177,6 +236,11 @@ def build_run(cfg: DictConfig, caches: dict[str, DatasetCache]) -> Run:
     world_model = make_world_model(action_dim=space.dim, image_size=cfg.env.image_size, **wm_kwargs)
     feature_dim, code_dim = world_model.trunk.feature_dim, world_model.ban.code_dim
     dist = behavior.actor_dist or ("onehot" if space.discrete else "truncated_normal")
+    if not space.discrete and dist == "onehot":
+        raise ConfigError(
+            "algorithm.behavior.actor_dist='onehot' but the dataset's actions are continuous; use truncated_normal "
+            "(or null for the default)."
+        )
     if space.discrete and dist != "onehot":
         raise ConfigError(
             f"algorithm.behavior.actor_dist={dist!r} but the dataset's actions are discrete (one-hot); use onehot."
@@ -207,9 +271,12 @@ def build_run(cfg: DictConfig, caches: dict[str, DatasetCache]) -> Run:
     buffers["target"], generators["target"] = _buffer(caches["target"], data.batch_size, data.batch_length, seed + 1)
     if "source" in caches:
         buffers["source"], generators["source"] = _buffer(
-            caches["source"], data.source_batch_size or data.batch_size, data.source_length, seed + 2
+            source_subset(caches["source"], data.source_fraction),
+            data.source_batch_size or data.batch_size,
+            data.source_length,
+            seed + 2,
         )
-    if data.window_length is not None:
+    if data.window_length is not None and not is_baseline(cfg):
         buffers["target_window"], generators["target_window"] = _buffer(
             caches["target"], data.batch_size, data.window_length, seed + 3
         )
@@ -238,6 +305,9 @@ def build_run(cfg: DictConfig, caches: dict[str, DatasetCache]) -> Run:
     )
     if data.window_length is None:  # refine the shortcut sequences from the batch sequences themselves
         wm_loss.set_keys(target_pixels=(keys.TARGET, keys.PIXELS), target_is_init=(keys.TARGET, keys.IS_INIT))
+    baseline = is_baseline(cfg)
+    if baseline:  # offline DreamerV2: the trunk net alone
+        wm_loss = TrunkLoss(world_model, **dict(wml.trunk))
     imagination = TwoStreamImagination(world_model, actor, horizon=behavior.horizon, plan_stream=behavior.plan_stream)
     rho = behavior.rho if behavior.rho is not None else (1.0 if space.discrete else 0.0)
     actor_loss = ImaginationActorLoss(
@@ -258,11 +328,10 @@ def build_run(cfg: DictConfig, caches: dict[str, DatasetCache]) -> Run:
 
     # ---- stages as data
     ban_members = ("target", "source") if ban.mmd_weight > 0 else ("target",)
-    wm_members = (
-        ("target",)
-        + (("source",) if wml.use_source else ())
-        + (("target_window",) if data.window_length is not None else ())
-    )
+    wm_members: tuple[str, ...] = ("target",)
+    if not baseline:
+        wm_members += ("source",) if wml.use_source else ()
+        wm_members += ("target_window",) if data.window_length is not None else ()
     stages = {
         "ban": Stage("ban", [LossStep("ban", ban_loss, "model")], ban_members),
         "world_model": Stage(
@@ -279,10 +348,15 @@ def build_run(cfg: DictConfig, caches: dict[str, DatasetCache]) -> Run:
             after_update=[("slow_critic", slow.step)],
         ),
     }
+    notes = []
+    if cfg.init.ban_from is not None:
+        notes.append(load_ban(world_model, cfg.init.ban_from))
     sched = cfg.schedule
+    # no BAN stage for the baseline, nor when a loaded BAN stays fixed
+    ban_updates = 0 if baseline or (cfg.init.ban_from is not None and cfg.init.freeze_ban) else sched.ban_updates
     schedule = make_schedule(
         sched.kind,
-        ban_updates=sched.ban_updates,
+        ban_updates=ban_updates,
         world_model_updates=sched.world_model_updates,
         policy_updates=sched.policy_updates,
         rounds=sched.rounds,
@@ -321,4 +395,5 @@ def build_run(cfg: DictConfig, caches: dict[str, DatasetCache]) -> Run:
         optimizers=optimizers,
         action_space=space,
         caches=caches,
+        notes=notes,
     )

@@ -31,10 +31,11 @@ class CheckpointMismatch(ValueError):
 
 
 def rng_state() -> dict[str, Any]:
-    """The global torch, numpy and Python random states, as weights-only-loadable values."""
+    """The global torch (CPU and, when present, every CUDA device), numpy and Python random states, as
+    weights-only-loadable values."""
     kind, keys, pos, has_gauss, gauss = np.random.get_state()
     version, internal, gauss_py = random.getstate()
-    return {
+    state = {
         "torch": torch.get_rng_state(),
         "numpy": {
             "kind": str(kind),
@@ -45,6 +46,9 @@ def rng_state() -> dict[str, Any]:
         },
         "python": {"version": int(version), "internal": list(internal), "gauss": gauss_py},
     }
+    if torch.cuda.is_available():
+        state["cuda"] = torch.cuda.get_rng_state_all()
+    return state
 
 
 def set_rng_state(state: dict[str, Any]) -> None:
@@ -54,6 +58,8 @@ def set_rng_state(state: dict[str, Any]) -> None:
     np.random.set_state((n["kind"], n["keys"].numpy().astype(np.uint32), n["pos"], n["has_gauss"], n["gauss"]))
     p = state["python"]
     random.setstate((p["version"], tuple(p["internal"]), p["gauss"]))
+    if "cuda" in state and torch.cuda.is_available():
+        torch.cuda.set_rng_state_all(state["cuda"])
 
 
 def save_checkpoint(path: str | os.PathLike, state: dict[str, Any], config: dict) -> Path:
@@ -99,7 +105,6 @@ def load_checkpoint(
             lines = "\n".join(f"  {k}: checkpoint {a!r}, now {b!r}" for k, (a, b) in diff.items())
             raise CheckpointMismatch(
                 f"checkpoint {path} was written with another config; these fields differ:\n{lines}\n"
-                "Resume with the same settings, or start a new run in another run_dir (or set checkpoint.resume=false "
-                "to start this one over)."
+                "Resume with the same settings, or start a new run in another run_dir."
             )
     return state

@@ -68,7 +68,7 @@ class EvaluationHook:
         done = trainer.stage_updates.get("policy", 0)
         if self.evaluations and self.evaluations[-1]["policy_updates"] == done:
             return self.evaluations[-1]
-        with torch.random.fork_rng(devices=[]):
+        with torch.random.fork_rng():  # the CPU and every CUDA generator come back as they were
             torch.manual_seed(self.seed)
             env = TransformedEnv(self.make_env(), self.policy.env_transforms())
             try:

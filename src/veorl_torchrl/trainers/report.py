@@ -13,7 +13,7 @@ from matplotlib.figure import Figure
 
 from veorl_torchrl.data.dataset_dir import write_json_atomic
 
-__all__ = ["plot_evaluations", "plot_history", "write_history_csv", "write_metrics"]
+__all__ = ["plot_evaluations", "plot_history", "save_figure", "write_history_csv", "write_metrics"]
 
 # The curves drawn per stage: (panel title, scalar names).
 PANELS = {
@@ -40,7 +40,9 @@ PANELS = {
 }  # fmt: skip
 
 
-def _atomic_save(fig: Figure, path: Path) -> Path:
+def save_figure(fig: Figure, path: str | os.PathLike) -> Path:
+    """Save a matplotlib figure as PNG atomically (temporary file, then rename)."""
+    path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     tmp = path.with_name(f".{path.stem}.{os.getpid()}.tmp{path.suffix}")
     try:
@@ -74,7 +76,7 @@ def plot_history(history: Sequence[dict[str, Any]], path: str | os.PathLike) -> 
                 ax.legend(fontsize=7)
     if not stages:
         axes[0][0].set_title("no training rows yet")
-    return _atomic_save(fig, Path(path))
+    return save_figure(fig, path)
 
 
 def plot_evaluations(evaluations: Sequence[dict[str, Any]], path: str | os.PathLike) -> Path:
@@ -93,7 +95,7 @@ def plot_evaluations(evaluations: Sequence[dict[str, Any]], path: str | os.PathL
     ax_r.set_title("return (mean +- std)")
     for ax in (ax_s, ax_r):
         ax.set_xlabel("policy updates")
-    return _atomic_save(fig, Path(path))
+    return save_figure(fig, path)
 
 
 def write_history_csv(history: Sequence[dict[str, Any]], path: str | os.PathLike) -> Path:

@@ -118,6 +118,11 @@ def prepare_run(
     _seed_everything(cfg.seed)
     run = build_run(cfg, caches)
     _check_logger_backend(cfg.logger.backend)
+    if (cfg.eval.record > 0 or cfg.eval.imagined_video) and importlib.util.find_spec("av") is None:
+        raise ConfigError(
+            "eval.record > 0 or eval.imagined_video=true writes videos, which needs PyAV: pip install "
+            "'veorl-torchrl[video]', or set eval.record=0 eval.imagined_video=false."
+        )
     make_env = _eval_env_factory(cfg)
     env = make_env()
     try:
@@ -134,7 +139,7 @@ def _imagined_video(cfg: DictConfig, run: Run, path: Path) -> Path | None:
     buffer = make_sequence_buffer(
         cache, num_slices=4, slice_len=length, generator=torch.Generator().manual_seed(cfg.seed + 7)
     )
-    with torch.random.fork_rng(devices=[]):
+    with torch.random.fork_rng():
         torch.manual_seed(cfg.seed + 7)
         frames = imagined_rollout_frames(run.world_model, buffer.sample(), context=min(5, length - 1))
     return write_video(frames, path, fps=10)
@@ -220,6 +225,7 @@ def train(cfg: DictConfig | dict, *, progress: bool | None = None) -> dict[str, 
                         for e in evaluations],
         "last_losses": last,
         "handovers": trainer.handover_log,
+        "notes": run.notes,
         "train_time_s": trainer.train_time_s,
         "wall_time_s": time.perf_counter() - started,
         "resumed_at_update": resumed_at,
@@ -248,7 +254,7 @@ def evaluate_checkpoint(cfg: DictConfig | dict, *, checkpoint: str | None = None
         interval=0,
         record=cfg.eval.record,
         max_steps=cfg.eval.max_steps,
-        video_dir=Path(out).parent if out else Path(cfg.run_dir) / "videos",
+        video_dir=Path(out).parent if out else Path(cfg.run_dir) / "evaluate",  # not over the run's own videos
         seed=cfg.seed + EVAL_SEED_OFFSET,
         progress=cfg.logger.progress,
     )

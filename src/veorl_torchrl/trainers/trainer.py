@@ -304,8 +304,9 @@ class VeoRLTrainer:
             if self.phase_update == 0:
                 for index, handover in enumerate(self.handovers):
                     if handover.phase_index == self.phase_index and index not in self.handovers_done:
+                        done = handover.run()
                         self.handovers_done.append(index)
-                        self.handover_log.append(f"{handover.name} (before phase {self.phase_index}): {handover.run()}")
+                        self.handover_log.append(f"{handover.name} (before phase {self.phase_index}): {done}")
                 self._call("pre_stage", phase)
             desc = f"{self.phase_index + 1}/{len(self.schedule)} {phase.stage}"
             with tqdm(
@@ -315,18 +316,19 @@ class VeoRLTrainer:
                     if self._stop_now():
                         return False
                     started = time.perf_counter()
+                    # An update is in progress (not checkpointable) until its hooks and logging are done.
                     self._in_update = True
                     scalars = self._update(stage)
                     self.phase_update += 1
                     self.update += 1
                     self.stage_updates[phase.stage] += 1
-                    self._in_update = False
                     self.train_time_s += time.perf_counter() - started
                     self._call("post_optim")
                     for extra in self._call("post_optim_log", scalars):
                         if extra:
                             scalars.update(extra)
                     self._accumulate(scalars, phase.stage)
+                    self._in_update = False
                     bar.update(1)
                     shown = {k.split("/", 1)[1]: scalars[k] for k in _SHOWN.get(phase.stage, ()) if k in scalars}
                     bar.set_postfix({k: f"{v:.3g}" for k, v in shown.items()}, refresh=False)
@@ -367,6 +369,12 @@ class VeoRLTrainer:
                 loss.backward()
                 params = [p for group in optimizer.param_groups for p in group["params"] if p.grad is not None]
                 grad_norm = torch.nn.utils.clip_grad_norm_(params, self.grad_clip) if params else torch.zeros(())
+                if not (math.isfinite(float(loss.detach())) and math.isfinite(float(grad_norm))):
+                    # stop before the step: the parameters and the last checkpoint stay finite
+                    raise FloatingPointError(
+                        f"loss step {step.name!r} at update {self.update + 1}: loss {float(loss.detach())}, gradient "
+                        f"norm {float(grad_norm)}; nothing was stepped. Lower the learning rate or check the data."
+                    )
                 optimizer.step()
                 outputs[step.name] = out
                 for key, value in out.items():

@@ -1,0 +1,25 @@
+"""Analyses of trained VeoRL models: what the behaviour abstraction network's latent behaviours capture."""
+
+from veorl_torchrl.analysis.latent_behaviors import (
+    LatentLabels,
+    analyze,
+    analyze_run,
+    cluster_actions,
+    codebook_usage,
+    constant_chunks,
+    label_dataset,
+    normalized_mutual_information,
+    tsne_2d,
+)
+
+__all__ = [
+    "LatentLabels",
+    "analyze",
+    "analyze_run",
+    "cluster_actions",
+    "codebook_usage",
+    "constant_chunks",
+    "label_dataset",
+    "normalized_mutual_information",
+    "tsne_2d",
+]

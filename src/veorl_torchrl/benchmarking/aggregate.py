@@ -1,0 +1,324 @@
+"""Aggregate a benchmark's finished runs over seeds: tables, bootstrap confidence intervals and plots.
+
+:func:`collect_results` reads ``<out_dir>/runs/<algorithm>/<task>/seed<k>/metrics.json`` (finished runs only),
+:func:`aggregate` summarises them per (algorithm, task) and :func:`write_results` writes ``results.csv``,
+``episodes.csv``, ``results.json``, ``results.md``, ``results.png`` and ``learning_curves.png``.
+
+The spread is over seeds (one number per run: its final evaluation's success rate or mean return): the sample
+standard deviation (``ddof=1``; 0 with one seed) and a percentile bootstrap interval of the mean over seeds
+(seeds resampled with replacement; with one seed the interval is ``[mean, mean]``).
+"""
+
+from __future__ import annotations
+
+import csv
+import io
+import json
+import math
+import os
+import re
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import yaml
+from matplotlib.figure import Figure
+
+from veorl_torchrl.trainers.report import save_figure
+
+__all__ = ["EPISODE_COLUMNS", "RESULT_COLUMNS", "aggregate", "bootstrap_ci", "collect_results", "write_results"]
+
+RESULT_COLUMNS = (
+    "algorithm", "task", "n_seeds", "seeds", "episodes",
+    "success_mean", "success_std", "success_ci_low", "success_ci_high",
+    "return_mean", "return_std", "return_ci_low", "return_ci_high",
+)  # fmt: skip
+EPISODE_COLUMNS = ("algorithm", "task", "seed", "episode", "return", "success", "length")
+_SEED_DIR = re.compile(r"^seed(\d+)$")
+
+
+def _protocol_order(out_dir: Path) -> dict[str, Any]:
+    try:
+        saved = yaml.safe_load((out_dir / "protocol.yaml").read_text())
+    except (OSError, yaml.YAMLError):
+        return {}
+    return saved if isinstance(saved, dict) else {}
+
+
+def collect_results(out_dir: str | os.PathLike) -> list[dict[str, Any]]:
+    """One row per finished run under ``<out_dir>/runs``, in the protocol's order (``protocol.yaml``) when known.
+
+    Each row: ``algorithm``, ``task``, ``seed``, ``env``, ``run_dir``, the final evaluation's ``success_rate``
+    (None without success information), ``return_mean``, ``return_std``, ``episodes``, the per-episode lists
+    ``returns``, ``successes`` (or None), ``lengths``, and ``evaluations`` (every evaluation during training).
+    """
+    out_dir = Path(out_dir)
+    rows = []
+    for path in sorted((out_dir / "runs").glob("*/*/seed*/metrics.json")):
+        match = _SEED_DIR.match(path.parent.name)
+        if match is None:
+            continue
+        try:
+            metrics = json.loads(path.read_text())
+        except (OSError, ValueError):
+            continue
+        if not isinstance(metrics, dict) or metrics.get("status") != "finished":
+            continue
+        final, episodes = metrics.get("final_eval", {}), metrics.get("final_eval_episodes", {})
+        returns = [float(r) for r in episodes.get("returns", [])]
+        successes = episodes.get("successes")
+        rows.append({
+            "algorithm": path.parent.parent.parent.name,
+            "task": path.parent.parent.name,
+            "seed": int(match.group(1)),
+            "env": metrics.get("env"),
+            "run_dir": str(path.parent),
+            "success_rate": final.get("success_rate"),
+            "return_mean": final.get("return_mean"),
+            "return_std": final.get("return_std"),
+            "episodes": final.get("episodes", len(returns)),
+            "returns": returns,
+            "successes": None if successes is None else [bool(s) for s in successes],
+            "lengths": [int(n) for n in episodes.get("lengths", [])],
+            "evaluations": list(metrics.get("evaluations", [])),
+        })  # fmt: skip
+    saved = _protocol_order(out_dir)
+    algorithms = list(saved.get("algorithms") or {})
+    tasks = list(saved.get("tasks") or {})
+    seeds = list(saved.get("seeds") or [])
+
+    def position(names: list, value: Any) -> tuple[int, Any]:
+        return (names.index(value), "") if value in names else (len(names), value)
+
+    rows.sort(key=lambda r: (position(algorithms, r["algorithm"]), position(tasks, r["task"]),
+                             position(seeds, r["seed"])))  # fmt: skip
+    return rows
+
+
+def bootstrap_ci(
+    values: Sequence[float], *, n_boot: int = 10000, seed: int = 0, ci: float = 0.95
+) -> tuple[float | None, float | None]:
+    """Percentile bootstrap interval of the mean: ``n_boot`` resamples of ``values`` with replacement, drawn with
+    ``numpy.random.default_rng(seed)``; ``(None, None)`` for no values."""
+    if not 0 < ci < 1:
+        raise ValueError(f"ci={ci!r}; expected a level between 0 and 1 (e.g. 0.95).")
+    if isinstance(n_boot, bool) or not isinstance(n_boot, int) or n_boot < 1:
+        raise ValueError(f"n_boot={n_boot!r}; expected an integer >= 1.")
+    data = np.asarray(values, dtype=np.float64)
+    if data.size == 0:
+        return None, None
+    if np.all(data == data[0]):
+        return float(data[0]), float(data[0])
+    rng = np.random.default_rng(seed)
+    means = data[rng.integers(0, data.size, size=(n_boot, data.size))].mean(axis=1)
+    low, high = np.percentile(means, [100 * (1 - ci) / 2, 100 * (1 + ci) / 2])
+    return float(low), float(high)
+
+
+def _spread(values: list[float], *, n_boot: int, seed: int, ci: float) -> tuple[float | None, ...]:
+    if not values:
+        return None, None, None, None
+    std = float(np.std(values, ddof=1)) if len(values) >= 2 else 0.0
+    low, high = bootstrap_ci(values, n_boot=n_boot, seed=seed, ci=ci)
+    return float(np.mean(values)), std, low, high
+
+
+def aggregate(
+    rows: Sequence[dict[str, Any]], *, n_boot: int = 10000, seed: int = 0, ci: float = 0.95
+) -> list[dict[str, Any]]:
+    """One row per (algorithm, task), in first-seen order, with the columns of :data:`RESULT_COLUMNS`.
+
+    ``success_*`` are over the seeds whose runs report a success rate (None when none do); every interval uses
+    a generator seeded with ``seed`` afresh, so a group's numbers do not depend on the other groups.
+    """
+    groups: dict[tuple[str, str], list[dict[str, Any]]] = {}
+    for row in rows:
+        groups.setdefault((row["algorithm"], row["task"]), []).append(row)
+    table = []
+    for (algorithm, task), members in groups.items():
+        successes = [float(r["success_rate"]) for r in members if r.get("success_rate") is not None]
+        returns = [float(r["return_mean"]) for r in members if r.get("return_mean") is not None]
+        s_mean, s_std, s_low, s_high = _spread(successes, n_boot=n_boot, seed=seed, ci=ci)
+        r_mean, r_std, r_low, r_high = _spread(returns, n_boot=n_boot, seed=seed, ci=ci)
+        table.append({
+            "algorithm": algorithm,
+            "task": task,
+            "n_seeds": len(members),
+            "seeds": [r["seed"] for r in members],
+            "episodes": sum(len(r.get("returns") or []) for r in members),
+            "success_mean": s_mean, "success_std": s_std, "success_ci_low": s_low, "success_ci_high": s_high,
+            "return_mean": r_mean, "return_std": r_std, "return_ci_low": r_low, "return_ci_high": r_high,
+        })  # fmt: skip
+    return table
+
+
+def _write_text_atomic(path: Path, text: str) -> Path:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
+    try:
+        with open(tmp, "w", newline="") as f:
+            f.write(text)
+        os.replace(tmp, path)
+    finally:
+        tmp.unlink(missing_ok=True)
+    return path
+
+
+def _csv(columns: Sequence[str], rows: Sequence[dict[str, Any]]) -> str:
+    buffer = io.StringIO()
+    writer = csv.DictWriter(buffer, fieldnames=list(columns), lineterminator="\n")
+    writer.writeheader()
+    for row in rows:
+        writer.writerow({
+            k: " ".join(map(str, v)) if isinstance(v, list) else ("" if v is None else v) for k, v in row.items()
+            if k in columns
+        })  # fmt: skip
+    return buffer.getvalue()
+
+
+def _episode_rows(rows: Sequence[dict[str, Any]]) -> list[dict[str, Any]]:
+    out = []
+    for row in rows:
+        successes, lengths = row.get("successes"), row.get("lengths") or []
+        for i, value in enumerate(row.get("returns") or []):
+            success = None if successes is None or i >= len(successes) else int(bool(successes[i]))
+            out.append({
+                "algorithm": row["algorithm"], "task": row["task"], "seed": row["seed"], "episode": i,
+                "return": value, "success": success, "length": lengths[i] if i < len(lengths) else None,
+            })  # fmt: skip
+    return out
+
+
+def _fmt(value: float | None, digits: int) -> str:
+    return "n/a" if value is None else f"{value:.{digits}f}"
+
+
+def _markdown(table: Sequence[dict[str, Any]], *, name: str, note: str, n_boot: int, ci: float) -> str:
+    level = f"{100 * ci:g}%"
+    lines = [
+        f"# Benchmark results: {name}",
+        "",
+        f"Final evaluation of each run; mean ± std over seeds (ddof=1), and the {level} percentile-bootstrap "
+        f"interval of the mean over seeds ({n_boot} resamples).",
+    ]
+    if note:
+        lines += ["", f"Evaluation seeds: {note.strip()}"]
+    lines += [
+        "",
+        f"| algorithm | task | seeds | success rate | success {level} CI | return | return {level} CI |",
+        "| --- | --- | ---: | ---: | ---: | ---: | ---: |",
+    ]
+    for r in table:
+        cells = [r["algorithm"], r["task"], str(r["n_seeds"])]
+        for metric, digits in (("success", 3), ("return", 1)):
+            mean, std = r[f"{metric}_mean"], r[f"{metric}_std"]
+            low, high = r[f"{metric}_ci_low"], r[f"{metric}_ci_high"]
+            cells += ["n/a", "n/a"] if mean is None else [
+                f"{mean:.{digits}f} ± {std:.{digits}f}", f"[{_fmt(low, digits)}, {_fmt(high, digits)}]"]  # fmt: skip
+        lines.append("| " + " | ".join(cells) + " |")
+    return "\n".join(lines) + "\n"
+
+
+def _plot_results(table: Sequence[dict[str, Any]], path: Path, *, ci: float) -> Path:
+    """Success rate and return per task, one bar per algorithm, whiskers from the confidence interval."""
+    algorithms = list(dict.fromkeys(r["algorithm"] for r in table))
+    tasks = list(dict.fromkeys(r["task"] for r in table))
+    by_key = {(r["algorithm"], r["task"]): r for r in table}
+    fig = Figure(figsize=(max(8.0, 2 * (2.0 + 1.1 * len(tasks))), 4.0), layout="constrained")
+    axes = fig.subplots(1, 2)
+    width = 0.8 / max(1, len(algorithms))
+    x = np.arange(len(tasks), dtype=np.float64)
+    for ax, metric, title in ((axes[0], "success", "success rate"), (axes[1], "return", "return")):
+        for i, algorithm in enumerate(algorithms):
+            means, low, high = [], [], []
+            for task in tasks:
+                row = by_key.get((algorithm, task))
+                mean = None if row is None else row[f"{metric}_mean"]
+                means.append(math.nan if mean is None else mean)
+                low.append(0.0 if mean is None else mean - row[f"{metric}_ci_low"])
+                high.append(0.0 if mean is None else row[f"{metric}_ci_high"] - mean)
+            ax.bar(x - 0.4 + width * (i + 0.5), means, width, yerr=[low, high], capsize=3, label=algorithm)
+        ax.set_xticks(x, tasks, rotation=20 if len(tasks) > 3 else 0)
+        ax.set_title(f"{title} (mean over seeds, {100 * ci:g}% bootstrap CI)", fontsize=10)
+        if metric == "success":
+            ax.set_ylim(0.0, 1.05)
+        ax.legend(fontsize=8)
+    return save_figure(fig, path)
+
+
+def _curve(runs: Sequence[dict[str, Any]], key: str) -> tuple[list[float], list[float], list[float]]:
+    """Mean and std over seeds at each number of policy updates any seed evaluated at."""
+    points: dict[float, list[float]] = {}
+    for row in runs:
+        for e in row.get("evaluations") or []:
+            if e.get(key) is not None and e.get("policy_updates") is not None:
+                points.setdefault(float(e["policy_updates"]), []).append(float(e[key]))
+    x = sorted(points)
+    mean = [float(np.mean(points[u])) for u in x]
+    std = [float(np.std(points[u], ddof=1)) if len(points[u]) >= 2 else 0.0 for u in x]
+    return x, mean, std
+
+
+def _plot_learning_curves(rows: Sequence[dict[str, Any]], path: Path) -> Path:
+    """Success rate and return against policy updates per task (columns), one line per algorithm (mean over
+    seeds, band: +- std over seeds)."""
+    algorithms = list(dict.fromkeys(r["algorithm"] for r in rows))
+    tasks = list(dict.fromkeys(r["task"] for r in rows))
+    fig = Figure(figsize=(max(5.0, 3.8 * len(tasks)), 6.5), layout="constrained")
+    axes = fig.subplots(2, max(1, len(tasks)), squeeze=False)
+    for column, task in enumerate(tasks):
+        for row_index, (key, label) in enumerate((("success_rate", "success rate"), ("return_mean", "return"))):
+            ax = axes[row_index][column]
+            for algorithm in algorithms:
+                runs = [r for r in rows if r["algorithm"] == algorithm and r["task"] == task]
+                x, mean, std = _curve(runs, key)
+                if not x:
+                    continue
+                (line,) = ax.plot(x, mean, marker="." if len(x) < 30 else None, label=f"{algorithm} ({len(runs)})")
+                ax.fill_between(x, np.subtract(mean, std), np.add(mean, std), color=line.get_color(), alpha=0.2)
+            ax.set_title(f"{task}: {label}", fontsize=10)
+            ax.set_xlabel("policy updates")
+            if key == "success_rate":
+                ax.set_ylim(-0.05, 1.05)
+            if ax.lines:
+                ax.legend(fontsize=8, title="algorithm (seeds)", title_fontsize=8)
+    return save_figure(fig, path)
+
+
+def write_results(
+    out_dir: str | os.PathLike,
+    results_dir: str | os.PathLike | None = None,
+    *,
+    n_boot: int = 10000,
+    seed: int = 0,
+    ci: float = 0.95,
+) -> dict[str, Path]:
+    """Aggregate the finished runs of ``out_dir`` and write the result files into ``results_dir`` (default
+    ``out_dir``), each atomically; returns their paths by name.
+
+    Raises:
+        FileNotFoundError: no finished run under ``<out_dir>/runs``.
+    """
+    out_dir = Path(out_dir)
+    results_dir = Path(results_dir) if results_dir is not None else out_dir
+    rows = collect_results(out_dir)
+    if not rows:
+        raise FileNotFoundError(f"no finished runs under {out_dir / 'runs'} (no metrics.json with status finished).")
+    table = aggregate(rows, n_boot=n_boot, seed=seed, ci=ci)
+    saved = _protocol_order(out_dir)
+    name = str(saved.get("name") or out_dir.name)
+    note = str(saved.get("eval_seeds_note") or "")
+    runs = [{k: v for k, v in r.items() if k not in ("returns", "successes", "lengths", "evaluations")} for r in rows]
+    payload = {"protocol": name, "ci": ci, "n_boot": n_boot, "bootstrap_seed": seed, "eval_seeds_note": note,
+               "results": table, "runs": runs}  # fmt: skip
+    return {
+        "results.csv": _write_text_atomic(results_dir / "results.csv", _csv(RESULT_COLUMNS, table)),
+        "episodes.csv": _write_text_atomic(results_dir / "episodes.csv", _csv(EPISODE_COLUMNS, _episode_rows(rows))),
+        "results.json": _write_text_atomic(results_dir / "results.json", json.dumps(payload, indent=2) + "\n"),
+        "results.md": _write_text_atomic(
+            results_dir / "results.md", _markdown(table, name=name, note=note, n_boot=n_boot, ci=ci)
+        ),
+        "results.png": _plot_results(table, results_dir / "results.png", ci=ci),
+        "learning_curves.png": _plot_learning_curves(rows, results_dir / "learning_curves.png"),
+    }

@@ -1,0 +1,368 @@
+"""Run a benchmark protocol: build each task's datasets once, then every run as its own `veorl train` process.
+
+The output folder holds::
+
+    protocol.yaml                              the protocol used (another protocol is refused in this folder)
+    logs/<command>-<dataset>.log               output of each dataset build
+    runs/<algorithm>/<task>/seed<k>/           one run folder each (train.log: its output; metrics.json when done)
+    results.csv, results.md, ...               the aggregated results (:mod:`veorl_torchrl.benchmarking.aggregate`)
+
+Running the same protocol into the same folder again resumes: finished runs (``metrics.json`` with status
+``finished``) are skipped, unfinished ones continue from their checkpoint (the train command resumes by itself),
+failed ones are tried again. Dataset builds resume or skip completed work by themselves.
+
+Command line: ``veorl benchmark <protocol name or path> [--out DIR] [--workers N] [--dry-run] [--aggregate-only]``
+(:func:`main`).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import shlex
+import subprocess
+import sys
+import threading
+import time
+from collections.abc import Sequence
+from concurrent.futures import ThreadPoolExecutor, as_completed
+from pathlib import Path
+from typing import Any
+
+import yaml
+from tqdm.auto import tqdm
+
+from veorl_torchrl.benchmarking.protocol import (
+    FIELDS,
+    DatasetSpec,
+    Protocol,
+    ProtocolError,
+    RunSpec,
+    datasets,
+    expand,
+    load_protocol,
+    override_key,
+)
+
+__all__ = [
+    "DEFAULT_LAUNCHER",
+    "ProtocolMismatch",
+    "check_out_dir",
+    "dataset_command",
+    "main",
+    "run_protocol",
+    "run_status",
+    "train_command",
+]
+
+DEFAULT_LAUNCHER: tuple[str, ...] = (sys.executable, "-m", "veorl_torchrl")
+"""The argv prefix before ``train`` / ``collect`` / ``make-source``: this interpreter's ``veorl`` command line."""
+PROTOCOL_FILE = "protocol.yaml"
+METRICS_FILE = "metrics.json"
+LOG_FILE = "train.log"
+DEFAULT_OUT_ROOT = Path("benchmarks") / "results"
+
+
+class ProtocolMismatch(RuntimeError):
+    """The output folder already holds the results of another protocol."""
+
+
+def run_status(run_dir: str | os.PathLike) -> str | None:
+    """The ``status`` in ``<run_dir>/metrics.json`` (``finished``), or None without a readable one."""
+    try:
+        return json.loads((Path(run_dir) / METRICS_FILE).read_text()).get("status")
+    except (OSError, ValueError, AttributeError):
+        return None
+
+
+def check_out_dir(protocol: Protocol, out_dir: str | os.PathLike) -> None:
+    """Refuse an output folder whose ``protocol.yaml`` is another protocol (the error names the fields)."""
+    path = Path(out_dir) / PROTOCOL_FILE
+    if not path.is_file():
+        return
+    try:
+        saved = yaml.safe_load(path.read_text())
+    except yaml.YAMLError as err:
+        raise ProtocolMismatch(f"{path} is not valid yaml ({err}); use another --out folder.") from err
+    saved = saved if isinstance(saved, dict) else {}
+    current = protocol.to_dict()
+    differing = [k for k in FIELDS if saved.get(k) != current.get(k)]
+    differing += [k for k in saved if k not in FIELDS]
+    if differing:
+        lines = "\n".join(f"  {k}: there {saved.get(k)!r}, now {current.get(k)!r}" for k in differing)
+        raise ProtocolMismatch(
+            f"{out_dir} holds runs of another protocol ({path}); these fields differ:\n{lines}\n"
+            "Use another --out folder for this protocol, or run the protocol saved there."
+        )
+
+
+def _write_text_atomic(path: Path, text: str) -> None:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
+    try:
+        tmp.write_text(text)
+        os.replace(tmp, path)
+    finally:
+        tmp.unlink(missing_ok=True)
+
+
+def _has_key(overrides: Sequence[str], key: str) -> bool:
+    return any(override_key(o) == key for o in overrides)
+
+
+def train_command(spec: RunSpec, threads: int, launcher: Sequence[str] = DEFAULT_LAUNCHER) -> list[str]:
+    """``<launcher> train <overrides> threads=<t>``, plus ``logger.progress=false`` unless the overrides set it
+    (both may change on resume)."""
+    extra = [f"threads={threads}"]
+    if not _has_key(spec.overrides, "logger.progress"):
+        extra.append("logger.progress=false")
+    return [*launcher, "train", *spec.overrides, *extra]
+
+
+def dataset_command(spec: DatasetSpec, launcher: Sequence[str] = DEFAULT_LAUNCHER) -> list[str]:
+    """``<launcher> collect|make-source <overrides>``, plus ``progress=false`` unless the overrides set it."""
+    extra = [] if _has_key(spec.overrides, "progress") else ["progress=false"]
+    return [*launcher, spec.command, *spec.overrides, *extra]
+
+
+def _default_threads(workers: int) -> int:
+    cpus = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (os.cpu_count() or 1)
+    return max(1, cpus // workers)
+
+
+class _Processes:
+    """Starts commands with their output in a log file and can stop all that are running."""
+
+    def __init__(self, threads: int):
+        self._running: set[subprocess.Popen] = set()
+        self._lock = threading.Lock()
+        self._env = {**os.environ, "PYTHONUNBUFFERED": "1"}
+        self._env.setdefault("OMP_NUM_THREADS", str(threads))
+
+    def run(self, command: list[str], log: Path) -> int:
+        log.parent.mkdir(parents=True, exist_ok=True)
+        with open(log, "a") as out:
+            out.write(f"\n=== {time.strftime('%Y-%m-%d %H:%M:%S')} {shlex.join(command)}\n")
+            out.flush()
+            proc = subprocess.Popen(command, stdout=out, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL,
+                                    env=self._env)  # fmt: skip
+            with self._lock:
+                self._running.add(proc)
+            try:
+                return proc.wait()
+            except BaseException:  # e.g. Ctrl-C while waiting in the main thread: stop the command too
+                proc.terminate()
+                proc.wait()
+                raise
+            finally:
+                with self._lock:
+                    self._running.discard(proc)
+
+    def stop_all(self) -> None:
+        """SIGTERM to every running command (a train run writes a checkpoint and stops), then wait for them."""
+        with self._lock:
+            running = list(self._running)
+        for proc in running:
+            proc.terminate()
+        for proc in running:
+            proc.wait()
+
+
+def _record(spec: RunSpec, status: str, **extra: Any) -> dict[str, Any]:
+    return {
+        "algorithm": spec.algorithm,
+        "task": spec.task,
+        "seed": spec.seed,
+        "run_dir": str(spec.run_dir),
+        "log": str(spec.run_dir / LOG_FILE),
+        "status": status,
+        "skipped": False,
+        "returncode": None,
+        "wall_s": None,
+        "reason": None,
+        **extra,
+    }
+
+
+def _summary(protocol: Protocol, records: list[dict[str, Any]]) -> str:
+    count = {s: sum(r["status"] == s for r in records) for s in ("finished", "stopped", "failed", "planned")}
+    skipped = sum(r["skipped"] for r in records)
+    text = (
+        f"benchmark {protocol.name}: {len(records)} runs: {count['finished']} finished ({skipped} of them skipped: "
+        f"finished before), {count['stopped']} stopped, {count['failed']} failed"
+    )
+    if count["planned"]:
+        text += f", {count['planned']} to run"
+    lines = [text + "."]
+    lines += [f"  failed: {r['algorithm']}/{r['task']}/seed{r['seed']}: {r['reason']}" for r in records
+              if r["status"] == "failed"]  # fmt: skip
+    if count["stopped"] or count["failed"]:
+        lines.append("Run the same command again to resume (finished runs are kept).")
+    return "\n".join(lines)
+
+
+def run_protocol(
+    protocol: Protocol,
+    out_dir: str | os.PathLike,
+    *,
+    workers: int = 1,
+    threads_per_run: int | None = None,
+    dry_run: bool = False,
+    progress: bool = True,
+    launcher: Sequence[str] = DEFAULT_LAUNCHER,
+) -> list[dict[str, Any]]:
+    """Build the protocol's datasets, then run every run of :func:`expand`, at most ``workers`` at a time.
+
+    Args:
+        threads_per_run: the ``threads=`` of each run (default ``max(1, cpus // workers)``).
+        dry_run: print the commands (and which runs are already finished) and change nothing.
+        progress: a progress bar over the runs.
+        launcher: the argv prefix of the commands (default: ``python -m veorl_torchrl``); tests put a fake here.
+
+    Returns one record per run, in :func:`expand` order: ``algorithm``, ``task``, ``seed``, ``run_dir``, ``log``,
+    ``status`` (``finished``, ``stopped``: ended without finishing, e.g. ``stop_after``; ``failed``: nonzero
+    exit or a missing dataset; ``planned``: dry run), ``skipped`` (finished before this call), ``returncode``,
+    ``wall_s``, ``reason``. A failed run does not stop the others.
+
+    Raises:
+        ProtocolMismatch: ``out_dir`` holds another protocol's runs.
+    """
+    if isinstance(workers, bool) or not isinstance(workers, int) or workers < 1:
+        raise ValueError(f"workers={workers!r}; expected an integer >= 1.")
+    threads = _default_threads(workers) if threads_per_run is None else threads_per_run
+    if isinstance(threads, bool) or not isinstance(threads, int) or threads < 1:
+        raise ValueError(f"threads_per_run={threads_per_run!r}; expected an integer >= 1 or None.")
+    out_dir = Path(out_dir)
+    check_out_dir(protocol, out_dir)
+    builds, specs = datasets(protocol, out_dir), expand(protocol, out_dir)
+    done = {spec: run_status(spec.run_dir) == "finished" for spec in specs}
+
+    if dry_run:
+        print(f"# benchmark {protocol.name} into {out_dir} ({len(specs)} runs, {threads} threads each)")
+        for build in builds:
+            print(shlex.join(dataset_command(build, launcher)))
+        records = []
+        for spec in specs:
+            if done[spec]:
+                print(f"# finished, skipped: {spec.run_dir}")
+                records.append(_record(spec, "finished", skipped=True))
+            else:
+                print(shlex.join(train_command(spec, threads, launcher)))
+                records.append(_record(spec, "planned"))
+        print(_summary(protocol, records))
+        return records
+
+    out_dir.mkdir(parents=True, exist_ok=True)
+    _write_text_atomic(out_dir / PROTOCOL_FILE, protocol.to_yaml())
+    processes = _Processes(threads)
+    records_by_spec: dict[RunSpec, dict[str, Any]] = {}
+    pending = [spec for spec in specs if not done[spec]]
+    for spec in specs:
+        if done[spec]:
+            records_by_spec[spec] = _record(spec, "finished", skipped=True)
+
+    broken: dict[str, tuple[str, Path]] = {}  # task -> why its data is missing, the build's log
+    needed = {spec.task for spec in pending}
+    for build in builds:
+        if not needed.intersection(build.tasks):
+            continue
+        log = out_dir / "logs" / f"{build.command}-{build.out_dir.name}.log"
+        print(f"[benchmark] {build.command} {build.out_dir} (tasks {', '.join(build.tasks)}; log {log})", flush=True)
+        code = processes.run(dataset_command(build, launcher), log)
+        if code != 0:
+            print(f"[benchmark] {build.command} failed (exit code {code}); see {log}", file=sys.stderr, flush=True)
+            for task in build.tasks:
+                broken.setdefault(task, (f"{build.command} of its dataset failed (exit code {code}); see {log}", log))
+
+    runnable = []
+    for spec in pending:
+        if spec.task in broken:
+            reason, log = broken[spec.task]
+            records_by_spec[spec] = _record(spec, "failed", reason=reason, log=str(log))
+        else:
+            runnable.append(spec)
+
+    def launch(spec: RunSpec) -> dict[str, Any]:
+        started = time.perf_counter()
+        code = processes.run(train_command(spec, threads, launcher), spec.run_dir / LOG_FILE)
+        wall = time.perf_counter() - started
+        if code != 0:
+            reason = f"exit code {code}; see {spec.run_dir / LOG_FILE}"
+            return _record(spec, "failed", returncode=code, wall_s=wall, reason=reason)
+        if run_status(spec.run_dir) == "finished":
+            return _record(spec, "finished", returncode=code, wall_s=wall)
+        return _record(spec, "stopped", returncode=code, wall_s=wall, reason="ended without a finished metrics.json")
+
+    bar = tqdm(total=len(specs), initial=len(specs) - len(pending), desc=f"benchmark {protocol.name}", unit="run",
+               disable=not progress, dynamic_ncols=True)  # fmt: skip
+    failed = len(pending) - len(runnable)
+    bar.update(failed)
+    try:
+        with ThreadPoolExecutor(max_workers=workers, thread_name_prefix="veorl-run") as pool:
+            futures = {pool.submit(launch, spec): spec for spec in runnable}
+            try:
+                for future in as_completed(futures):
+                    record = future.result()
+                    records_by_spec[futures[future]] = record
+                    failed += record["status"] == "failed"
+                    bar.set_postfix(failed=failed, refresh=False)
+                    bar.update(1)
+            except BaseException:
+                pool.shutdown(wait=False, cancel_futures=True)
+                processes.stop_all()
+                raise
+    finally:
+        bar.close()
+    records = [records_by_spec[spec] for spec in specs]
+    print(_summary(protocol, records), flush=True)
+    return records
+
+
+def _parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog="veorl benchmark",
+        description="Run every algorithm of a protocol on every task with every seed (resumable), then aggregate.",
+    )
+    parser.add_argument("protocol", help="a protocol name (configs/protocol/<name>.yaml) or the path of a yaml file")
+    parser.add_argument("--out", default=None, help=f"output folder (default {DEFAULT_OUT_ROOT}/<protocol name>)")
+    parser.add_argument("--workers", type=int, default=1, help="runs at the same time (default 1)")
+    parser.add_argument("--threads", type=int, default=None, help="threads per run (default cpus // workers)")
+    parser.add_argument("--dry-run", action="store_true", help="print the commands, run nothing")
+    parser.add_argument("--aggregate-only", action="store_true", help="only aggregate the finished runs")
+    parser.add_argument("--no-progress", action="store_true", help="no progress bar")
+    return parser
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """``veorl benchmark``; returns the exit status (1 when a run failed or the inputs are wrong)."""
+    from veorl_torchrl.benchmarking.aggregate import write_results
+
+    args = _parser().parse_args(list(sys.argv[1:] if argv is None else argv))
+    try:
+        protocol = load_protocol(args.protocol)
+        out_dir = Path(args.out) if args.out else DEFAULT_OUT_ROOT / protocol.name
+        if args.aggregate_only:
+            check_out_dir(protocol, out_dir)
+        else:
+            records = run_protocol(
+                protocol,
+                out_dir,
+                workers=args.workers,
+                threads_per_run=args.threads,
+                dry_run=args.dry_run,
+                progress=not args.no_progress,
+            )
+            if args.dry_run:
+                return 0
+            if not any(r["status"] == "finished" for r in records):
+                return 1
+        paths = write_results(out_dir, out_dir)
+    except KeyboardInterrupt:
+        print("veorl benchmark: interrupted; run the same command again to resume.", file=sys.stderr)
+        return 130
+    except (ProtocolError, ProtocolMismatch, FileNotFoundError, ValueError) as err:
+        print(f"veorl benchmark: {err}", file=sys.stderr)
+        return 1
+    print("results: " + ", ".join(str(p) for p in paths.values()))
+    return 1 if not args.aggregate_only and any(r["status"] == "failed" for r in records) else 0

@@ -1,0 +1,390 @@
+"""Tests of the multi-seed benchmark: protocols, the run list, aggregation over seeds, the result files and the
+resumable harness (with a fake ``veorl`` command line that writes a ``metrics.json`` in milliseconds)."""
+
+from __future__ import annotations
+
+import csv
+import json
+import sys
+import textwrap
+
+import numpy as np
+import pytest
+import yaml
+from hydra.core.override_parser.overrides_parser import OverridesParser
+
+from veorl_torchrl.benchmarking import (
+    Protocol,
+    ProtocolError,
+    ProtocolMismatch,
+    aggregate,
+    bootstrap_ci,
+    collect_results,
+    datasets,
+    expand,
+    load_protocol,
+    run_protocol,
+    write_results,
+)
+from veorl_torchrl.benchmarking.harness import main
+from veorl_torchrl.benchmarking.protocol import quote
+
+BASE = {
+    "name": "tiny",
+    "algorithms": {"good": ["algorithm=veorl"], "bad": ["algorithm=veorl", "model=debug"]},
+    "tasks": {"drawer": {"env": "metaworld_drawer_open", "target": ["episodes=3"], "source": ["clips=2"]}},
+    "seeds": [0, 1],
+    "common": ["preset=debug"],
+}
+
+# Stands in for `python -m veorl_torchrl`: dataset builds append to <out_dir>/calls; a train run counts its calls
+# in <run_dir>/calls and writes a finished metrics.json, except model=debug with seed=1, which fails; a dataset
+# build whose arguments contain $FAKE_FAIL fails.
+FAKE_VEORL = textwrap.dedent(
+    """
+    import json, os, pathlib, sys
+
+    command, args = sys.argv[1], sys.argv[2:]
+    options = dict(a.split("=", 1) for a in args if "=" in a)
+    options = {k: v.strip("'") for k, v in options.items()}
+    print("fake", command, " ".join(args))
+    if command in ("collect", "make-source"):
+        out = pathlib.Path(options["out_dir"])
+        out.mkdir(parents=True, exist_ok=True)
+        with open(out / "calls", "a") as f:
+            f.write(command + "\\n")
+        fail = os.environ.get("FAKE_FAIL")
+        sys.exit(3 if fail and fail in " ".join(args) else 0)
+    run_dir = pathlib.Path(options["run_dir"])
+    run_dir.mkdir(parents=True, exist_ok=True)
+    with open(run_dir / "calls", "a") as f:
+        f.write(options["threads"] + "\\n")
+    seed = int(options["seed"])
+    if options.get("model") == "debug" and seed == 1:
+        print("boom", file=sys.stderr)
+        sys.exit(2)
+    returns = [float(seed), float(seed) + 1.0]
+    metrics = {
+        "status": "finished", "env": options["env"], "seed": seed,
+        "final_eval": {"episodes": 2, "return_mean": seed + 0.5, "return_std": 0.5, "success_rate": 0.5},
+        "final_eval_episodes": {"returns": returns, "successes": [True, False], "lengths": [10, 20]},
+        "evaluations": [
+            {"policy_updates": 0, "success_rate": 0.0, "return_mean": 0.0, "return_std": 0.0},
+            {"policy_updates": 4, "success_rate": 0.5, "return_mean": seed + 0.5, "return_std": 0.5},
+        ],
+    }
+    (run_dir / "metrics.json").write_text(json.dumps(metrics))
+    """
+)
+
+
+def _protocol(**changes) -> Protocol:
+    return Protocol.from_dict({**json.loads(json.dumps(BASE)), **changes})
+
+
+@pytest.fixture
+def launcher(tmp_path):
+    script = tmp_path / "fake_veorl.py"
+    script.write_text(FAKE_VEORL)
+    return [sys.executable, str(script)]
+
+
+def _calls(path) -> list[str]:
+    return path.read_text().split() if path.exists() else []
+
+
+# --- protocols -------------------------------------------------------------------------------------------------
+
+
+def test_named_protocols_load():
+    small = load_protocol("cpu_small")
+    assert small.name == "cpu_small" and small.seeds == [0, 1, 2] and small.common == ["preset=cpu_small"]
+    assert small.algorithms == {"veorl": ["algorithm=veorl"], "dreamerv2": ["algorithm=dreamerv2"]}
+    task = small.tasks["drawer-open"]
+    assert task.env == "metaworld_drawer_open"
+    assert task.target == ["env=metaworld/drawer-open", "recipe=medium", "episodes=100", "workers=2"]
+    assert task.source == ["benchmark=metaworld", "clips=300", "workers=2"]
+    paper = load_protocol("paper")
+    names = ["button-press", "drawer-open", "handle-pull", "handle-press", "plate-slide", "coffee-push"]
+    assert list(paper.tasks) == names and len(paper.seeds) == 3 and paper.common == ["preset=paper"]
+    for name, task in paper.tasks.items():
+        assert task.env == "metaworld_" + name.replace("-", "_")
+        assert f"env=metaworld/{name}" in task.target and "episodes=200" in task.target
+        assert "clips=500" in task.source
+    assert len({d.out_dir for d in datasets(paper, "out") if d.command == "make-source"}) == 1  # one shared set
+
+
+def test_protocol_from_a_path_round_trips(tmp_path):
+    path = tmp_path / "mine.yaml"
+    path.write_text(_protocol().to_yaml())
+    assert load_protocol(path) == _protocol()
+    assert load_protocol(str(path)).to_dict() == _protocol().to_dict()
+
+
+def test_unknown_protocol_name_lists_the_known_ones():
+    with pytest.raises(FileNotFoundError, match="cpu_small"):
+        load_protocol("no_such_protocol")
+
+
+@pytest.mark.parametrize(
+    ("changes", "message"),
+    [
+        ({"seeds": None}, "missing field.*seeds"),
+        ({"seeds": [0, "1"]}, "'seeds'"),
+        ({"seeds": [0, 0]}, "'seeds' lists a seed twice"),
+        ({"seeds": []}, "'seeds'"),
+        ({"colour": "red"}, "unknown field.*colour"),
+        ({"name": "a/b"}, "'name'"),
+        ({"algorithms": {}}, "'algorithms'"),
+        ({"algorithms": {"x": "algorithm=veorl"}}, "'algorithms.x'"),
+        ({"algorithms": {"x": ["algorithm"]}}, "'algorithms.x'.*not an override"),
+        ({"algorithms": {"x/y": []}}, "'algorithms' has the key"),
+        ({"common": ["seed=3"]}, "'common' sets 'seed'"),
+        ({"common": ["+run_dir=x"]}, "'common' sets 'run_dir'"),
+        ({"tasks": {"t": {"target": []}}}, "'tasks.t.env'"),
+        ({"tasks": {"t": {"env": "no_such_env"}}}, "'tasks.t.env'.*no env option 'no_such_env'"),
+        ({"tasks": {"t": {"env": "metaworld_drawer_open", "target": ["out_dir=x"]}}}, "'tasks.t.target' sets"),
+        ({"tasks": {"t": {"env": "metaworld_drawer_open", "other": 1}}}, "'tasks.t' has unknown key.*other"),
+        ({"data_root": 3}, "'data_root'"),
+        ({"eval_seeds_note": ["x"]}, "'eval_seeds_note'"),
+    ],
+)
+def test_protocol_validation_names_the_field(changes, message):
+    data = {**json.loads(json.dumps(BASE)), **changes}
+    data = {k: v for k, v in data.items() if v is not None}
+    with pytest.raises(ProtocolError, match=message):
+        Protocol.from_dict(data)
+
+
+def test_bad_yaml_file(tmp_path):
+    path = tmp_path / "broken.yaml"
+    path.write_text("name: [unclosed\n")
+    with pytest.raises(ProtocolError, match="not valid yaml"):
+        load_protocol(path)
+    path.write_text("- a list\n")
+    with pytest.raises(ProtocolError, match="expected a mapping"):
+        load_protocol(path)
+
+
+# --- the run list ----------------------------------------------------------------------------------------------
+
+
+def test_expand_gives_every_run_with_its_overrides(tmp_path):
+    tasks = {
+        "t1": {"env": "metaworld_drawer_open", "target": ["episodes=3"], "source": ["benchmark=metaworld", "clips=2"]},
+        "t2": {"env": "metaworld_button_press", "target": ["episodes=4"], "source": ["benchmark=metaworld", "clips=2"]},
+    }
+    protocol = _protocol(tasks=tasks, seeds=[3, 5], data_root=str(tmp_path / "data"))
+    out = tmp_path / "out"
+    runs = expand(protocol, out)
+    assert [(r.seed, r.task, r.algorithm) for r in runs] == [
+        (s, t, a) for s in (3, 5) for t in ("t1", "t2") for a in ("good", "bad")
+    ]
+    run = runs[-1]  # seed 5, t2, bad
+    assert run.run_dir == out / "runs" / "bad" / "t2" / "seed5"
+    (build_1, build_2, source) = datasets(protocol, out)
+    assert (build_1.command, build_2.command, source.command) == ("collect", "collect", "make-source")
+    assert build_2.out_dir == tmp_path / "data" / "target" / "t2"
+    assert build_2.overrides == ("episodes=4", f"out_dir={tmp_path / 'data' / 'target' / 't2'}")
+    assert source.tasks == ("t1", "t2") and source.out_dir.parent == tmp_path / "data" / "source"
+    assert source.out_dir.name.startswith("metaworld-")
+    assert run.overrides == (
+        "preset=debug",
+        "algorithm=veorl",
+        "model=debug",
+        "env=metaworld_button_press",
+        "seed=5",
+        f"data.target_dir={build_2.out_dir}",
+        f"data.source_dir={source.out_dir}",
+        f"run_dir={out / 'runs' / 'bad' / 't2' / 'seed5'}",
+    )
+    # without a data_root the datasets live in the output folder
+    assert datasets(_protocol(), out)[0].out_dir == out / "data" / "target" / "drawer"
+
+
+def test_quoted_values_read_back_unchanged_by_hydra():
+    parser = OverridesParser.create()
+    for value in ["/tmp/a b/c,d", "it's", "plain/path-1.0", "123", "null", "x=y"]:
+        assert parser.parse_override(f"key={quote(value)}").value() == value
+
+
+# --- aggregation -----------------------------------------------------------------------------------------------
+
+
+def _row(algorithm, seed, success, ret, task="drawer", episodes=2):
+    return {
+        "algorithm": algorithm, "task": task, "seed": seed, "success_rate": success, "return_mean": ret,
+        "returns": [ret] * episodes, "successes": [True] * episodes, "lengths": [5] * episodes,
+        "evaluations": [{"policy_updates": 0, "success_rate": 0.0, "return_mean": 0.0},
+                        {"policy_updates": 10, "success_rate": success, "return_mean": ret}],
+    }  # fmt: skip
+
+
+ROWS = [_row("a", 0, 0.2, 10.0), _row("a", 1, 0.4, 20.0), _row("a", 2, 0.6, 30.0),
+        _row("b", 0, 0.0, 0.0), _row("b", 1, 0.5, 50.0), _row("b", 2, 1.0, 100.0)]  # fmt: skip
+
+
+def test_aggregate_matches_a_hand_computed_table():
+    a, b = aggregate(ROWS, n_boot=2000, seed=0)
+    assert (a["algorithm"], a["task"], a["n_seeds"], a["seeds"], a["episodes"]) == ("a", "drawer", 3, [0, 1, 2], 6)
+    assert a["success_mean"] == pytest.approx(0.4) and a["success_std"] == pytest.approx(0.2)  # ddof=1
+    assert a["return_mean"] == pytest.approx(20.0) and a["return_std"] == pytest.approx(10.0)
+    assert b["success_mean"] == pytest.approx(0.5) and b["success_std"] == pytest.approx(0.5)
+    assert b["return_mean"] == pytest.approx(50.0) and b["return_std"] == pytest.approx(50.0)
+    for row in (a, b):
+        for metric, values in (("success", (0.0, 1.0)), ("return", (0.0, 100.0))):
+            low, high, mean = row[f"{metric}_ci_low"], row[f"{metric}_ci_high"], row[f"{metric}_mean"]
+            assert values[0] <= low < mean < high <= values[1]
+    # the same as resampling by hand with the seeded generator
+    rng = np.random.default_rng(0)
+    means = np.array([0.2, 0.4, 0.6])[rng.integers(0, 3, size=(2000, 3))].mean(axis=1)
+    assert (a["success_ci_low"], a["success_ci_high"]) == pytest.approx(tuple(np.percentile(means, [2.5, 97.5])))
+    assert aggregate(ROWS, n_boot=2000, seed=0) == [a, b]  # deterministic for a seed
+
+
+def test_aggregate_one_seed_and_no_success_information():
+    (one,) = aggregate([_row("a", 4, 0.3, 7.0)])
+    assert one["n_seeds"] == 1 and one["success_std"] == 0.0 and one["return_std"] == 0.0
+    assert (one["success_ci_low"], one["success_ci_high"]) == (pytest.approx(0.3), pytest.approx(0.3))
+    assert (one["return_ci_low"], one["return_ci_high"]) == (7.0, 7.0)
+    (none,) = aggregate([_row("a", 0, None, 1.0), _row("a", 1, None, 3.0)])
+    assert none["success_mean"] is None and none["success_ci_low"] is None and none["return_mean"] == 2.0
+    with pytest.raises(ValueError, match="ci="):
+        bootstrap_ci([1.0, 2.0], ci=95)
+
+
+def _write_run(out, algorithm, task, seed, success, ret, episodes, status="finished"):
+    run_dir = out / "runs" / algorithm / task / f"seed{seed}"
+    run_dir.mkdir(parents=True)
+    metrics = {
+        "status": status, "env": "metaworld/drawer-open", "seed": seed,
+        "final_eval": {"episodes": episodes, "return_mean": ret, "return_std": 1.0, "success_rate": success},
+        "final_eval_episodes": {"returns": [ret] * episodes, "successes": [True, False] * (episodes // 2),
+                                "lengths": list(range(episodes))},
+        "evaluations": [{"policy_updates": 0, "success_rate": 0.0, "return_mean": 0.0, "return_std": 0.0},
+                        {"policy_updates": 5 * (seed + 1), "success_rate": success, "return_mean": ret,
+                         "return_std": 1.0}],
+    }  # fmt: skip
+    (run_dir / "metrics.json").write_text(json.dumps(metrics))
+
+
+def test_write_results_writes_every_file(tmp_path):
+    out = tmp_path / "out"
+    for seed, (s, r) in enumerate([(0.2, 10.0), (0.4, 20.0), (0.6, 30.0)]):
+        _write_run(out, "a", "drawer", seed, s, r, episodes=4)
+    _write_run(out, "b", "drawer", 0, 0.5, 5.0, episodes=2)
+    _write_run(out, "b", "button", 0, 1.0, 8.0, episodes=2)
+    _write_run(out, "b", "drawer", 1, 0.5, 5.0, episodes=2, status="stopped")  # not counted
+    rows = collect_results(out)
+    assert [(r["algorithm"], r["task"], r["seed"]) for r in rows] == [
+        ("a", "drawer", 0), ("a", "drawer", 1), ("a", "drawer", 2), ("b", "button", 0), ("b", "drawer", 0)
+    ]  # fmt: skip
+    paths = write_results(out, tmp_path / "results", n_boot=500)
+    names = ["results.csv", "episodes.csv", "results.json", "results.md", "results.png", "learning_curves.png"]
+    assert sorted(paths) == sorted(names)
+    assert sorted(p.name for p in (tmp_path / "results").iterdir()) == sorted(names)  # no temporaries left
+    with open(paths["episodes.csv"]) as f:
+        episodes = list(csv.DictReader(f))
+    assert len(episodes) == sum(len(r["returns"]) for r in rows) == 16
+    assert set(episodes[0]) == {"algorithm", "task", "seed", "episode", "return", "success", "length"}
+    with open(paths["results.csv"]) as f:
+        table = list(csv.DictReader(f))
+    assert [(t["algorithm"], t["task"], t["n_seeds"]) for t in table] == [
+        ("a", "drawer", "3"), ("b", "button", "1"), ("b", "drawer", "1")
+    ]  # fmt: skip
+    assert float(table[0]["success_mean"]) == pytest.approx(0.4)
+    assert float(table[0]["success_std"]) == pytest.approx(0.2)
+    saved = json.loads(paths["results.json"].read_text())
+    assert saved["n_boot"] == 500 and len(saved["results"]) == 3 and len(saved["runs"]) == 5
+    assert "| a | drawer | 3 | 0.400 ± 0.200 |" in paths["results.md"].read_text()
+    for name in ("results.png", "learning_curves.png"):
+        assert paths[name].read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    with pytest.raises(FileNotFoundError, match="no finished runs"):
+        write_results(tmp_path / "empty")
+
+
+# --- the harness -----------------------------------------------------------------------------------------------
+
+
+def test_run_protocol_resumes_skips_finished_and_reports_failures(tmp_path, launcher, capsys):
+    protocol, out = _protocol(), tmp_path / "out"
+    records = run_protocol(protocol, out, workers=2, threads_per_run=1, progress=False, launcher=launcher)
+    status = {(r["algorithm"], r["seed"]): r["status"] for r in records}
+    assert status == {("good", 0): "finished", ("bad", 0): "finished", ("good", 1): "finished", ("bad", 1): "failed"}
+    failed = next(r for r in records if r["status"] == "failed")
+    assert failed["returncode"] == 2 and failed["log"].endswith("train.log") and "boom" in open(failed["log"]).read()
+    assert "1 failed" in capsys.readouterr().out
+    assert yaml.safe_load((out / "protocol.yaml").read_text()) == protocol.to_dict()
+    runs = {(r.algorithm, r.seed): r.run_dir for r in expand(protocol, out)}
+    assert all(_calls(d / "calls") == ["1"] for d in runs.values())  # threads=1 was passed
+    assert "fake train" in (runs["good", 0] / "train.log").read_text()
+    target = out / "data" / "target" / "drawer"
+    assert _calls(target / "calls") == ["collect"]
+
+    again = run_protocol(protocol, out, workers=1, threads_per_run=3, progress=False, launcher=launcher)
+    assert [r["skipped"] for r in again] == [True, True, True, False]
+    assert [r["status"] for r in again] == ["finished", "finished", "finished", "failed"]
+    assert _calls(runs["good", 0] / "calls") == ["1"]  # finished runs are never run again
+    assert _calls(runs["bad", 1] / "calls") == ["1", "3"]  # the failed one is tried again
+    assert "1 failed" in capsys.readouterr().out
+
+    rows = collect_results(out)
+    assert len(rows) == 3 and aggregate(rows)[0]["n_seeds"] == 2
+
+    # the dry run prints the remaining commands and runs nothing
+    run_protocol(protocol, out, dry_run=True, threads_per_run=1, launcher=launcher)
+    printed = capsys.readouterr().out
+    assert printed.count(" train ") == 1 and "seed=1" in printed and "finished, skipped" in printed
+    assert _calls(runs["bad", 1] / "calls") == ["1", "3"]
+
+    changed = _protocol(seeds=[0, 1, 2], common=["preset=cpu_small"])
+    with pytest.raises(ProtocolMismatch, match="these fields differ") as refused:
+        run_protocol(changed, out, progress=False, launcher=launcher)
+    differing = [line.split(":")[0].strip() for line in str(refused.value).splitlines() if line.startswith("  ")]
+    assert differing == ["seeds", "common"]
+    assert yaml.safe_load((out / "protocol.yaml").read_text()) == protocol.to_dict()  # left as it was
+
+
+def test_failed_dataset_build_fails_its_runs_only(tmp_path, launcher, monkeypatch):
+    tasks = {
+        "drawer": {"env": "metaworld_drawer_open", "target": ["episodes=3"], "source": ["clips=2"]},
+        "button": {"env": "metaworld_button_press", "target": ["episodes=3"], "source": []},
+    }
+    protocol = _protocol(tasks=tasks, algorithms={"good": ["algorithm=veorl"]}, seeds=[0])
+    monkeypatch.setenv("FAKE_FAIL", "clips=2")  # the drawer task's source set
+    records = run_protocol(protocol, tmp_path / "out", threads_per_run=1, progress=False, launcher=launcher)
+    assert [(r["task"], r["status"]) for r in records] == [("drawer", "failed"), ("button", "finished")]
+    assert "make-source of its dataset failed" in records[0]["reason"] and records[0]["log"].endswith(".log")
+    assert not (tmp_path / "out" / "runs" / "good" / "drawer").exists()  # never started
+    monkeypatch.delenv("FAKE_FAIL")
+    records = run_protocol(protocol, tmp_path / "out", threads_per_run=1, progress=False, launcher=launcher)
+    assert [(r["status"], r["skipped"]) for r in records] == [("finished", False), ("finished", True)]
+
+
+def test_run_protocol_checks_its_arguments(tmp_path):
+    with pytest.raises(ValueError, match="workers"):
+        run_protocol(_protocol(), tmp_path, workers=0)
+    with pytest.raises(ValueError, match="threads_per_run"):
+        run_protocol(_protocol(), tmp_path, threads_per_run=0)
+
+
+def test_main_dry_run_prints_the_commands_and_writes_nothing(tmp_path, monkeypatch, capsys):
+    monkeypatch.chdir(tmp_path)
+    assert main(["cpu_small", "--dry-run"]) == 0
+    printed = capsys.readouterr().out
+    assert "benchmarks/results/cpu_small/runs/dreamerv2/drawer-open/seed2" in printed
+    assert printed.count(" train ") == 6 and " collect " in printed and " make-source " in printed
+    assert list(tmp_path.iterdir()) == []
+    assert main(["no_such_protocol", "--dry-run"]) == 1
+    assert "no protocol named" in capsys.readouterr().err
+
+
+def test_main_aggregate_only(tmp_path, capsys):
+    out = tmp_path / "out"
+    path = tmp_path / "tiny.yaml"
+    path.write_text(_protocol().to_yaml())
+    assert main([str(path), "--out", str(out), "--aggregate-only"]) == 1  # nothing finished yet
+    assert "no finished runs" in capsys.readouterr().err
+    _write_run(out, "good", "drawer", 0, 0.5, 3.0, episodes=2)
+    assert main([str(path), "--out", str(out), "--aggregate-only"]) == 0
+    assert (out / "results.md").is_file() and (out / "learning_curves.png").is_file()

@@ -1,0 +1,36 @@
+"""Shared fixtures of the trainer tests: real tiny Meta-World data (3 episodes of 30 steps, 3 source clips)."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import pytest
+
+from veorl_torchrl.data.collect import CollectConfig, collect_dataset
+from veorl_torchrl.data.source_set import SourceSetConfig, build_source_set
+
+
+@pytest.fixture(scope="session")
+def data(tmp_path_factory) -> dict[str, Path]:
+    pytest.importorskip("metaworld")
+    root = tmp_path_factory.mktemp("pipeline")
+    target, source = root / "target", root / "source"
+    collect_dataset(
+        CollectConfig(
+            env="metaworld/button-press", recipe="medium", episodes=3, out_dir=str(target), image_size=32, max_steps=30
+        ),
+        progress=False,
+    )
+    build_source_set(
+        SourceSetConfig(
+            benchmark="metaworld",
+            clips=3,
+            out_dir=str(source),
+            clip_length=20,
+            min_length=10,
+            image_size=32,
+            scenes=["metaworld/reach/corner2", "metaworld/push/corner3"],
+        ),
+        progress=False,
+    )
+    return {"target": target, "source": source, "root": root}
