@@ -7,8 +7,8 @@ stoch_type: gaussian
 num_classes: 32
 num_codes: 16
 ban_projection: identity
-code_dim: 8
-ban_hidden: 128
+code_dim: 8  # ban_projection=mlp only; identity codes are [e_{t-1}, e_t], 2 x the embedding size
+ban_hidden: 128  # ban_projection=mlp only
 dead_code_steps: 20
 behavior_head_mode: categorical
 units: 256

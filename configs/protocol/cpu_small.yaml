@@ -1,7 +1,8 @@
 # A multi-seed benchmark small enough for a CPU: VeoRL and DreamerV2 on Meta-World drawer-open, 3 seeds, the
-# cpu_small preset (a few minutes per run on 2 cores).
+# cpu_bench preset (about 35 minutes per VeoRL run on one core; 2 runs at a time on 2 cores).
 #   veorl benchmark cpu_small --workers 1          # -> benchmarks/results/cpu_small/
-# NOTE: the sizes here (dataset episodes, source clips, the preset's updates) are placeholders, to be tuned later.
+# The sizes (dataset episodes, source clips, the preset's updates) are being chosen on the tuning seeds of
+# configs/protocol/cpu_small_tuning.yaml (same datasets, other seeds); never on these seeds' evaluations.
 name: cpu_small
 algorithms:
   veorl: [algorithm=veorl]
@@ -12,9 +13,9 @@ tasks:
     target: [env=metaworld/drawer-open, recipe=medium, episodes=100, workers=2]
     source: [benchmark=metaworld, clips=300, workers=2]
 seeds: [0, 1, 2]
-common: [preset=cpu_small]
+common: [preset=cpu_bench]
 data_root: data/protocol/cpu_small
 eval_seeds_note: >-
-  Each run evaluates its final policy on eval.episodes episodes (10 with preset=cpu_small) of an env seeded with
+  Each run evaluates its final policy on eval.episodes episodes (10 with preset=cpu_bench) of an env seeded with
   the training seed + 10000, so the evaluation episodes differ between seeds but are the same for every algorithm
   with the same seed. The datasets (collect seed 0, source seed 0) are shared by all runs of a task.

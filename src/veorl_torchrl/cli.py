@@ -15,7 +15,7 @@ from hydra.errors import HydraException
 from omegaconf import OmegaConf
 
 from veorl_torchrl import commands
-from veorl_torchrl.config import ConfigError, register_configs
+from veorl_torchrl.config import ConfigError, config_dir, register_configs
 from veorl_torchrl.trainers.checkpoint import CheckpointMismatch
 
 __all__ = ["main"]
@@ -34,13 +34,14 @@ USAGE = "usage: veorl <command> [--config-dir DIR] [--print-config] [overrides .
 )
 
 
-def config_dir() -> Path:
-    """The packaged hydra config folder."""
-    return Path(__file__).resolve().parent / "configs"
+# Configs of the data and demo commands live in configs/commands/: a key such as collect's `env` would otherwise be
+# read as the `env` group of the training configs.
+COMMAND_CONFIGS = ("collect", "make_source", "demo")
 
 
 def _compose(directory: Path, name: str, overrides: list[str]):
-    with initialize_config_dir(config_dir=str(directory), version_base=None):
+    root = directory / "commands" if name in COMMAND_CONFIGS else directory
+    with initialize_config_dir(config_dir=str(root), version_base=None):
         return compose(config_name=name, overrides=overrides)
 
 

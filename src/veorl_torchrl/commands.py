@@ -1,10 +1,10 @@
 """What each command of the ``veorl`` command line does, given its composed config (also used by ``examples/``).
 
-* :func:`collect` (``configs/collect.yaml``): an offline target dataset from a scripted behaviour policy;
-* :func:`make_source` (``configs/make_source.yaml``): an action-free source clip set, simulated or imported;
+* :func:`collect` (``configs/commands/collect.yaml``): an offline target dataset from a scripted behaviour policy;
+* :func:`make_source` (``configs/commands/make_source.yaml``): an action-free source clip set, simulated or imported;
 * :func:`train_run` (``configs/train.yaml``): the three stages, evaluation and the report;
 * :func:`evaluate_run` (``configs/train.yaml`` plus ``checkpoint``): evaluate a run's checkpoint;
-* :func:`demo` (``configs/demo.yaml``): collect a small Meta-World dataset and source set, train, report.
+* :func:`demo` (``configs/commands/demo.yaml``): collect a small Meta-World dataset and source set, train, report.
 """
 
 from __future__ import annotations

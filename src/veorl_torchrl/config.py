@@ -10,6 +10,7 @@ hydra/OmegaConf.
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from pathlib import Path
 from typing import Any
 
 from omegaconf import DictConfig, OmegaConf
@@ -32,10 +33,16 @@ __all__ = [
     "WorldModelLossConfig",
     "as_dict",
     "config_diff",
+    "config_dir",
     "register_configs",
     "to_train_config",
     "validate",
 ]
+
+
+def config_dir() -> Path:
+    """The packaged hydra config folder (``veorl_torchrl/configs``, the repository's ``configs/``)."""
+    return Path(__file__).resolve().parent / "configs"
 
 
 class ConfigError(ValueError):

@@ -212,3 +212,13 @@ def test_module_entry_point_prints_the_commands():
 
     out = subprocess.run([sys.executable, "-m", "veorl_torchrl", "--help"], capture_output=True, text=True, check=True)
     assert all(command in out.stdout for command in ("collect", "make-source", "train", "evaluate", "demo"))
+
+
+def test_collect_and_make_source_commands(tmp_path):
+    target, source = tmp_path / "target", tmp_path / "source"
+    assert main(["collect", "env=metaworld/button-press", "episodes=1", "max_steps=5", "image_size=32",
+                 f"out_dir={target}", "progress=false"]) == 0  # fmt: skip
+    assert len(list((target / "episodes").glob("*.npz"))) == 1
+    assert main(["make-source", "benchmark=metaworld", "clips=1", "clip_length=5", "min_length=3", "image_size=32",
+                 "scenes=[metaworld/reach/corner2]", f"out_dir={source}", "progress=false"]) == 0  # fmt: skip
+    assert json.loads((source / "metadata.json").read_text())["statistics"]["clips"] == 1

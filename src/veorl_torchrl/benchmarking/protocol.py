@@ -31,7 +31,7 @@ from typing import Any
 
 import yaml
 
-import veorl_torchrl
+from veorl_torchrl.config import config_dir
 
 __all__ = [
     "DatasetSpec",
@@ -220,11 +220,6 @@ def _task(value: Any, name: str, where: str) -> Task:
     target = _overrides(value.get("target"), f"{name}.target", where, reserved=DATA_KEYS, owner="the harness")
     source = _overrides(value.get("source"), f"{name}.source", where, reserved=DATA_KEYS, owner="the harness")
     return Task(env, target, source)
-
-
-def config_dir() -> Path:
-    """The package's config folder."""
-    return Path(veorl_torchrl.__file__).resolve().parent / "configs"
 
 
 def protocol_dir() -> Path:

@@ -227,8 +227,12 @@ def _copy_weights(dst: nn.Module, src: nn.Module, what: str) -> str:
     return f"copied {what}"
 
 
-def build_run(cfg: DictConfig, caches: dict[str, DatasetCache]) -> Run:
-    """Make the models, losses, stages, schedule, buffers and optimizers of a run (torch seeded by the caller)."""
+def build_run(cfg: DictConfig, caches: dict[str, DatasetCache], *, load_init: bool = True) -> Run:
+    """Make the models, losses, stages, schedule, buffers and optimizers of a run (torch seeded by the caller).
+
+    ``load_init=False`` skips loading ``init.ban_from`` (a resumed run restores those weights from its own
+    checkpoint, so the source run may have moved).
+    """
     data, model, algo, optim = cfg.data, cfg.model, cfg.algorithm, cfg.optim
     behavior = algo.behavior
     space = ActionSpace.from_cache(caches["target"])
@@ -349,7 +353,7 @@ def build_run(cfg: DictConfig, caches: dict[str, DatasetCache]) -> Run:
         ),
     }
     notes = []
-    if cfg.init.ban_from is not None:
+    if cfg.init.ban_from is not None and load_init:
         notes.append(load_ban(world_model, cfg.init.ban_from))
     sched = cfg.schedule
     # no BAN stage for the baseline, nor when a loaded BAN stays fixed
@@ -363,7 +367,8 @@ def build_run(cfg: DictConfig, caches: dict[str, DatasetCache]) -> Run:
     )
     handovers = []
     first_wm = first_phase_of(schedule, "world_model")
-    if first_wm is not None and first_wm > 0:  # only after some BAN training
+    trained_ban = (first_wm or 0) > 0 or cfg.init.ban_from is not None
+    if first_wm is not None and trained_ban:  # only after some BAN training (here, or in the run it came from)
         steps = {
             "warm_start_encoder": lambda: _copy_weights(
                 world_model.encoder, world_model.ban_encoder, "the BAN encoder into the trunk encoder"

@@ -116,7 +116,7 @@ def prepare_run(
         torch.set_num_threads(cfg.threads)
     caches = check_inputs(cfg, progress=progress)
     _seed_everything(cfg.seed)
-    run = build_run(cfg, caches)
+    run = build_run(cfg, caches, load_init=not (resuming and checkpoint.exists()))
     _check_logger_backend(cfg.logger.backend)
     if (cfg.eval.record > 0 or cfg.eval.imagined_video) and importlib.util.find_spec("av") is None:
         raise ConfigError(
@@ -191,6 +191,8 @@ def train(cfg: DictConfig | dict, *, progress: bool | None = None) -> dict[str, 
     )
     hook.register(trainer)
     resumed_at = trainer.update if trainer.resume() else None
+    if resumed_at is None:
+        trainer.records["notes"] = list(run.notes)  # checkpointed: a resumed run reports them too
     finished = trainer.train()
     write_history_csv(trainer.history, run_dir / "history.csv")
     plot_history(trainer.history, run_dir / "losses.png")
@@ -225,7 +227,7 @@ def train(cfg: DictConfig | dict, *, progress: bool | None = None) -> dict[str, 
                         for e in evaluations],
         "last_losses": last,
         "handovers": trainer.handover_log,
-        "notes": run.notes,
+        "notes": trainer.records.get("notes", []),
         "train_time_s": trainer.train_time_s,
         "wall_time_s": time.perf_counter() - started,
         "resumed_at_update": resumed_at,

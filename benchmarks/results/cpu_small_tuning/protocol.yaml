@@ -1,0 +1,24 @@
+name: cpu_small_tuning
+algorithms:
+  veorl:
+  - algorithm=veorl
+  dreamerv2:
+  - algorithm=dreamerv2
+tasks:
+  drawer-open:
+    env: metaworld_drawer_open
+    target:
+    - env=metaworld/drawer-open
+    - recipe=medium
+    - episodes=100
+    - workers=2
+    source:
+    - benchmark=metaworld
+    - clips=300
+    - workers=2
+seeds:
+- 100
+common:
+- preset=cpu_bench
+data_root: data/protocol/cpu_small
+eval_seeds_note: Each run evaluates its final policy on eval.episodes episodes (10 with preset=cpu_bench) of an env seeded with the training seed + 10000, so the evaluation episodes differ between seeds but are the same for every algorithm with the same seed. The datasets (collect seed 0, source seed 0) are shared by all runs of a task.
