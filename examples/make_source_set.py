@@ -1,4 +1,4 @@
-"""Build an action-free source clip set (hydra config: configs/commands/make_source.yaml); the same as ``veorl make-source``.
+"""Build an action-free source clip set (configs/commands/make_source.yaml); the same as ``veorl make-source``.
 
 python examples/make_source_set.py benchmark=metaworld clips=500 workers=2
 python examples/make_source_set.py import.kind=video_folder import.root=/path/to/mp4s out_dir=data/source/mine
