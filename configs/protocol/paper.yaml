@@ -1,6 +1,12 @@
 # The paper's Meta-World benchmark: VeoRL and DreamerV2 on six tasks, 3 seeds, the paper preset (GPU), 200
 # medium-quality episodes per task and 500 out-of-domain source clips (shared by the six tasks).
 #   veorl benchmark paper --workers 1              # -> benchmarks/results/paper/
+# Expected wall time per run: NOT measured on a GPU yet (none was available). On the 2-core CPU the measured
+# paper-size updates (benchmarks/results/world_model_update.txt, behavior_update.txt) are 2.5 s (BAN), 5.9 s (world
+# model) and 0.88 s (policy), i.e. about 105 hours per VeoRL run. On a GPU, an estimate: the 221 / 518 / 138 GFLOP
+# per update bound it below by ~15 min of updates at 50 TFLOP/s; the sequential RSSM loops (50 + 15 steps) make
+# the updates latency-bound, roughly 10-20 ms each, i.e. 25-45 min for 130k updates, plus 17 evaluations of 50
+# episodes x 500 steps rendered on the CPU (~10 ms per step: about 70 min). So about 1.5-2 hours per run, 36 runs.
 name: paper
 algorithms:
   veorl: [algorithm=veorl]
