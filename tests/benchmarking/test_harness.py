@@ -98,7 +98,7 @@ def _calls(path) -> list[str]:
 
 def test_named_protocols_load():
     small = load_protocol("cpu_small")
-    assert small.name == "cpu_small" and small.seeds == [0, 1, 2] and small.common == ["preset=cpu_small"]
+    assert small.name == "cpu_small" and small.seeds == [0, 1, 2] and small.common == ["preset=cpu_bench"]
     assert small.algorithms == {"veorl": ["algorithm=veorl"], "dreamerv2": ["algorithm=dreamerv2"]}
     task = small.tasks["drawer-open"]
     assert task.env == "metaworld_drawer_open"

@@ -30,7 +30,7 @@ ENVS = {
     "highway": ("highway", "highway"),
     "crafter": ("crafter/harvest_log", "crafter"),
 }
-PRESETS = ("debug", "cpu_small", "paper", "reference")
+PRESETS = ("debug", "cpu_small", "cpu_bench", "paper", "reference")
 
 
 @pytest.fixture(scope="module")
