@@ -148,3 +148,27 @@ def test_cross_task_transfer_refuses_another_codebook_size(data, tmp_path):
     assert main([*args, f"run_dir={first}", "stop_after=4"]) == 0
     with pytest.raises(ConfigError, match="build the model with the same model"):
         _build(data, f"init.ban_from={first}", "model.num_codes=7")
+
+
+def test_no_intrinsic_gives_the_losses_of_a_run_without_the_intrinsic_term(data):
+    """omega = 0 equals the paper's loss with the intrinsic term deleted, for the whole actor and value update."""
+    _, ablation = _build(data, "algorithm=veorl_no_intrinsic")
+    _, veorl = _build(data)  # same seed: same initial weights
+    loss_off, loss_on = ablation.stages["policy"].steps[0].loss, veorl.stages["policy"].steps[0].loss
+    original = loss_on._rewards
+
+    def without_intrinsic(traj):
+        _, task, intrinsic = original(traj)
+        return task, task, intrinsic
+
+    loss_on._rewards = without_intrinsic
+    start = _target_batch(ablation)
+    torch.manual_seed(11)
+    a = loss_off(start)
+    torch.manual_seed(11)
+    b = loss_on(start)
+    assert torch.equal(a["loss_actor"], b["loss_actor"])
+    assert torch.equal(a["imagination", "target"], b["imagination", "target"])
+    loss_on._rewards = original
+    torch.manual_seed(11)
+    assert not torch.equal(loss_on(start)["loss_actor"], a["loss_actor"])  # with the term, the loss differs
