@@ -115,3 +115,7 @@ def test_imagined_rollout_frames():
     assert imagined_rollout_frames(wm, target, context=6, num_sequences=9).shape[1] == 3 * (band + 32) + 2 * gap
     with pytest.raises(ValueError, match=r"T=7 frames, not more than context=7"):
         imagined_rollout_frames(wm, target, context=7)
+    trunk_only = imagined_rollout_frames(wm, target, context=3, num_sequences=2, plan_stream=False)
+    assert trunk_only.shape[2] == 2 * 32 + gap  # ground truth | trunk, no plan-net panel
+    band2 = tile_frames([np.zeros((7, 32, 32, 3), np.uint8)] * 2, labels=PANEL_LABELS[:2]).shape[1] - 32
+    assert np.array_equal(trunk_only[:, band2 : band2 + 32, 34:66], video[:, band : band + 32, 34:66])

@@ -208,7 +208,12 @@ def _check_target(world_model: VeoRLWorldModel, target: TensorDictBase, context:
 
 
 def imagined_rollout_frames(
-    world_model: VeoRLWorldModel, target: TensorDictBase, *, context: int = 5, num_sequences: int = 4
+    world_model: VeoRLWorldModel,
+    target: TensorDictBase,
+    *,
+    context: int = 5,
+    num_sequences: int = 4,
+    plan_stream: bool = True,
 ) -> np.ndarray:
     """Open-loop prediction video of both streams of the world model next to the real frames.
 
@@ -230,6 +235,8 @@ def imagined_rollout_frames(
             row ``t`` the action that led to frame ``t``) and optionally ``is_init`` (``[B, T]`` or ``[B, T, 1]``).
         context: frames seen by the posterior (>= 1, < T).
         num_sequences: sequences shown (at most ``B``), one row each.
+        plan_stream: show the plan-net panel (False for the trunk-only DreamerV2 baseline, whose plan net is
+            untrained): rows of two panels then.
 
     Returns:
         uint8 ``[T, H', W', 3]``: rows of three labelled panels (:data:`PANEL_LABELS`), built by
@@ -252,15 +259,16 @@ def imagined_rollout_frames(
         post_feature = trunk.feature(post)
         start = (post["stoch"][:, -1], post["deter"][:, -1])
         trunk_future = trunk.feature(trunk.imagine(action[:, context:], start, sample=False))
-        state, plan_future = start, []
-        for _ in range(steps - context):
-            latent, _ = head.latent_behavior(plan.feature(state), codebook)
-            _, state = plan.prior_step(state, latent.to(dtype), sample=False)
-            plan_future.append(plan.feature(state))
         trunk_video = _to_uint8(world_model.decoder(torch.cat([post_feature, trunk_future], 1)))
-        plan_video = _to_uint8(world_model.plan_decoder(torch.cat([post_feature, torch.stack(plan_future, 1)], 1)))
-    rows = [
-        tile_frames([pixels[i].cpu(), trunk_video[i].cpu(), plan_video[i].cpu()], labels=PANEL_LABELS)
-        for i in range(count)
-    ]
+        videos = [pixels, trunk_video]
+        if plan_stream:
+            state, plan_future = start, []
+            for _ in range(steps - context):
+                latent, _ = head.latent_behavior(plan.feature(state), codebook)
+                _, state = plan.prior_step(state, latent.to(dtype), sample=False)
+                plan_future.append(plan.feature(state))
+            features = torch.cat([post_feature, torch.stack(plan_future, 1)], 1)
+            videos.append(_to_uint8(world_model.plan_decoder(features)))
+    labels = PANEL_LABELS[: len(videos)]
+    rows = [tile_frames([v[i].cpu() for v in videos], labels=labels) for i in range(count)]
     return stack_rows(rows)

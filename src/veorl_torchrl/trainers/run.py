@@ -30,7 +30,7 @@ from veorl_torchrl.config import RESUMABLE_FIELDS, ConfigError, as_dict, to_trai
 from veorl_torchrl.data.replay import make_sequence_buffer
 from veorl_torchrl.envs.registry import env_config, make_torchrl_env
 from veorl_torchrl.modules.acting_policy import VeoRLActingPolicy
-from veorl_torchrl.trainers.build import Run, build_run, check_env_actions, check_inputs
+from veorl_torchrl.trainers.build import Run, build_run, check_env_actions, check_inputs, is_baseline
 from veorl_torchrl.trainers.checkpoint import load_checkpoint
 from veorl_torchrl.trainers.evaluation import imagined_rollout_frames
 from veorl_torchrl.trainers.hooks import EvaluationHook
@@ -141,7 +141,9 @@ def _imagined_video(cfg: DictConfig, run: Run, path: Path) -> Path | None:
     )
     with torch.random.fork_rng():
         torch.manual_seed(cfg.seed + 7)
-        frames = imagined_rollout_frames(run.world_model, buffer.sample(), context=min(5, length - 1))
+        frames = imagined_rollout_frames(
+            run.world_model, buffer.sample(), context=min(5, length - 1), plan_stream=not is_baseline(cfg)
+        )
     return write_video(frames, path, fps=10)
 
 
