@@ -1,7 +1,8 @@
 # @package _global_
 # The benchmark's CPU size (configs/protocol/cpu_small.yaml): the small model, batch 16 x 32 with 64-frame
 # shortcut windows, 1000 BAN / 2000 world-model / 1500 policy updates, 10 evaluation episodes every 500 policy
-# updates; about 35 minutes per VeoRL run on one core (first candidate, being checked on tuning seeds).
+# updates. Measured on the tuning seed (2 runs at a time, 1 thread each): VeoRL 77 min, DreamerV2 42 min, and
+# neither learned drawer-open (success 0.00); a first candidate, not the final cpu_small size.
 defaults:
   - override /model: small
 data:

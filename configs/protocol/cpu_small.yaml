@@ -1,5 +1,5 @@
 # A multi-seed benchmark small enough for a CPU: VeoRL and DreamerV2 on Meta-World drawer-open, 3 seeds, the
-# cpu_bench preset (about 35 minutes per VeoRL run on one core; 2 runs at a time on 2 cores).
+# cpu_bench preset (measured on the tuning seed: VeoRL 77 min, DreamerV2 42 min per run, 2 at a time).
 #   veorl benchmark cpu_small --workers 1          # -> benchmarks/results/cpu_small/
 # The sizes (dataset episodes, source clips, the preset's updates) are being chosen on the tuning seeds of
 # configs/protocol/cpu_small_tuning.yaml (same datasets, other seeds); never on these seeds' evaluations.
