@@ -25,6 +25,7 @@ import numpy as np
 import yaml
 from matplotlib.figure import Figure
 
+from veorl_torchrl.atomic_files import write_text_atomic
 from veorl_torchrl.trainers.report import save_figure
 
 __all__ = ["EPISODE_COLUMNS", "RESULT_COLUMNS", "aggregate", "bootstrap_ci", "collect_results", "write_results"]
@@ -151,18 +152,6 @@ def aggregate(
             "return_mean": r_mean, "return_std": r_std, "return_ci_low": r_low, "return_ci_high": r_high,
         })  # fmt: skip
     return table
-
-
-def _write_text_atomic(path: Path, text: str) -> Path:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
-    try:
-        with open(tmp, "w", newline="") as f:
-            f.write(text)
-        os.replace(tmp, path)
-    finally:
-        tmp.unlink(missing_ok=True)
-    return path
 
 
 def _csv(columns: Sequence[str], rows: Sequence[dict[str, Any]]) -> str:
@@ -313,10 +302,10 @@ def write_results(
     payload = {"protocol": name, "ci": ci, "n_boot": n_boot, "bootstrap_seed": seed, "eval_seeds_note": note,
                "results": table, "runs": runs}  # fmt: skip
     return {
-        "results.csv": _write_text_atomic(results_dir / "results.csv", _csv(RESULT_COLUMNS, table)),
-        "episodes.csv": _write_text_atomic(results_dir / "episodes.csv", _csv(EPISODE_COLUMNS, _episode_rows(rows))),
-        "results.json": _write_text_atomic(results_dir / "results.json", json.dumps(payload, indent=2) + "\n"),
-        "results.md": _write_text_atomic(
+        "results.csv": write_text_atomic(results_dir / "results.csv", _csv(RESULT_COLUMNS, table)),
+        "episodes.csv": write_text_atomic(results_dir / "episodes.csv", _csv(EPISODE_COLUMNS, _episode_rows(rows))),
+        "results.json": write_text_atomic(results_dir / "results.json", json.dumps(payload, indent=2) + "\n"),
+        "results.md": write_text_atomic(
             results_dir / "results.md", _markdown(table, name=name, note=note, n_boot=n_boot, ci=ci)
         ),
         "results.png": _plot_results(table, results_dir / "results.png", ci=ci),

@@ -33,6 +33,7 @@ from typing import Any
 import yaml
 from tqdm.auto import tqdm
 
+from veorl_torchrl.atomic_files import write_text_atomic
 from veorl_torchrl.benchmarking.protocol import (
     FIELDS,
     DatasetSpec,
@@ -95,16 +96,6 @@ def check_out_dir(protocol: Protocol, out_dir: str | os.PathLike) -> None:
             f"{out_dir} holds runs of another protocol ({path}); these fields differ:\n{lines}\n"
             "Use another --out folder for this protocol, or run the protocol saved there."
         )
-
-
-def _write_text_atomic(path: Path, text: str) -> None:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
-    try:
-        tmp.write_text(text)
-        os.replace(tmp, path)
-    finally:
-        tmp.unlink(missing_ok=True)
 
 
 def _has_key(overrides: Sequence[str], key: str) -> bool:
@@ -254,7 +245,7 @@ def run_protocol(
         return records
 
     out_dir.mkdir(parents=True, exist_ok=True)
-    _write_text_atomic(out_dir / PROTOCOL_FILE, protocol.to_yaml())
+    write_text_atomic(out_dir / PROTOCOL_FILE, protocol.to_yaml())
     processes = _Processes(threads)
     records_by_spec: dict[RunSpec, dict[str, Any]] = {}
     pending = [spec for spec in specs if not done[spec]]

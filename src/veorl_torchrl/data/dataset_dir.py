@@ -15,6 +15,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from veorl_torchrl.atomic_files import atomic_path
 from veorl_torchrl.data.natural_sort import natural_sort_key
 
 __all__ = [
@@ -95,16 +96,12 @@ def complete_episode_indices(root: str | os.PathLike) -> set[int]:
 
 def write_json_atomic(path: str | os.PathLike, payload: Any) -> Path:
     """Write JSON to ``path`` through a temporary file and a rename (never half-written)."""
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(path.name + ".tmp")
-    with open(tmp, "w") as f:
+    with atomic_path(path) as tmp, open(tmp, "w") as f:
         json.dump(payload, f, indent=2, sort_keys=False, default=str)
         f.write("\n")
         f.flush()
         os.fsync(f.fileno())
-    os.replace(tmp, path)
-    return path
+    return Path(path)
 
 
 def write_metadata(root: str | os.PathLike, metadata: dict[str, Any]) -> Path:

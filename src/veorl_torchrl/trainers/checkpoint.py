@@ -12,13 +12,13 @@ from __future__ import annotations
 import json
 import os
 import random
-import threading
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 import torch
 
+from veorl_torchrl.atomic_files import atomic_path
 from veorl_torchrl.config import RESUMABLE_FIELDS, config_diff
 
 __all__ = ["CheckpointMismatch", "load_checkpoint", "rng_state", "save_checkpoint", "set_rng_state"]
@@ -64,20 +64,12 @@ def set_rng_state(state: dict[str, Any]) -> None:
 
 def save_checkpoint(path: str | os.PathLike, state: dict[str, Any], config: dict) -> Path:
     """Write ``state`` plus the resolved ``config`` to ``path`` atomically; returns the path."""
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
     payload = {"format": FORMAT, "config": json.dumps(config, sort_keys=True), **state}
-    tmp = path.with_name(f".{path.name}.{os.getpid()}.{threading.get_ident()}.tmp")
-    try:
-        with open(tmp, "wb") as f:
-            torch.save(payload, f)
-            f.flush()
-            os.fsync(f.fileno())
-        os.replace(tmp, path)
-    finally:
-        if tmp.exists():
-            tmp.unlink()
-    return path
+    with atomic_path(path) as tmp, open(tmp, "wb") as f:
+        torch.save(payload, f)
+        f.flush()
+        os.fsync(f.fileno())
+    return Path(path)
 
 
 def load_checkpoint(

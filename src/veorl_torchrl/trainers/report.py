@@ -11,6 +11,7 @@ from typing import Any
 
 from matplotlib.figure import Figure
 
+from veorl_torchrl.atomic_files import atomic_path
 from veorl_torchrl.data.dataset_dir import write_json_atomic
 
 __all__ = ["plot_evaluations", "plot_history", "save_figure", "write_history_csv", "write_metrics"]
@@ -43,13 +44,8 @@ PANELS = {
 def save_figure(fig: Figure, path: str | os.PathLike) -> Path:
     """Save a matplotlib figure as PNG atomically (temporary file, then rename)."""
     path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.stem}.{os.getpid()}.tmp{path.suffix}")
-    try:
+    with atomic_path(path, suffix=path.suffix) as tmp:  # savefig reads the format from the suffix
         fig.savefig(tmp, dpi=100)
-        os.replace(tmp, path)
-    finally:
-        tmp.unlink(missing_ok=True)
     return path
 
 
@@ -100,21 +96,14 @@ def plot_evaluations(evaluations: Sequence[dict[str, Any]], path: str | os.PathL
 
 def write_history_csv(history: Sequence[dict[str, Any]], path: str | os.PathLike) -> Path:
     """All rows of ``history`` in one CSV (columns: the union of the rows' keys, in first-seen order)."""
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
     fields: list[str] = []
     for row in history:
         fields += [k for k in row if k not in fields]
-    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
-    try:
-        with open(tmp, "w", newline="") as f:
-            writer = csv.DictWriter(f, fieldnames=fields)
-            writer.writeheader()
-            writer.writerows(history)
-        os.replace(tmp, path)
-    finally:
-        tmp.unlink(missing_ok=True)
-    return path
+    with atomic_path(path) as tmp, open(tmp, "w", newline="") as f:
+        writer = csv.DictWriter(f, fieldnames=fields)
+        writer.writeheader()
+        writer.writerows(history)
+    return Path(path)
 
 
 def write_metrics(path: str | os.PathLike, metrics: dict[str, Any]) -> Path:

@@ -8,7 +8,6 @@ convert them with :func:`as_video_array`.
 from __future__ import annotations
 
 import os
-import tempfile
 from collections.abc import Sequence
 from pathlib import Path
 from types import ModuleType
@@ -16,6 +15,8 @@ from typing import Any
 
 import numpy as np
 import torch
+
+from veorl_torchrl.atomic_files import atomic_path
 
 __all__ = ["as_video_array", "stack_rows", "tile_frames", "write_video"]
 
@@ -101,12 +102,8 @@ def write_video(frames: Any, path: str | os.PathLike, *, fps: int = 20) -> Path:
         raise ValueError(f"fps={fps!r}; expected a positive integer number of frames per second, e.g. fps=20.")
     av = _import_av()
     path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
     codec = "libx264" if "libx264" in av.codecs_available else "mpeg4"
-    handle, tmp_name = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    os.close(handle)
-    tmp = Path(tmp_name)
-    try:
+    with atomic_path(path) as tmp:
         with av.open(str(tmp), mode="w", format="mp4") as container:
             stream = container.add_stream(codec, rate=int(fps))
             stream.height, stream.width = video.shape[1], video.shape[2]
@@ -115,10 +112,6 @@ def write_video(frames: Any, path: str | os.PathLike, *, fps: int = 20) -> Path:
                 frame = av.VideoFrame.from_ndarray(image, format="rgb24")
                 container.mux(stream.encode(frame))
             container.mux(stream.encode(None))
-        os.replace(tmp, path)
-    except BaseException:
-        tmp.unlink(missing_ok=True)
-        raise
     return path
 
 
