@@ -91,32 +91,34 @@ def _eval_env_factory(cfg: DictConfig):
 
 def prepare_run(
     cfg: DictConfig | dict, *, progress: bool | None = None, resuming: bool = True
-) -> tuple[DictConfig, Run, Any, Any]:
+) -> tuple[DictConfig, Run, Any, Any, dict | None]:
     """Validate the config and the inputs (paths, data, env) and build the run; nothing is trained yet.
 
     ``resuming``: check an existing checkpoint in ``run_dir`` against the config (training does).
 
-    Returns ``(cfg, run, make_env, action_spec)``.
+    Returns ``(cfg, run, make_env, action_spec, resume_state)``, the last the checked checkpoint of ``run_dir``
+    (None when there is none or ``resuming`` is False), loaded once here.
     """
     cfg = to_train_config(cfg)
     progress = cfg.logger.progress if progress is None else progress
     env_config(cfg.env.name, image_size=cfg.env.image_size, **cfg.env.kwargs)  # unknown env or kwargs: fails here
     run_dir = Path(cfg.run_dir)
     checkpoint = run_dir / CHECKPOINT
+    resume_state = None
     if resuming and checkpoint.exists():
         if not cfg.checkpoint.resume:
             raise FileExistsError(
                 f"run_dir={str(run_dir)!r} already holds a checkpoint and checkpoint.resume=false; pick another "
                 "run_dir, delete the old run, or set checkpoint.resume=true to continue it."
             )
-        load_checkpoint(checkpoint, as_dict(cfg))  # a config mismatch fails before anything is built
+        resume_state = load_checkpoint(checkpoint, as_dict(cfg))  # a mismatch fails before anything is built
     if torch.device(cfg.device).type == "cuda" and not torch.cuda.is_available():
         raise ConfigError(f"device={cfg.device!r} but torch sees no CUDA device here; set device=cpu.")
     if cfg.threads is not None:
         torch.set_num_threads(cfg.threads)
     caches = check_inputs(cfg, progress=progress)
     _seed_everything(cfg.seed)
-    run = build_run(cfg, caches, load_init=not (resuming and checkpoint.exists()))
+    run = build_run(cfg, caches, load_init=resume_state is None)
     _check_logger_backend(cfg.logger.backend)
     if (cfg.eval.record > 0 or cfg.eval.imagined_video) and importlib.util.find_spec("av") is None:
         raise ConfigError(
@@ -130,7 +132,7 @@ def prepare_run(
         action_spec = env.action_spec.clone()
     finally:
         env.close()
-    return cfg, run, make_env, action_spec
+    return cfg, run, make_env, action_spec, resume_state
 
 
 def _imagined_video(cfg: DictConfig, run: Run, path: Path) -> Path | None:
@@ -153,7 +155,7 @@ def train(cfg: DictConfig | dict, *, progress: bool | None = None) -> dict[str, 
     A run folder with a checkpoint is resumed (``checkpoint.resume=true``, the default) if its config matches.
     """
     started = time.perf_counter()
-    cfg, run, make_env, action_spec = prepare_run(cfg, progress=progress)
+    cfg, run, make_env, action_spec, resume_state = prepare_run(cfg, progress=progress)
     progress = cfg.logger.progress if progress is None else progress
     run_dir = Path(cfg.run_dir)
     run_dir.mkdir(parents=True, exist_ok=True)
@@ -192,7 +194,10 @@ def train(cfg: DictConfig | dict, *, progress: bool | None = None) -> dict[str, 
         progress=progress,
     )
     hook.register(trainer)
-    resumed_at = trainer.update if trainer.resume() else None
+    resumed_at = None
+    if resume_state is not None:
+        trainer.load_state_dict(resume_state)
+        resumed_at = trainer.update
     if resumed_at is None:
         trainer.records["notes"] = list(run.notes)  # checkpointed: a resumed run reports them too
     finished = trainer.train()
@@ -241,7 +246,7 @@ def train(cfg: DictConfig | dict, *, progress: bool | None = None) -> dict[str, 
 
 def evaluate_checkpoint(cfg: DictConfig | dict, *, checkpoint: str | None = None, out: str | None = None) -> dict:
     """Evaluate the actor of a run's checkpoint (``<run_dir>/checkpoint.pt`` by default); writes ``out`` JSON."""
-    cfg, run, make_env, action_spec = prepare_run(cfg, resuming=False)
+    cfg, run, make_env, action_spec, _ = prepare_run(cfg, resuming=False)
     path = Path(checkpoint) if checkpoint else Path(cfg.run_dir) / CHECKPOINT
     state = load_checkpoint(path, as_dict(cfg), ignore=(*RESUMABLE_FIELDS, "eval"))  # eval.* may differ
     for name, module in run.modules().items():
