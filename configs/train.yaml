@@ -56,6 +56,7 @@ schedule:
 eval:
   episodes: 50
   interval: 3000
+  at_start: false  # also evaluate the untrained actor before the first policy update (the curve's start)
   record: 3
   max_steps: null
   imagined_video: true

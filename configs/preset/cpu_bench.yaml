@@ -23,7 +23,8 @@ optim:
   value_lr: 1.0e-4
 eval:
   episodes: 10
-  interval: 500
+  interval: 250
+  at_start: true
   record: 2
 logger:
   interval: 25

@@ -185,6 +185,7 @@ class ScheduleConfig:
 class EvalConfig:
     episodes: int = 50
     interval: int = 3000  # policy updates between evaluations (0: only at the end)
+    at_start: bool = False  # also evaluate the untrained actor before the first policy update
     record: int = 3  # episodes of each evaluation written as a video
     max_steps: int | None = None  # None: the env's own limit
     imagined_video: bool = True

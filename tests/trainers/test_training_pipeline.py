@@ -222,3 +222,11 @@ def test_collect_and_make_source_commands(tmp_path):
     assert main(["make-source", "benchmark=metaworld", "clips=1", "clip_length=5", "min_length=3", "image_size=32",
                  "scenes=[metaworld/reach/corner2]", f"out_dir={source}", "progress=false"]) == 0  # fmt: skip
     assert json.loads((source / "metadata.json").read_text())["statistics"]["clips"] == 1
+
+
+def test_eval_at_start_evaluates_the_untrained_actor(data, tmp_path):
+    run_dir = tmp_path / "at_start"
+    assert _train(data, run_dir, "eval.at_start=true", "eval.record=0", "eval.imagined_video=false") == 0
+    evaluations = _metrics(run_dir)["evaluations"]
+    assert [e["policy_updates"] for e in evaluations] == [0, 2, 4]
+    assert evaluations[0]["update"] == 8  # after the 4 BAN and 4 world-model updates, before any policy update

@@ -18,7 +18,8 @@ __all__ = ["EvaluationHook"]
 
 
 class EvaluationHook:
-    """Evaluate ``policy`` every ``interval`` policy updates (and on :meth:`evaluate` calls).
+    """Evaluate ``policy`` every ``interval`` policy updates (and on :meth:`evaluate` calls); with ``at_start``
+    also before the first policy update (the untrained actor: the learning curve's starting point).
 
     Each evaluation builds a fresh env with ``make_env()`` (so every round sees the same episode seeds), runs
     ``episodes`` deterministic episodes under its own random seed (``torch.random.fork_rng``: evaluating does
@@ -39,8 +40,9 @@ class EvaluationHook:
         video_dir: str | Path | None = None,
         seed: int = 0,
         progress: bool = True,
+        at_start: bool = False,
     ) -> None:
-        self.make_env, self.policy = make_env, policy
+        self.make_env, self.policy, self.at_start = make_env, policy, at_start
         self.episodes, self.interval, self.record, self.max_steps = episodes, interval, record, max_steps
         self.video_dir = Path(video_dir) if video_dir is not None else None
         self.seed, self.progress = seed, progress
@@ -49,6 +51,13 @@ class EvaluationHook:
     def register(self, trainer, name: str = "evaluation") -> None:
         self.trainer = trainer
         trainer.register_op("post_optim", self)
+        if self.at_start:
+            trainer.register_op("pre_stage", self.before_stage)
+
+    def before_stage(self, phase) -> None:
+        """``pre_stage`` op: evaluate the untrained actor when the first policy phase starts."""
+        if phase.stage == "policy" and self.trainer.stage_updates.get("policy", 0) == 0:
+            self.evaluate()
 
     @property
     def evaluations(self) -> list[dict]:

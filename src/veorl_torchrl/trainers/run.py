@@ -192,6 +192,7 @@ def train(cfg: DictConfig | dict, *, progress: bool | None = None) -> dict[str, 
         video_dir=run_dir / "videos",
         seed=cfg.seed + EVAL_SEED_OFFSET,
         progress=progress,
+        at_start=cfg.eval.at_start,
     )
     hook.register(trainer)
     resumed_at = None
