@@ -119,3 +119,27 @@ def test_imagined_rollout_frames():
     assert trunk_only.shape[2] == 2 * 32 + gap  # ground truth | trunk, no plan-net panel
     band2 = tile_frames([np.zeros((7, 32, 32, 3), np.uint8)] * 2, labels=PANEL_LABELS[:2]).shape[1] - 32
     assert np.array_equal(trunk_only[:, band2 : band2 + 32, 34:66], video[:, band : band + 32, 34:66])
+
+
+def test_predicted_returns_sum_the_model_reward_of_each_episode():
+    env, policy = _setup()
+    result = evaluate_policy(env, policy, episodes=2, progress=False, predict_reward=policy.model_reward)
+    assert result.predicted_returns is not None and len(result.predicted_returns) == 2
+    summary = result.summary()
+    assert summary["predicted_returns"] == result.predicted_returns
+    assert summary["predicted_return_mean"] == pytest.approx(np.mean(result.predicted_returns))
+    assert evaluate_policy(env, policy, episodes=1, progress=False).summary().keys().isdisjoint({"predicted_returns"})
+
+    rollout_env, rollout_policy = _setup()
+    with torch.no_grad():
+        rollout = rollout_env.rollout(STEPS, rollout_policy, break_when_any_done=True)
+    reward = rollout_policy.model_reward(rollout)
+    assert reward.shape == (STEPS,)
+    wm = rollout_policy.world_model
+    after = rollout["next", "veorl_state"]  # the posterior that has seen each step's next observation
+    expected = wm.reward_head(torch.cat([after["stoch"], after["deter"]], -1))
+    torch.testing.assert_close(reward, expected)
+    before = rollout["veorl_state"]
+    assert not torch.allclose(reward, wm.reward_head(torch.cat([before["stoch"], before["deter"]], -1)))
+    with pytest.raises(KeyError, match="model_reward: the rollout lacks"):
+        rollout_policy.model_reward(rollout.exclude(("next", "veorl_state")))

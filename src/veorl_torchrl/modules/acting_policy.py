@@ -181,6 +181,24 @@ class VeoRLActingPolicy(TensorDictModuleBase):
         out.set(self.state_key, TensorDict(state, batch_size=batch_size, device=device))
         return out
 
+    def model_reward(self, rollout: TensorDictBase) -> Tensor:
+        """The world model's reward for each step of a rollout this policy acted in, ``[*batch, T]``.
+
+        Step ``t``'s reward is the reward head on the filtered posterior after that step, ``r_hat(s_{t+1})``
+        (``("next", *state_key)``: the state that has seen the step's next observation), the alignment the
+        world model is trained with by default. Summed over an episode and set beside the real return, it shows
+        how far the model's belief about the policy's real episodes is off (model exploitation in offline RL).
+        """
+        prefix = ("next", *_prefix(self.state_key))
+        stoch, deter = rollout.get((*prefix, "stoch"), None), rollout.get((*prefix, "deter"), None)
+        if stoch is None or deter is None:
+            raise KeyError(
+                f"model_reward: the rollout lacks {prefix + ('stoch',)} / {prefix + ('deter',)}; pass a rollout "
+                "collected with this policy (its env_transforms() on the env)."
+            )
+        with torch.no_grad():
+            return self.world_model.reward_head(torch.cat([stoch, deter], -1))
+
     # ------------------------------------------------------------------ acting
     def use_mode(self) -> bool:
         """Whether the next action is the actor's mode: the TorchRL exploration type, else ``deterministic``."""

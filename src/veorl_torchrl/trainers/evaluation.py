@@ -42,12 +42,15 @@ class EvalResult:
         lengths: number of env steps of each episode.
         frames: uint8 ``[T + 1, H, W, 3]`` frames (reset observation, then one per step) of the recorded
             episodes, the first ``record`` ones.
+        predicted_returns: the return the policy's world model predicts along each real episode (see
+            ``predict_reward`` of :func:`evaluate_policy`), or None.
     """
 
     returns: list[float]
     successes: list[bool] | None
     lengths: list[int]
     frames: list[np.ndarray] = field(default_factory=list)
+    predicted_returns: list[float] | None = None
 
     def summary(self) -> dict[str, Any]:
         """JSON-serialisable statistics: counts, means, population standard deviations and the per-episode lists.
@@ -59,7 +62,7 @@ class EvalResult:
         returns = [float(r) for r in self.returns]
         successes = None if self.successes is None else [bool(s) for s in self.successes]
         lengths = [int(n) for n in self.lengths]
-        return {
+        summary = {
             "episodes": len(returns),
             "return_mean": _mean(returns),
             "return_std": _std(returns),
@@ -70,6 +73,10 @@ class EvalResult:
             "successes": successes,
             "lengths": lengths,
         }
+        if self.predicted_returns is not None:
+            predicted = [float(r) for r in self.predicted_returns]
+            summary.update(predicted_return_mean=_mean(predicted), predicted_returns=predicted)
+        return summary
 
 
 def _mean(values: list[float] | list[bool] | list[int]) -> float | None:
@@ -105,6 +112,7 @@ def evaluate_policy(
     record: int = 0,
     progress: bool = True,
     desc: str = "eval",
+    predict_reward: Callable[[TensorDictBase], Tensor] | None = None,
 ) -> EvalResult:
     """Run ``episodes`` episodes one after another with the policy's deterministic (mode) actions.
 
@@ -123,6 +131,9 @@ def evaluate_policy(
         record: keep the frames of the first ``record`` episodes (``pixels``; 0 records nothing).
         progress: show a tqdm bar with the running success rate and mean return.
         desc: the progress bar's label.
+        predict_reward: ``rollout -> [T]`` model rewards of one episode (e.g.
+            :meth:`~veorl_torchrl.modules.acting_policy.VeoRLActingPolicy.model_reward`); their sums are returned
+            as ``predicted_returns``, the model's return along the real episodes.
 
     Returns:
         :class:`EvalResult`: return = sum of ``("next", "reward")``, success = any step with
@@ -146,6 +157,7 @@ def evaluate_policy(
     successes: list[bool | None] = []
     lengths: list[int] = []
     frames: list[np.ndarray] = []
+    predicted: list[float] = []
     with (
         set_exploration_type(ExplorationType.DETERMINISTIC),
         torch.no_grad(),
@@ -157,6 +169,8 @@ def evaluate_policy(
             success = rollout.get(("next", "success"), None)
             successes.append(None if success is None else bool((success > 0).any()))
             lengths.append(int(rollout.batch_size[0]))
+            if predict_reward is not None:
+                predicted.append(float(predict_reward(rollout).sum()))
             if episode < record:
                 frames.append(_episode_frames(rollout))
             postfix = {"return": f"{np.mean(returns):.2f}"}
@@ -164,7 +178,13 @@ def evaluate_policy(
                 postfix["success"] = f"{np.mean([bool(s) for s in successes]):.2f}"
             bar.set_postfix(postfix)
     known = None if any(s is None for s in successes) else [bool(s) for s in successes]
-    return EvalResult(returns=returns, successes=known, lengths=lengths, frames=frames)
+    return EvalResult(
+        returns=returns,
+        successes=known,
+        lengths=lengths,
+        frames=frames,
+        predicted_returns=predicted if predict_reward is not None else None,
+    )
 
 
 def _to_uint8(mean: Tensor) -> Tensor:

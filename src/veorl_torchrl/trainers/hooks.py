@@ -24,7 +24,8 @@ class EvaluationHook:
     Each evaluation builds a fresh env with ``make_env()`` (so every round sees the same episode seeds), runs
     ``episodes`` deterministic episodes under its own random seed (``torch.random.fork_rng``: evaluating does
     not move the training random stream, and the same round gives the same result after a resume), writes the
-    first ``record`` episodes to ``<video_dir>/eval_<policy updates>.mp4``, logs ``eval/*`` scalars and appends
+    first ``record`` episodes to ``<video_dir>/eval_<policy updates>.mp4``, records the return the world model
+    predicts along the real episodes (``predicted_return_mean``), logs ``eval/*`` scalars and appends
     its summary to ``trainer.records["evaluations"]`` (kept in checkpoints).
     """
 
@@ -89,6 +90,7 @@ class EvaluationHook:
                     record=self.record,
                     progress=self.progress,
                     desc=f"eval @ {done} policy updates",
+                    predict_reward=self.policy.model_reward,
                 )
             finally:
                 env.close()
@@ -98,7 +100,7 @@ class EvaluationHook:
             summary["video"] = str(path.relative_to(self.video_dir.parent))  # relative: the same in every run
         self.evaluations.append(summary)
         if trainer.logger is not None:
-            for key in ("success_rate", "return_mean", "return_std", "length_mean"):
+            for key in ("success_rate", "return_mean", "return_std", "length_mean", "predicted_return_mean"):
                 if summary.get(key) is not None:
                     trainer.logger.log_scalar(f"eval/{key}", float(summary[key]), step=trainer.update)
         return summary

@@ -76,7 +76,8 @@ def plot_history(history: Sequence[dict[str, Any]], path: str | os.PathLike) -> 
 
 
 def plot_evaluations(evaluations: Sequence[dict[str, Any]], path: str | os.PathLike) -> Path:
-    """Success rate and return (mean +- std over episodes) against the number of policy updates."""
+    """Success rate and return (mean +- std over episodes) against the number of policy updates; with
+    ``predicted_return_mean`` in the evaluations also the return the world model predicts for those episodes."""
     fig = Figure(figsize=(10, 3.5), layout="constrained")
     ax_s, ax_r = fig.subplots(1, 2)
     x = [e["policy_updates"] for e in evaluations]
@@ -87,7 +88,12 @@ def plot_evaluations(evaluations: Sequence[dict[str, Any]], path: str | os.PathL
     ax_s.set_title(f"success rate ({evaluations[0]['episodes'] if evaluations else 0} episodes)")
     mean = [e["return_mean"] for e in evaluations]
     std = [e["return_std"] for e in evaluations]
-    ax_r.errorbar(x, mean, yerr=std, marker="o", capsize=3)
+    ax_r.errorbar(x, mean, yerr=std, marker="o", capsize=3, label="real")
+    predicted = [(e["policy_updates"], e["predicted_return_mean"]) for e in evaluations
+                 if e.get("predicted_return_mean") is not None]  # fmt: skip
+    if predicted:  # the world model's reward along the same real episodes: the gap is model exploitation
+        ax_r.plot(*zip(*predicted, strict=True), marker="x", linestyle="--", label="world model's prediction")
+        ax_r.legend()
     ax_r.set_title("return (mean +- std)")
     for ax in (ax_s, ax_r):
         ax.set_xlabel("policy updates")
