@@ -74,7 +74,11 @@ def test_plot_evaluations(tmp_path):
 
 @pytest.mark.parametrize(
     "evaluations",
-    [[], [{**e, "success_rate": None} for e in EVALUATIONS], [{**e, "predicted_return_mean": 9.0} for e in EVALUATIONS]],
+    [
+        [],
+        [{**e, "success_rate": None} for e in EVALUATIONS],
+        [{**e, "predicted_return_mean": 9.0} for e in EVALUATIONS],
+    ],
 )
 def test_plot_evaluations_without_success_rates(tmp_path, evaluations):
     path = plot_evaluations(evaluations, tmp_path / "eval.png")
