@@ -98,12 +98,17 @@ def _calls(path) -> list[str]:
 
 def test_named_protocols_load():
     small = load_protocol("cpu_small")
-    assert small.name == "cpu_small" and small.seeds == [0, 1, 2] and small.common == ["preset=cpu_bench"]
+    assert small.name == "cpu_small" and small.seeds == [0, 1, 2] and "preset=cpu_bench" in small.common
     assert small.algorithms == {"veorl": ["algorithm=veorl"], "dreamerv2": ["algorithm=dreamerv2"]}
     task = small.tasks["drawer-open"]
     assert task.env == "metaworld_drawer_open"
-    assert task.target == ["env=metaworld/drawer-open", "recipe=medium", "episodes=100", "workers=2"]
-    assert task.source == ["benchmark=metaworld", "clips=300", "workers=2"]
+    assert task.target[:2] == ["env=metaworld/drawer-open", "recipe=medium"]
+    assert task.source[0] == "benchmark=metaworld"
+    tuning = load_protocol("cpu_small_tuning")  # the same runs and data on other seeds: sizes are chosen there
+    assert set(tuning.seeds).isdisjoint(small.seeds)
+    assert (tuning.algorithms, tuning.tasks, tuning.common, tuning.data_root) == (
+        small.algorithms, small.tasks, small.common, small.data_root
+    )  # fmt: skip
     paper = load_protocol("paper")
     names = ["button-press", "drawer-open", "handle-pull", "handle-press", "plate-slide", "coffee-push"]
     assert list(paper.tasks) == names and len(paper.seeds) == 3 and paper.common == ["preset=paper"]
@@ -253,7 +258,7 @@ def test_aggregate_one_seed_and_no_success_information():
         bootstrap_ci([1.0, 2.0], ci=95)
 
 
-def _write_run(out, algorithm, task, seed, success, ret, episodes, status="finished"):
+def _write_run(out, algorithm, task, seed, success, ret, episodes, status="finished", predicted=None):
     run_dir = out / "runs" / algorithm / task / f"seed{seed}"
     run_dir.mkdir(parents=True)
     metrics = {
@@ -265,13 +270,16 @@ def _write_run(out, algorithm, task, seed, success, ret, episodes, status="finis
                         {"policy_updates": 5 * (seed + 1), "success_rate": success, "return_mean": ret,
                          "return_std": 1.0}],
     }  # fmt: skip
+    if predicted is not None:  # the world model's return along the final evaluation's episodes
+        metrics["final_eval"]["predicted_return_mean"] = predicted
+        metrics["final_eval_episodes"]["predicted_returns"] = [predicted] * episodes
     (run_dir / "metrics.json").write_text(json.dumps(metrics))
 
 
 def test_write_results_writes_every_file(tmp_path):
     out = tmp_path / "out"
     for seed, (s, r) in enumerate([(0.2, 10.0), (0.4, 20.0), (0.6, 30.0)]):
-        _write_run(out, "a", "drawer", seed, s, r, episodes=4)
+        _write_run(out, "a", "drawer", seed, s, r, episodes=4, predicted=40.0)
     _write_run(out, "b", "drawer", 0, 0.5, 5.0, episodes=2)
     _write_run(out, "b", "button", 0, 1.0, 8.0, episodes=2)
     _write_run(out, "b", "drawer", 1, 0.5, 5.0, episodes=2, status="stopped")  # not counted
@@ -286,7 +294,8 @@ def test_write_results_writes_every_file(tmp_path):
     with open(paths["episodes.csv"]) as f:
         episodes = list(csv.DictReader(f))
     assert len(episodes) == sum(len(r["returns"]) for r in rows) == 16
-    assert set(episodes[0]) == {"algorithm", "task", "seed", "episode", "return", "success", "length"}
+    assert set(episodes[0]) == {"algorithm", "task", "seed", "episode", "return", "success", "length", "model_return"}
+    assert [e["model_return"] for e in episodes[:4]] == ["40.0"] * 4 and episodes[-1]["model_return"] == ""
     with open(paths["results.csv"]) as f:
         table = list(csv.DictReader(f))
     assert [(t["algorithm"], t["task"], t["n_seeds"]) for t in table] == [
@@ -297,6 +306,8 @@ def test_write_results_writes_every_file(tmp_path):
     saved = json.loads(paths["results.json"].read_text())
     assert saved["n_boot"] == 500 and len(saved["results"]) == 3 and len(saved["runs"]) == 5
     assert "| a | drawer | 3 | 0.400 ± 0.200 |" in paths["results.md"].read_text()
+    assert float(table[0]["model_return_mean"]) == pytest.approx(40.0)  # runs of 'a' recorded it, 'b' did not
+    assert table[1]["model_return_mean"] == "" and paths["results.md"].read_text().rstrip().endswith("| n/a |")
     for name in ("results.png", "learning_curves.png"):
         assert paths[name].read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     with pytest.raises(FileNotFoundError, match="no finished runs"):

@@ -33,9 +33,9 @@ __all__ = ["EPISODE_COLUMNS", "RESULT_COLUMNS", "aggregate", "bootstrap_ci", "co
 RESULT_COLUMNS = (
     "algorithm", "task", "n_seeds", "seeds", "episodes",
     "success_mean", "success_std", "success_ci_low", "success_ci_high",
-    "return_mean", "return_std", "return_ci_low", "return_ci_high",
+    "return_mean", "return_std", "return_ci_low", "return_ci_high", "model_return_mean",
 )  # fmt: skip
-EPISODE_COLUMNS = ("algorithm", "task", "seed", "episode", "return", "success", "length")
+EPISODE_COLUMNS = ("algorithm", "task", "seed", "episode", "return", "success", "length", "model_return")
 _SEED_DIR = re.compile(r"^seed(\d+)$")
 
 
@@ -52,7 +52,9 @@ def collect_results(out_dir: str | os.PathLike) -> list[dict[str, Any]]:
 
     Each row: ``algorithm``, ``task``, ``seed``, ``env``, ``run_dir``, the final evaluation's ``success_rate``
     (None without success information), ``return_mean``, ``return_std``, ``episodes``, the per-episode lists
-    ``returns``, ``successes`` (or None), ``lengths``, and ``evaluations`` (every evaluation during training).
+    ``returns``, ``successes`` (or None), ``lengths``, ``predicted_return_mean`` and ``predicted_returns`` (the
+    world model's return along the same episodes; None / [] when not recorded), and ``evaluations`` (every
+    evaluation during training).
     """
     out_dir = Path(out_dir)
     rows = []
@@ -82,6 +84,8 @@ def collect_results(out_dir: str | os.PathLike) -> list[dict[str, Any]]:
             "returns": returns,
             "successes": None if successes is None else [bool(s) for s in successes],
             "lengths": [int(n) for n in episodes.get("lengths", [])],
+            "predicted_return_mean": final.get("predicted_return_mean"),
+            "predicted_returns": [float(r) for r in episodes.get("predicted_returns", [])],
             "evaluations": list(metrics.get("evaluations", [])),
         })  # fmt: skip
     saved = _protocol_order(out_dir)
@@ -130,7 +134,9 @@ def aggregate(
 ) -> list[dict[str, Any]]:
     """One row per (algorithm, task), in first-seen order, with the columns of :data:`RESULT_COLUMNS`.
 
-    ``success_*`` are over the seeds whose runs report a success rate (None when none do); every interval uses
+    ``success_*`` are over the seeds whose runs report a success rate (None when none do); ``model_return_mean``
+    is the mean over seeds of the world model's return along the final evaluation's episodes (None when no run
+    recorded it: a real return far below it is model exploitation); every interval uses
     a generator seeded with ``seed`` afresh, so a group's numbers do not depend on the other groups.
     """
     groups: dict[tuple[str, str], list[dict[str, Any]]] = {}
@@ -142,6 +148,7 @@ def aggregate(
         returns = [float(r["return_mean"]) for r in members if r.get("return_mean") is not None]
         s_mean, s_std, s_low, s_high = _spread(successes, n_boot=n_boot, seed=seed, ci=ci)
         r_mean, r_std, r_low, r_high = _spread(returns, n_boot=n_boot, seed=seed, ci=ci)
+        predicted = [float(r["predicted_return_mean"]) for r in members if r.get("predicted_return_mean") is not None]
         table.append({
             "algorithm": algorithm,
             "task": task,
@@ -150,6 +157,7 @@ def aggregate(
             "episodes": sum(len(r.get("returns") or []) for r in members),
             "success_mean": s_mean, "success_std": s_std, "success_ci_low": s_low, "success_ci_high": s_high,
             "return_mean": r_mean, "return_std": r_std, "return_ci_low": r_low, "return_ci_high": r_high,
+            "model_return_mean": float(np.mean(predicted)) if predicted else None,
         })  # fmt: skip
     return table
 
@@ -170,11 +178,13 @@ def _episode_rows(rows: Sequence[dict[str, Any]]) -> list[dict[str, Any]]:
     out = []
     for row in rows:
         successes, lengths = row.get("successes"), row.get("lengths") or []
+        predicted = row.get("predicted_returns") or []
         for i, value in enumerate(row.get("returns") or []):
             success = None if successes is None or i >= len(successes) else int(bool(successes[i]))
             out.append({
                 "algorithm": row["algorithm"], "task": row["task"], "seed": row["seed"], "episode": i,
                 "return": value, "success": success, "length": lengths[i] if i < len(lengths) else None,
+                "model_return": predicted[i] if i < len(predicted) else None,
             })  # fmt: skip
     return out
 
@@ -189,14 +199,17 @@ def _markdown(table: Sequence[dict[str, Any]], *, name: str, note: str, n_boot: 
         f"# Benchmark results: {name}",
         "",
         f"Final evaluation of each run; mean ± std over seeds (ddof=1), and the {level} percentile-bootstrap "
-        f"interval of the mean over seeds ({n_boot} resamples).",
+        f"interval of the mean over seeds ({n_boot} resamples). Model's return: what the run's world model "
+        "predicts for the same real episodes (mean over seeds); far above the real return, the policy exploits "
+        "model error.",
     ]
     if note:
         lines += ["", f"Evaluation seeds: {note.strip()}"]
     lines += [
         "",
-        f"| algorithm | task | seeds | success rate | success {level} CI | return | return {level} CI |",
-        "| --- | --- | ---: | ---: | ---: | ---: | ---: |",
+        f"| algorithm | task | seeds | success rate | success {level} CI | return | return {level} CI "
+        "| model's return |",
+        "| --- | --- | ---: | ---: | ---: | ---: | ---: | ---: |",
     ]
     for r in table:
         cells = [r["algorithm"], r["task"], str(r["n_seeds"])]
@@ -205,6 +218,7 @@ def _markdown(table: Sequence[dict[str, Any]], *, name: str, note: str, n_boot: 
             low, high = r[f"{metric}_ci_low"], r[f"{metric}_ci_high"]
             cells += ["n/a", "n/a"] if mean is None else [
                 f"{mean:.{digits}f} ± {std:.{digits}f}", f"[{_fmt(low, digits)}, {_fmt(high, digits)}]"]  # fmt: skip
+        cells.append(_fmt(r.get("model_return_mean"), 1))
         lines.append("| " + " | ".join(cells) + " |")
     return "\n".join(lines) + "\n"
 
@@ -251,7 +265,7 @@ def _curve(runs: Sequence[dict[str, Any]], key: str) -> tuple[list[float], list[
 
 def _plot_learning_curves(rows: Sequence[dict[str, Any]], path: Path) -> Path:
     """Success rate and return against policy updates per task (columns), one line per algorithm (mean over
-    seeds, band: +- std over seeds)."""
+    seeds, band: +- std over seeds); dashed on the return axis, the world model's return for the same episodes."""
     algorithms = list(dict.fromkeys(r["algorithm"] for r in rows))
     tasks = list(dict.fromkeys(r["task"] for r in rows))
     fig = Figure(figsize=(max(5.0, 3.8 * len(tasks)), 6.5), layout="constrained")
@@ -266,6 +280,9 @@ def _plot_learning_curves(rows: Sequence[dict[str, Any]], path: Path) -> Path:
                     continue
                 (line,) = ax.plot(x, mean, marker="." if len(x) < 30 else None, label=f"{algorithm} ({len(runs)})")
                 ax.fill_between(x, np.subtract(mean, std), np.add(mean, std), color=line.get_color(), alpha=0.2)
+                px, pmean, _ = _curve(runs, "predicted_return_mean") if key == "return_mean" else ([], [], [])
+                if px:  # the world model's return along the same real episodes
+                    ax.plot(px, pmean, linestyle="--", color=line.get_color(), label=f"{algorithm}: model's return")
             ax.set_title(f"{task}: {label}", fontsize=10)
             ax.set_xlabel("policy updates")
             if key == "success_rate":

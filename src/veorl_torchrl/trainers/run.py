@@ -41,6 +41,8 @@ from veorl_torchrl.trainers.video import write_video
 __all__ = ["evaluate_checkpoint", "make_logger", "prepare_run", "train"]
 
 EVAL_SEED_OFFSET = 10_000
+EPISODE_LISTS = ("returns", "successes", "lengths", "predicted_returns")
+"""Per-episode lists of an evaluation: kept for the final one (``final_eval_episodes``), dropped elsewhere."""
 CHECKPOINT = "checkpoint.pt"
 
 
@@ -229,10 +231,9 @@ def train(cfg: DictConfig | dict, *, progress: bool | None = None) -> dict[str, 
         "seed": cfg.seed,
         "updates": trainer.update,
         "stage_updates": trainer.stage_updates,
-        "final_eval": {k: v for k, v in final.items() if k not in ("returns", "successes", "lengths")},
-        "final_eval_episodes": {k: final[k] for k in ("returns", "successes", "lengths")},
-        "evaluations": [{k: v for k, v in e.items() if k not in ("returns", "successes", "lengths")}
-                        for e in evaluations],
+        "final_eval": {k: v for k, v in final.items() if k not in EPISODE_LISTS},
+        "final_eval_episodes": {k: final[k] for k in EPISODE_LISTS if k in final},
+        "evaluations": [{k: v for k, v in e.items() if k not in EPISODE_LISTS} for e in evaluations],
         "last_losses": last,
         "handovers": trainer.handover_log,
         "notes": trainer.records.get("notes", []),
