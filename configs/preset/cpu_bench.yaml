@@ -1,8 +1,15 @@
 # @package _global_
-# The benchmark's CPU size (configs/protocol/cpu_small.yaml): the small model, batch 16 x 32 with 64-frame
-# shortcut windows, 1000 BAN / 2000 world-model / 1500 policy updates, 10 evaluation episodes every 500 policy
-# updates. Measured on the tuning seed (2 runs at a time, 1 thread each): VeoRL 77 min, DreamerV2 42 min, and
-# neither learned drawer-open (success 0.00); a first candidate, not the final cpu_small size.
+# The benchmark's CPU size (configs/protocol/cpu_small.yaml, with env.image_size=32 there): the small model,
+# batch 16 x 32 with 64-frame shortcut windows, 1000 BAN / 2000 world-model / 500 policy updates, 10 evaluation
+# episodes before the first policy update and every 100 after. Chosen on the tuning seed only
+# (configs/protocol/cpu_small_tuning.yaml, seed 100; benchmarks/results/cpu_small_tuning*):
+# - round 1 (64 px, 100 target episodes, 1500 policy updates): VeoRL 77 min, DreamerV2 42 min per run, 2 at a
+#   time; success 0.00 for both, returns 360-382, below a zero-action policy (611).
+# - round 2 (32 px, 200 episodes as in the paper; 0.25 s per DreamerV2 world-model update instead of 0.77):
+#   DreamerV2 returns 590 (untrained actor), 355 after 250 policy updates and 355 after 500 and 750: the actor's
+#   entropy collapses within 100 updates onto saturated actions the model overrates (model return 550 for
+#   those episodes). The curve is flat after 250 updates, so 500 policy updates show what 1500 do, at a third
+#   of the cost, with evaluations every 100 updates to see the change.
 defaults:
   - override /model: small
 data:
@@ -13,7 +20,7 @@ data:
 schedule:
   ban_updates: 1000
   world_model_updates: 2000
-  policy_updates: 1500
+  policy_updates: 500
 algorithm:
   behavior:
     slow_interval: 100
@@ -23,7 +30,7 @@ optim:
   value_lr: 1.0e-4
 eval:
   episodes: 10
-  interval: 250
+  interval: 100
   at_start: true
   record: 2
 logger:
