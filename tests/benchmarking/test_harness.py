@@ -283,7 +283,15 @@ def test_write_results_writes_every_file(tmp_path):
     _write_run(out, "b", "drawer", 0, 0.5, 5.0, episodes=2)
     _write_run(out, "b", "button", 0, 1.0, 8.0, episodes=2)
     _write_run(out, "b", "drawer", 1, 0.5, 5.0, episodes=2, status="stopped")  # not counted
+    data = tmp_path / "data" / "drawer"  # the target data of the runs of 'a' (the others have no config.yaml)
+    data.mkdir(parents=True)
+    (data / "metadata.json").write_text(
+        json.dumps({"statistics": {"episodes": 7, "success_rate": 0.25, "return_mean": 12.5, "return_std": 2.0}})
+    )
+    for seed in range(3):
+        (out / "runs" / "a" / "drawer" / f"seed{seed}" / "config.yaml").write_text(f"data:\n  target_dir: {data}\n")
     rows = collect_results(out)
+    assert rows[0]["dataset"]["return_mean"] == 12.5 and rows[-1]["dataset"] == {}
     assert [(r["algorithm"], r["task"], r["seed"]) for r in rows] == [
         ("a", "drawer", 0), ("a", "drawer", 1), ("a", "drawer", 2), ("b", "button", 0), ("b", "drawer", 0)
     ]  # fmt: skip
@@ -307,7 +315,12 @@ def test_write_results_writes_every_file(tmp_path):
     assert saved["n_boot"] == 500 and len(saved["results"]) == 3 and len(saved["runs"]) == 5
     assert "| a | drawer | 3 | 0.400 ± 0.200 |" in paths["results.md"].read_text()
     assert float(table[0]["model_return_mean"]) == pytest.approx(40.0)  # runs of 'a' recorded it, 'b' did not
-    assert table[1]["model_return_mean"] == "" and paths["results.md"].read_text().rstrip().endswith("| n/a |")
+    markdown = paths["results.md"].read_text()
+    assert table[1]["model_return_mean"] == "" and "| b | drawer | 1 | 0.500 ± 0.000 |" in markdown
+    assert markdown.splitlines()[-3].endswith("| n/a |")  # 'b' recorded no model return
+    assert markdown.rstrip().endswith(
+        "drawer (its behaviour policy): 7 episodes, success rate 0.250, return 12.5 ± 2.0."
+    )
     for name in ("results.png", "learning_curves.png"):
         assert paths[name].read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     with pytest.raises(FileNotFoundError, match="no finished runs"):

@@ -47,14 +47,26 @@ def _protocol_order(out_dir: Path) -> dict[str, Any]:
     return saved if isinstance(saved, dict) else {}
 
 
+def dataset_statistics(run_dir: str | os.PathLike) -> dict[str, Any]:
+    """The ``statistics`` of the target dataset a run trained on (``data.target_dir`` of its ``config.yaml``,
+    then that folder's ``metadata.json``), or ``{}`` when either is missing or unreadable."""
+    try:
+        config = yaml.safe_load((Path(run_dir) / "config.yaml").read_text())
+        target = Path(config["data"]["target_dir"])
+        statistics = json.loads((target / "metadata.json").read_text()).get("statistics", {})
+    except (OSError, ValueError, TypeError, KeyError, yaml.YAMLError):
+        return {}
+    return statistics if isinstance(statistics, dict) else {}
+
+
 def collect_results(out_dir: str | os.PathLike) -> list[dict[str, Any]]:
     """One row per finished run under ``<out_dir>/runs``, in the protocol's order (``protocol.yaml``) when known.
 
     Each row: ``algorithm``, ``task``, ``seed``, ``env``, ``run_dir``, the final evaluation's ``success_rate``
     (None without success information), ``return_mean``, ``return_std``, ``episodes``, the per-episode lists
     ``returns``, ``successes`` (or None), ``lengths``, ``predicted_return_mean`` and ``predicted_returns`` (the
-    world model's return along the same episodes; None / [] when not recorded), and ``evaluations`` (every
-    evaluation during training).
+    world model's return along the same episodes; None / [] when not recorded), ``evaluations`` (every
+    evaluation during training) and ``dataset`` (:func:`dataset_statistics` of the run's target data).
     """
     out_dir = Path(out_dir)
     rows = []
@@ -87,6 +99,7 @@ def collect_results(out_dir: str | os.PathLike) -> list[dict[str, Any]]:
             "predicted_return_mean": final.get("predicted_return_mean"),
             "predicted_returns": [float(r) for r in episodes.get("predicted_returns", [])],
             "evaluations": list(metrics.get("evaluations", [])),
+            "dataset": dataset_statistics(path.parent),
         })  # fmt: skip
     saved = _protocol_order(out_dir)
     algorithms = list(saved.get("algorithms") or {})
@@ -193,7 +206,15 @@ def _fmt(value: float | None, digits: int) -> str:
     return "n/a" if value is None else f"{value:.{digits}f}"
 
 
-def _markdown(table: Sequence[dict[str, Any]], *, name: str, note: str, n_boot: int, ci: float) -> str:
+def _markdown(
+    table: Sequence[dict[str, Any]],
+    *,
+    name: str,
+    note: str,
+    n_boot: int,
+    ci: float,
+    datasets: dict[str, dict[str, Any]] | None = None,
+) -> str:
     level = f"{100 * ci:g}%"
     lines = [
         f"# Benchmark results: {name}",
@@ -220,6 +241,10 @@ def _markdown(table: Sequence[dict[str, Any]], *, name: str, note: str, n_boot: 
                 f"{mean:.{digits}f} ± {std:.{digits}f}", f"[{_fmt(low, digits)}, {_fmt(high, digits)}]"]  # fmt: skip
         cells.append(_fmt(r.get("model_return_mean"), 1))
         lines.append("| " + " | ".join(cells) + " |")
+    for task, stats in (datasets or {}).items():
+        lines += ["", f"Target dataset of {task} (its behaviour policy): {stats.get('episodes', 'n/a')} episodes, "
+                      f"success rate {_fmt(stats.get('success_rate'), 3)}, return {_fmt(stats.get('return_mean'), 1)} "
+                      f"± {_fmt(stats.get('return_std'), 1)}."]  # fmt: skip
     return "\n".join(lines) + "\n"
 
 
@@ -265,7 +290,8 @@ def _curve(runs: Sequence[dict[str, Any]], key: str) -> tuple[list[float], list[
 
 def _plot_learning_curves(rows: Sequence[dict[str, Any]], path: Path) -> Path:
     """Success rate and return against policy updates per task (columns), one line per algorithm (mean over
-    seeds, band: +- std over seeds); dashed on the return axis, the world model's return for the same episodes."""
+    seeds, band: +- std over seeds); dashed on the return axis, the world model's return for the same episodes;
+    dotted, the target dataset's mean (its behaviour policy)."""
     algorithms = list(dict.fromkeys(r["algorithm"] for r in rows))
     tasks = list(dict.fromkeys(r["task"] for r in rows))
     fig = Figure(figsize=(max(5.0, 3.8 * len(tasks)), 6.5), layout="constrained")
@@ -283,6 +309,9 @@ def _plot_learning_curves(rows: Sequence[dict[str, Any]], path: Path) -> Path:
                 px, pmean, _ = _curve(runs, "predicted_return_mean") if key == "return_mean" else ([], [], [])
                 if px:  # the world model's return along the same real episodes
                     ax.plot(px, pmean, linestyle="--", color=line.get_color(), label=f"{algorithm}: model's return")
+            data = next((r["dataset"] for r in rows if r["task"] == task and r.get("dataset", {}).get(key)), {})
+            if data.get(key) is not None:  # the behaviour policy that collected the target data
+                ax.axhline(float(data[key]), color="gray", linestyle=":", label="target dataset")
             ax.set_title(f"{task}: {label}", fontsize=10)
             ax.set_xlabel("policy updates")
             if key == "success_rate":
@@ -315,7 +344,9 @@ def write_results(
     saved = _protocol_order(out_dir)
     name = str(saved.get("name") or out_dir.name)
     note = str(saved.get("eval_seeds_note") or "")
-    runs = [{k: v for k, v in r.items() if k not in ("returns", "successes", "lengths", "evaluations")} for r in rows]
+    lists = ("returns", "successes", "lengths", "predicted_returns", "evaluations")  # in episodes.csv / metrics
+    runs = [{k: v for k, v in r.items() if k not in lists} for r in rows]
+    datasets = {r["task"]: r["dataset"] for r in reversed(rows) if r.get("dataset")}
     payload = {"protocol": name, "ci": ci, "n_boot": n_boot, "bootstrap_seed": seed, "eval_seeds_note": note,
                "results": table, "runs": runs}  # fmt: skip
     return {
@@ -323,7 +354,7 @@ def write_results(
         "episodes.csv": write_text_atomic(results_dir / "episodes.csv", _csv(EPISODE_COLUMNS, _episode_rows(rows))),
         "results.json": write_text_atomic(results_dir / "results.json", json.dumps(payload, indent=2) + "\n"),
         "results.md": write_text_atomic(
-            results_dir / "results.md", _markdown(table, name=name, note=note, n_boot=n_boot, ci=ci)
+            results_dir / "results.md", _markdown(table, name=name, note=note, n_boot=n_boot, ci=ci, datasets=datasets)
         ),
         "results.png": _plot_results(table, results_dir / "results.png", ci=ci),
         "learning_curves.png": _plot_learning_curves(rows, results_dir / "learning_curves.png"),
