@@ -6,10 +6,11 @@
 # - round 1 (64 px, 100 target episodes, 1500 policy updates): VeoRL 77 min, DreamerV2 42 min per run, 2 at a
 #   time; success 0.00 for both, returns 360-382, below a zero-action policy (611).
 # - round 2 (32 px, 200 episodes as in the paper; 0.25 s per DreamerV2 world-model update instead of 0.77):
-#   DreamerV2 returns 590 (untrained actor), 355 after 250 policy updates and 355 after 500 and 750: the actor's
-#   entropy collapses within 100 updates onto saturated actions the model overrates (model return 550 for
-#   those episodes). The curve is flat after 250 updates, so 500 policy updates show what 1500 do, at a third
-#   of the cost, with evaluations every 100 updates to see the change.
+#   DreamerV2 returns 590 (untrained actor), 355 after 250 to 1000 policy updates, 364 and 369 after 1250 and
+#   1500: the actor's entropy collapses within 100-200 updates onto saturated actions the model overrates (its
+#   return for those episodes: 550 up to 1000 updates, then 2038 and 2772 as the exploitation grows). The real
+#   return is flat from 250 updates on, so 500 policy updates show it at a third of the cost, with evaluations
+#   every 100 updates; the later growth of the model's over-estimate is not covered.
 defaults:
   - override /model: small
 data:

@@ -1,8 +1,9 @@
-# A multi-seed benchmark small enough for a CPU: VeoRL and DreamerV2 on Meta-World drawer-open, 3 seeds, the
-# cpu_bench preset (measured on the tuning seed: VeoRL 77 min, DreamerV2 42 min per run, 2 at a time).
-#   veorl benchmark cpu_small --workers 1          # -> benchmarks/results/cpu_small/
-# The sizes (dataset episodes, source clips, the preset's updates) are being chosen on the tuning seeds of
-# configs/protocol/cpu_small_tuning.yaml (same datasets, other seeds); never on these seeds' evaluations.
+# A multi-seed benchmark small enough for a 2-core CPU: VeoRL and offline DreamerV2 on Meta-World drawer-open from
+# 32 px frames, 3 seeds, preset=cpu_bench (1000 BAN / 2000 world-model / 500 policy updates, 10 evaluation
+# episodes before the first policy update and every 100 after), 200 medium target episodes, 300 source clips.
+#   veorl benchmark cpu_small --workers 2          # -> benchmarks/results/cpu_small/
+# The sizes were chosen on the tuning seed of configs/protocol/cpu_small_tuning.yaml (same datasets and settings,
+# seed 100), never on these seeds' evaluations: benchmarks/results/cpu_small_tuning/tuning_notes.md.
 name: cpu_small
 algorithms:
   veorl: [algorithm=veorl]

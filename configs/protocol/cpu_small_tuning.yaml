@@ -1,9 +1,6 @@
-# A multi-seed benchmark small enough for a CPU: VeoRL and DreamerV2 on Meta-World drawer-open, 3 seeds, the
-# cpu_bench preset (measured on the tuning seed: VeoRL 77 min, DreamerV2 42 min per run, 2 at a time).
-#   veorl benchmark cpu_small --workers 1          # -> benchmarks/results/cpu_small/
-# TUNING seeds for the cpu_small protocol: the same datasets (data_root), seed 100 (eval env seed 10100).
-# The sizes (dataset episodes, source clips, the preset's updates) are being chosen on the tuning seeds of
-# configs/protocol/cpu_small_tuning.yaml (same datasets, other seeds); never on these seeds' evaluations.
+# TUNING seed of the cpu_small protocol: the same algorithms, task, datasets and settings, seed 100 (evaluation
+# env seed 10100). The sizes of cpu_small (and of preset=cpu_bench) are chosen here and only here:
+#   veorl benchmark cpu_small_tuning --workers 2   # -> benchmarks/results/cpu_small_tuning/ (tuning_notes.md)
 name: cpu_small_tuning
 algorithms:
   veorl: [algorithm=veorl]

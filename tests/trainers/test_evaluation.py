@@ -135,11 +135,13 @@ def test_predicted_returns_sum_the_model_reward_of_each_episode():
         rollout = rollout_env.rollout(STEPS, rollout_policy, break_when_any_done=True)
     reward = rollout_policy.model_reward(rollout)
     assert reward.shape == (STEPS,)
+    assert result.predicted_returns[0] == pytest.approx(float(reward.sum()))  # the same first episode, summed
     wm = rollout_policy.world_model
-    after = rollout["next", "veorl_state"]  # the posterior that has seen each step's next observation
-    expected = wm.reward_head(torch.cat([after["stoch"], after["deter"]], -1))
+    chosen_on = rollout["next", "veorl_state"]  # the posterior of o_t that a_t was chosen on
+    expected = wm.reward_head(torch.cat([chosen_on["stoch"], chosen_on["deter"]], -1))
     torch.testing.assert_close(reward, expected)
-    before = rollout["veorl_state"]
+    before = rollout["veorl_state"]  # the state before step t: s_{t-1}
+    torch.testing.assert_close(before["deter"][1:], chosen_on["deter"][:-1])
     assert not torch.allclose(reward, wm.reward_head(torch.cat([before["stoch"], before["deter"]], -1)))
     with pytest.raises(KeyError, match="model_reward: the rollout lacks"):
         rollout_policy.model_reward(rollout.exclude(("next", "veorl_state")))

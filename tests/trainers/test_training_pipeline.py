@@ -230,3 +230,14 @@ def test_eval_at_start_evaluates_the_untrained_actor(data, tmp_path):
     evaluations = _metrics(run_dir)["evaluations"]
     assert [e["policy_updates"] for e in evaluations] == [0, 2, 4]
     assert evaluations[0]["update"] == 8  # after the 4 BAN and 4 world-model updates, before any policy update
+
+
+def test_eval_at_start_survives_a_stop_at_the_stage_boundary(data, tmp_path):
+    run_dir = tmp_path / "at_start_resumed"
+    extra = ("eval.at_start=true", "eval.record=0", "eval.imagined_video=false")
+    assert _train(data, run_dir, *extra, "stop_after=8") == 0  # stopped before the first policy update
+    assert _train(data, run_dir, *extra) == 0
+    metrics = _metrics(run_dir)
+    assert [e["policy_updates"] for e in metrics["evaluations"]] == [0, 2, 4]
+    assert "predicted_returns" in metrics["final_eval_episodes"] and metrics["final_eval"]["predicted_return_mean"]
+    assert all("predicted_returns" not in e and "returns" not in e for e in metrics["evaluations"])

@@ -1,6 +1,7 @@
 """Aggregate a benchmark's finished runs over seeds: tables, bootstrap confidence intervals and plots.
 
-:func:`collect_results` reads ``<out_dir>/runs/<algorithm>/<task>/seed<k>/metrics.json`` (finished runs only),
+:func:`collect_results` reads ``<out_dir>/runs/<algorithm>/<task>/seed<k>/metrics.json`` (finished runs only;
+the world model's return for the evaluation episodes and the target dataset's statistics where known),
 :func:`aggregate` summarises them per (algorithm, task) and :func:`write_results` writes ``results.csv``,
 ``episodes.csv``, ``results.json``, ``results.md``, ``results.png`` and ``learning_curves.png``.
 
@@ -26,9 +27,18 @@ import yaml
 from matplotlib.figure import Figure
 
 from veorl_torchrl.atomic_files import write_text_atomic
+from veorl_torchrl.data.dataset_dir import read_metadata
 from veorl_torchrl.trainers.report import save_figure
 
-__all__ = ["EPISODE_COLUMNS", "RESULT_COLUMNS", "aggregate", "bootstrap_ci", "collect_results", "write_results"]
+__all__ = [
+    "EPISODE_COLUMNS",
+    "RESULT_COLUMNS",
+    "aggregate",
+    "bootstrap_ci",
+    "collect_results",
+    "target_dataset_statistics",
+    "write_results",
+]
 
 RESULT_COLUMNS = (
     "algorithm", "task", "n_seeds", "seeds", "episodes",
@@ -47,15 +57,16 @@ def _protocol_order(out_dir: Path) -> dict[str, Any]:
     return saved if isinstance(saved, dict) else {}
 
 
-def dataset_statistics(run_dir: str | os.PathLike) -> dict[str, Any]:
-    """The ``statistics`` of the target dataset a run trained on (``data.target_dir`` of its ``config.yaml``,
-    then that folder's ``metadata.json``), or ``{}`` when either is missing or unreadable."""
+def target_dataset_statistics(run_dir: str | os.PathLike) -> dict[str, Any]:
+    """The ``statistics`` of the target dataset a run trained on: ``data.target_dir`` of its ``config.yaml``
+    (a relative path is taken from the current folder, as the run took it), then that folder's
+    ``metadata.json``; ``{}`` when the config, the folder or its statistics are missing or unreadable."""
     try:
         config = yaml.safe_load((Path(run_dir) / "config.yaml").read_text())
-        target = Path(config["data"]["target_dir"])
-        statistics = json.loads((target / "metadata.json").read_text()).get("statistics", {})
+        metadata = read_metadata(config["data"]["target_dir"]) or {}
     except (OSError, ValueError, TypeError, KeyError, yaml.YAMLError):
         return {}
+    statistics = metadata.get("statistics", {})
     return statistics if isinstance(statistics, dict) else {}
 
 
@@ -66,7 +77,7 @@ def collect_results(out_dir: str | os.PathLike) -> list[dict[str, Any]]:
     (None without success information), ``return_mean``, ``return_std``, ``episodes``, the per-episode lists
     ``returns``, ``successes`` (or None), ``lengths``, ``predicted_return_mean`` and ``predicted_returns`` (the
     world model's return along the same episodes; None / [] when not recorded), ``evaluations`` (every
-    evaluation during training) and ``dataset`` (:func:`dataset_statistics` of the run's target data).
+    evaluation during training) and ``dataset`` (:func:`target_dataset_statistics`).
     """
     out_dir = Path(out_dir)
     rows = []
@@ -97,9 +108,11 @@ def collect_results(out_dir: str | os.PathLike) -> list[dict[str, Any]]:
             "successes": None if successes is None else [bool(s) for s in successes],
             "lengths": [int(n) for n in episodes.get("lengths", [])],
             "predicted_return_mean": final.get("predicted_return_mean"),
-            "predicted_returns": [float(r) for r in episodes.get("predicted_returns", [])],
+            "predicted_returns": [  # runs started before the lists moved kept them in final_eval
+                float(r) for r in episodes.get("predicted_returns") or final.get("predicted_returns") or []
+            ],
             "evaluations": list(metrics.get("evaluations", [])),
-            "dataset": dataset_statistics(path.parent),
+            "dataset": target_dataset_statistics(path.parent),
         })  # fmt: skip
     saved = _protocol_order(out_dir)
     algorithms = list(saved.get("algorithms") or {})
@@ -148,8 +161,8 @@ def aggregate(
     """One row per (algorithm, task), in first-seen order, with the columns of :data:`RESULT_COLUMNS`.
 
     ``success_*`` are over the seeds whose runs report a success rate (None when none do); ``model_return_mean``
-    is the mean over seeds of the world model's return along the final evaluation's episodes (None when no run
-    recorded it: a real return far below it is model exploitation); every interval uses
+    is the mean over seeds of the world model's return along the final evaluation's episodes (None unless every
+    run recorded it: a real return far below it is model exploitation); every interval uses
     a generator seeded with ``seed`` afresh, so a group's numbers do not depend on the other groups.
     """
     groups: dict[tuple[str, str], list[dict[str, Any]]] = {}
@@ -170,7 +183,7 @@ def aggregate(
             "episodes": sum(len(r.get("returns") or []) for r in members),
             "success_mean": s_mean, "success_std": s_std, "success_ci_low": s_low, "success_ci_high": s_high,
             "return_mean": r_mean, "return_std": r_std, "return_ci_low": r_low, "return_ci_high": r_high,
-            "model_return_mean": float(np.mean(predicted)) if predicted else None,
+            "model_return_mean": float(np.mean(predicted)) if predicted and len(predicted) == len(members) else None,
         })  # fmt: skip
     return table
 
@@ -309,7 +322,8 @@ def _plot_learning_curves(rows: Sequence[dict[str, Any]], path: Path) -> Path:
                 px, pmean, _ = _curve(runs, "predicted_return_mean") if key == "return_mean" else ([], [], [])
                 if px:  # the world model's return along the same real episodes
                     ax.plot(px, pmean, linestyle="--", color=line.get_color(), label=f"{algorithm}: model's return")
-            data = next((r["dataset"] for r in rows if r["task"] == task and r.get("dataset", {}).get(key)), {})
+            known = [r.get("dataset") or {} for r in rows if r["task"] == task]
+            data = next((d for d in known if d.get(key) is not None), {})
             if data.get(key) is not None:  # the behaviour policy that collected the target data
                 ax.axhline(float(data[key]), color="gray", linestyle=":", label="target dataset")
             ax.set_title(f"{task}: {label}", fontsize=10)

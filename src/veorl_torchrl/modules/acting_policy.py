@@ -182,12 +182,14 @@ class VeoRLActingPolicy(TensorDictModuleBase):
         return out
 
     def model_reward(self, rollout: TensorDictBase) -> Tensor:
-        """The world model's reward for each step of a rollout this policy acted in, ``[*batch, T]``.
+        """The world model's reward along a rollout this policy acted in, ``[*batch, T]``, on this policy's device.
 
-        Step ``t``'s reward is the reward head on the filtered posterior after that step, ``r_hat(s_{t+1})``
-        (``("next", *state_key)``: the state that has seen the step's next observation), the alignment the
-        world model is trained with by default. Summed over an episode and set beside the real return, it shows
-        how far the model's belief about the policy's real episodes is off (model exploitation in offline RL).
+        Row ``t`` holds ``r_hat(s_t)`` on the posterior the policy wrote to ``("next", *state_key)``, the state
+        filtered from ``o_t`` that ``a_t`` was chosen on; the trunk trains ``r_hat(s_t)`` toward the reward of
+        arriving at ``o_t``, so row ``t`` is the model's value of the env reward of row ``t - 1`` (row 0: the
+        reset, trained toward 0). Summed over an episode it misses the last step's reward and nothing else: set
+        beside the real return, it shows how far the model's belief about the policy's real episodes is off
+        (model exploitation in offline RL).
         """
         prefix = ("next", *_prefix(self.state_key))
         stoch, deter = rollout.get((*prefix, "stoch"), None), rollout.get((*prefix, "deter"), None)
@@ -196,8 +198,8 @@ class VeoRLActingPolicy(TensorDictModuleBase):
                 f"model_reward: the rollout lacks {prefix + ('stoch',)} / {prefix + ('deter',)}; pass a rollout "
                 "collected with this policy (its env_transforms() on the env)."
             )
-        with torch.no_grad():
-            return self.world_model.reward_head(torch.cat([stoch, deter], -1))
+        with torch.no_grad():  # the env's tensors may sit on another device (a CPU env, a CUDA model)
+            return self.world_model.reward_head(torch.cat([stoch, deter], -1).to(self._device, self._dtype))
 
     # ------------------------------------------------------------------ acting
     def use_mode(self) -> bool:
