@@ -183,7 +183,7 @@ def aggregate(
             "episodes": sum(len(r.get("returns") or []) for r in members),
             "success_mean": s_mean, "success_std": s_std, "success_ci_low": s_low, "success_ci_high": s_high,
             "return_mean": r_mean, "return_std": r_std, "return_ci_low": r_low, "return_ci_high": r_high,
-            "model_return_mean": float(np.mean(predicted)) if predicted and len(predicted) == len(members) else None,
+            "model_return_mean": float(np.mean(predicted)) if len(predicted) == len(members) else None,
         })  # fmt: skip
     return table
 
@@ -301,7 +301,18 @@ def _curve(runs: Sequence[dict[str, Any]], key: str) -> tuple[list[float], list[
     return x, mean, std
 
 
-def _plot_learning_curves(rows: Sequence[dict[str, Any]], path: Path) -> Path:
+def _task_datasets(rows: Sequence[dict[str, Any]]) -> dict[str, dict[str, Any]]:
+    """Per task, the target dataset statistics of its first run that has them."""
+    datasets: dict[str, dict[str, Any]] = {}
+    for row in rows:
+        if row.get("dataset"):
+            datasets.setdefault(row["task"], row["dataset"])
+    return datasets
+
+
+def _plot_learning_curves(
+    rows: Sequence[dict[str, Any]], path: Path, datasets: dict[str, dict[str, Any]] | None = None
+) -> Path:
     """Success rate and return against policy updates per task (columns), one line per algorithm (mean over
     seeds, band: +- std over seeds); dashed on the return axis, the world model's return for the same episodes;
     dotted, the target dataset's mean (its behaviour policy)."""
@@ -322,8 +333,7 @@ def _plot_learning_curves(rows: Sequence[dict[str, Any]], path: Path) -> Path:
                 px, pmean, _ = _curve(runs, "predicted_return_mean") if key == "return_mean" else ([], [], [])
                 if px:  # the world model's return along the same real episodes
                     ax.plot(px, pmean, linestyle="--", color=line.get_color(), label=f"{algorithm}: model's return")
-            known = [r.get("dataset") or {} for r in rows if r["task"] == task]
-            data = next((d for d in known if d.get(key) is not None), {})
+            data = (datasets or {}).get(task, {})
             if data.get(key) is not None:  # the behaviour policy that collected the target data
                 ax.axhline(float(data[key]), color="gray", linestyle=":", label="target dataset")
             ax.set_title(f"{task}: {label}", fontsize=10)
@@ -360,7 +370,7 @@ def write_results(
     note = str(saved.get("eval_seeds_note") or "")
     lists = ("returns", "successes", "lengths", "predicted_returns", "evaluations")  # in episodes.csv / metrics
     runs = [{k: v for k, v in r.items() if k not in lists} for r in rows]
-    datasets = {r["task"]: r["dataset"] for r in reversed(rows) if r.get("dataset")}
+    datasets = _task_datasets(rows)
     payload = {"protocol": name, "ci": ci, "n_boot": n_boot, "bootstrap_seed": seed, "eval_seeds_note": note,
                "results": table, "runs": runs}  # fmt: skip
     return {
@@ -371,5 +381,5 @@ def write_results(
             results_dir / "results.md", _markdown(table, name=name, note=note, n_boot=n_boot, ci=ci, datasets=datasets)
         ),
         "results.png": _plot_results(table, results_dir / "results.png", ci=ci),
-        "learning_curves.png": _plot_learning_curves(rows, results_dir / "learning_curves.png"),
+        "learning_curves.png": _plot_learning_curves(rows, results_dir / "learning_curves.png", datasets),
     }

@@ -23,13 +23,16 @@ from tqdm.auto import tqdm
 from veorl_torchrl.modules.world_model import VeoRLWorldModel
 from veorl_torchrl.trainers.video import as_video_array, stack_rows, tile_frames
 
-__all__ = ["PANEL_LABELS", "EvalResult", "evaluate_policy", "imagined_rollout_frames"]
+__all__ = ["EPISODE_LISTS", "PANEL_LABELS", "EvalResult", "evaluate_policy", "imagined_rollout_frames"]
 
 _UNLIMITED_STEPS = 10**6
 """Rollout step cap when ``max_steps`` is None: the env's own time limit is expected to end the episode."""
 
 PANEL_LABELS = ("ground truth", "trunk (actions)", "plan net (latent behaviours)")
 """Labels of the three panels of :func:`imagined_rollout_frames`, left to right."""
+
+EPISODE_LISTS = ("returns", "successes", "lengths", "predicted_returns")
+"""The per-episode lists in an :meth:`EvalResult.summary` (the rest are scalars)."""
 
 
 @dataclass

@@ -32,7 +32,7 @@ from veorl_torchrl.envs.registry import env_config, make_torchrl_env
 from veorl_torchrl.modules.acting_policy import VeoRLActingPolicy
 from veorl_torchrl.trainers.build import Run, build_run, check_env_actions, check_inputs, is_baseline
 from veorl_torchrl.trainers.checkpoint import load_checkpoint
-from veorl_torchrl.trainers.evaluation import imagined_rollout_frames
+from veorl_torchrl.trainers.evaluation import EPISODE_LISTS, imagined_rollout_frames
 from veorl_torchrl.trainers.hooks import EvaluationHook
 from veorl_torchrl.trainers.report import plot_evaluations, plot_history, write_history_csv, write_metrics
 from veorl_torchrl.trainers.trainer import VeoRLTrainer
@@ -41,8 +41,6 @@ from veorl_torchrl.trainers.video import write_video
 __all__ = ["evaluate_checkpoint", "make_logger", "prepare_run", "train"]
 
 EVAL_SEED_OFFSET = 10_000
-EPISODE_LISTS = ("returns", "successes", "lengths", "predicted_returns")
-"""Per-episode lists of an evaluation: kept for the final one (``final_eval_episodes``), dropped elsewhere."""
 CHECKPOINT = "checkpoint.pt"
 
 
@@ -232,7 +230,7 @@ def train(cfg: DictConfig | dict, *, progress: bool | None = None) -> dict[str, 
         "updates": trainer.update,
         "stage_updates": trainer.stage_updates,
         "final_eval": {k: v for k, v in final.items() if k not in EPISODE_LISTS},
-        "final_eval_episodes": {k: final[k] for k in EPISODE_LISTS if k in final},
+        "final_eval_episodes": {k: final[k] for k in EPISODE_LISTS if k in final},  # only the final one's lists
         "evaluations": [{k: v for k, v in e.items() if k not in EPISODE_LISTS} for e in evaluations],
         "last_losses": last,
         "handovers": trainer.handover_log,
