@@ -11,6 +11,10 @@
 #   return for those episodes: 550 up to 1000 updates, then 2038 and 2772 as the exploitation grows). The real
 #   return is flat from 250 updates on, so 500 policy updates show it at a third of the cost, with evaluations
 #   every 100 updates; the later growth of the model's over-estimate is not covered.
+# - round 4 (these sizes, handle-press instead of drawer-open): DreamerV2's real return 59 (untrained actor), 13
+#   to 20 up to 300 updates, then 1001 (success 0.2) at 400 and 1932 (success 0.4) at 500, with the world model's
+#   return for the same episodes close to the real one (1860): learning without exploitation. So cpu_small runs
+#   handle-press at these sizes.
 defaults:
   - override /model: small
 data:

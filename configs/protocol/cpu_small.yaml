@@ -1,17 +1,19 @@
-# A multi-seed benchmark small enough for a 2-core CPU: VeoRL and offline DreamerV2 on Meta-World drawer-open from
+# A multi-seed benchmark small enough for a 2-core CPU: VeoRL and offline DreamerV2 on Meta-World handle-press from
 # 32 px frames, 3 seeds, preset=cpu_bench (1000 BAN / 2000 world-model / 500 policy updates, 10 evaluation
 # episodes before the first policy update and every 100 after), 200 medium target episodes, 300 source clips.
 #   veorl benchmark cpu_small --workers 2          # -> benchmarks/results/cpu_small/
-# The sizes were chosen on the tuning seed of configs/protocol/cpu_small_tuning.yaml (same datasets and settings,
-# seed 100), never on these seeds' evaluations: benchmarks/results/cpu_small_tuning/tuning_notes.md.
+# The sizes and the task were chosen on the tuning seed of configs/protocol/cpu_small_tuning.yaml (same datasets
+# and settings, seed 100), never on these seeds' evaluations: benchmarks/results/cpu_small_tuning/tuning_notes.md.
+# Handle-press replaced drawer-open (benchmarks/results/cpu_small_drawer_open/), on which neither method learned
+# at this size: the actors exploited the world model and ended below a zero-action policy.
 name: cpu_small
 algorithms:
   veorl: [algorithm=veorl]
   dreamerv2: [algorithm=dreamerv2]
 tasks:
-  drawer-open:
-    env: metaworld_drawer_open
-    target: [env=metaworld/drawer-open, recipe=medium, episodes=200, workers=2, image_size=32]
+  handle-press:
+    env: metaworld_handle_press
+    target: [env=metaworld/handle-press, recipe=medium, episodes=200, workers=2, image_size=32]
     source: [benchmark=metaworld, clips=300, workers=2, image_size=32]
 seeds: [0, 1, 2]
 common: [preset=cpu_bench, env.image_size=32]

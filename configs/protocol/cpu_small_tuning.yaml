@@ -6,9 +6,9 @@ algorithms:
   veorl: [algorithm=veorl]
   dreamerv2: [algorithm=dreamerv2]
 tasks:
-  drawer-open:
-    env: metaworld_drawer_open
-    target: [env=metaworld/drawer-open, recipe=medium, episodes=200, workers=2, image_size=32]
+  handle-press:
+    env: metaworld_handle_press
+    target: [env=metaworld/handle-press, recipe=medium, episodes=200, workers=2, image_size=32]
     source: [benchmark=metaworld, clips=300, workers=2, image_size=32]
 seeds: [100]
 common: [preset=cpu_bench, env.image_size=32]

@@ -100,9 +100,9 @@ def test_named_protocols_load():
     small = load_protocol("cpu_small")
     assert small.name == "cpu_small" and small.seeds == [0, 1, 2] and "preset=cpu_bench" in small.common
     assert small.algorithms == {"veorl": ["algorithm=veorl"], "dreamerv2": ["algorithm=dreamerv2"]}
-    task = small.tasks["drawer-open"]
-    assert task.env == "metaworld_drawer_open"
-    assert task.target[:2] == ["env=metaworld/drawer-open", "recipe=medium"]
+    task = small.tasks["handle-press"]
+    assert task.env == "metaworld_handle_press"
+    assert task.target[:2] == ["env=metaworld/handle-press", "recipe=medium"]
     assert task.source[0] == "benchmark=metaworld"
     tuning = load_protocol("cpu_small_tuning")  # the same runs and data on other seeds: sizes are chosen there
     assert set(tuning.seeds).isdisjoint(small.seeds)
@@ -396,7 +396,7 @@ def test_main_dry_run_prints_the_commands_and_writes_nothing(tmp_path, monkeypat
     monkeypatch.chdir(tmp_path)
     assert main(["cpu_small", "--dry-run"]) == 0
     printed = capsys.readouterr().out
-    assert "benchmarks/results/cpu_small/runs/dreamerv2/drawer-open/seed2" in printed
+    assert "benchmarks/results/cpu_small/runs/dreamerv2/handle-press/seed2" in printed
     assert printed.count(" train ") == 6 and " collect " in printed and " make-source " in printed
     assert list(tmp_path.iterdir()) == []
     assert main(["no_such_protocol", "--dry-run"]) == 1

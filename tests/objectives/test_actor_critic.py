@@ -8,7 +8,12 @@ from tensordict import TensorDict
 
 from veorl_torchrl.modules.actor_critic import LatentActor, LatentCritic, SlowCopy
 from veorl_torchrl.modules.imagination import TwoStreamImagination
-from veorl_torchrl.objectives.actor_critic import ImaginationActorLoss, ImaginationValueLoss, start_states
+from veorl_torchrl.objectives.actor_critic import (
+    ImaginationActorLoss,
+    ImaginationValueLoss,
+    imagination_latents,
+    start_states,
+)
 from veorl_torchrl.objectives.functional import lambda_return
 from veorl_torchrl.testing.synthetic import target_batch
 from veorl_torchrl.testing.tiny_models import tiny_world_model
@@ -136,8 +141,9 @@ def test_reinforce_gradient_comes_through_log_probabilities():
     wm, actor, critic, loss = build(rho=1.0, entropy_coef=0.0)
     out = loss(starts(wm))
     imag = out["imagination"]
-    dist = actor(imag["feature"], imag["latent"])
-    advantage = (imag["target"] - critic(imag["feature"], imag["latent"])).detach()
+    latent = imagination_latents(out)
+    dist = actor(imag["feature"], latent)
+    advantage = (imag["target"] - critic(imag["feature"], latent)).detach()
     expected = -(imag["weight"] * dist.log_prob(imag["action"]) * advantage).mean()
     torch.testing.assert_close(out["loss_actor"], expected)
     got = torch.autograd.grad(out["loss_actor"], list(actor.parameters()), allow_unused=True)
@@ -193,12 +199,52 @@ def test_value_loss_regresses_on_detached_targets():
     value_loss = ImaginationValueLoss(critic)
     result = value_loss(out)
     imag = out["imagination"]
-    expected = 0.5 * (imag["weight"] * (critic(imag["feature"], imag["latent"]) - imag["target"]) ** 2).mean()
+    expected = 0.5 * (imag["weight"] * (critic(imag["feature"], imagination_latents(out)) - imag["target"]) ** 2).mean()
     torch.testing.assert_close(result["loss_value"], expected)
     result["loss_value"].backward()
     assert all(p.grad is not None for p in critic.parameters())
     with pytest.raises(KeyError, match="set_keys"):
         value_loss(TensorDict({}, batch_size=[]))
+
+
+class _UnfusedImagination(TwoStreamImagination):
+    """Overrides ``latent_behavior``, which turns the codebook-table shortcuts of the rollout and losses off."""
+
+    def latent_behavior(self, features):
+        return super().latent_behavior(features)
+
+
+def test_fused_rollout_and_losses_match_the_plain_computation():
+    wm, actor, critic, loss = build(rho=0.5)
+    assert loss.imagination._fused()
+    plain_imagination = _UnfusedImagination(wm, actor, horizon=HORIZON)
+    assert not plain_imagination._fused()
+    plain = ImaginationActorLoss(plain_imagination, critic, loss.slow_critic, rho=0.5)
+    start = starts(wm)
+    results = []
+    for module in (loss, plain):
+        torch.manual_seed(3)
+        out = module(start)
+        grads = torch.autograd.grad(out["loss_actor"], list(actor.parameters()))
+        value = ImaginationValueLoss(critic)(out)["loss_value"]
+        results.append((out, grads, value, torch.autograd.grad(value, list(critic.parameters()))))
+    (fused, fused_grads, fused_value, fused_vgrads), (ref, ref_grads, ref_value, ref_vgrads) = results
+    # The fused output names its latents by index into the codebook; the plain one carries the vectors.
+    assert "latent" not in fused["imagination"].keys() and "latent_codebook" in fused.keys()
+    assert "latent" in ref["imagination"].keys() and "latent_codebook" not in ref.keys()
+    torch.testing.assert_close(imagination_latents(fused), ref["imagination", "latent"])
+    torch.testing.assert_close(fused["loss_actor"], ref["loss_actor"])
+    torch.testing.assert_close(fused_value, ref_value)
+    for a, b in zip(fused_grads + fused_vgrads, ref_grads + ref_vgrads, strict=True):
+        torch.testing.assert_close(a, b)
+
+
+def test_value_loss_refuses_latent_indices_of_the_wrong_form():
+    wm, _, critic, loss = build()
+    out = loss(starts(wm))
+    out["imagination", "latent_index"] = out["imagination", "latent_index"].float()
+    with pytest.raises(ValueError, match="latent_index is torch.float32"):
+        ImaginationValueLoss(critic)(out)
 
 
 def test_slow_critic_changes_only_every_interval_updates():
@@ -246,7 +292,7 @@ def test_discrete_actions_end_to_end():
     out["loss_actor"].backward()
     ImaginationValueLoss(critic)(out)["loss_value"].backward()
     assert any(p.grad is not None for p in actor.parameters()) and all(p.grad is None for p in wm.parameters())
-    mode = actor.mode(actor(out["imagination", "feature"], out["imagination", "latent"]))
+    mode = actor.mode(actor(out["imagination", "feature"], imagination_latents(out)))
     assert (mode.sum(-1) == 1).all()
 
 

@@ -99,6 +99,11 @@ class TwoStreamImagination(TensorDictModuleBase):
     def forward(self, start: TensorDictBase) -> TensorDict:
         return self._rollout(start)[0]
 
+    def latent_vectors(self, weights: Tensor, dtype: torch.dtype) -> Tensor:
+        """The latent behaviours ``w @ C`` of the straight-through weights :meth:`_rollout` returns in
+        ``extras["weights"]`` (the trajectory's ``latent`` entry, with its gradient into F_BC)."""
+        return self._vectors(weights, dtype)
+
     def _fused(self) -> bool:
         """Whether the rollout may use the codebook tables (see :meth:`_rollout`): a categorical F_BC head picks
         exact codebook rows, and the plan net is a plain :class:`RSSM` driven by codes of the codebook's size."""
@@ -166,8 +171,14 @@ class TwoStreamImagination(TensorDictModuleBase):
         extras = {"actor_out": torch.stack(actor_outs, 1) if keep_actor else None, "weights": None}
         return TensorDict(out, batch_size=[feature.shape[0], self.horizon + 1]), extras
 
-    def _rollout(self, start: TensorDictBase) -> tuple[TensorDict, dict[str, Tensor | None]]:
+    def _rollout(
+        self, start: TensorDictBase, latent_vectors: bool = True
+    ) -> tuple[TensorDict, dict[str, Tensor | None]]:
         """``forward``'s rollout, and what the actor loss can reuse from it (not public API).
+
+        With ``latent_vectors=False`` a fused rollout leaves ``latent`` out of the trajectory (``latent_index`` and
+        ``extras["weights"]`` describe it; :meth:`latent_vectors` makes it when needed): with the paper's identity
+        BAN projection it is a ``[N, H + 1, 2048]`` tensor that the fused losses never read.
 
         Returns ``(trajectory, extras)`` with ``extras["actor_out"]`` the actor network's outputs at
         ``s_0 .. s_{H-1}`` (``[N, H, *]``; the loss rebuilds the same distributions from them instead of
@@ -237,11 +248,14 @@ class TwoStreamImagination(TensorDictModuleBase):
             "deter": torch.stack(deters, 1),
             "feature": feature_seq,
             "plan_feature": torch.stack(plan_features, 1),
-            "latent": self._vectors(weight_seq, feature.dtype) if fused else torch.stack(latents, 1),
             "latent_index": torch.stack(indices, 1),
             "action": torch.stack(actions, 1),
             "reward": wm.reward_head(feature_seq),
         }
+        if not fused:
+            out["latent"] = torch.stack(latents, 1)
+        elif latent_vectors:
+            out["latent"] = self._vectors(weight_seq, feature.dtype)
         extras = {
             "actor_out": torch.stack(actor_outs, 1) if keep_actor else None,
             "weights": weight_seq,

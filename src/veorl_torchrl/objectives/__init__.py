@@ -5,6 +5,7 @@ from veorl_torchrl.objectives.actor_critic import (
     OMEGA_DEFAULTS,
     ImaginationActorLoss,
     ImaginationValueLoss,
+    imagination_latents,
     start_states,
 )
 from veorl_torchrl.objectives.behavior_abstraction import BehaviorAbstractionLoss
@@ -26,5 +27,6 @@ __all__ = [
     "VQLoss",
     "build_shortcut_sequence",
     "functional",
+    "imagination_latents",
     "start_states",
 ]

@@ -40,7 +40,14 @@ from veorl_torchrl.modules.world_model import VeoRLWorldModel
 from veorl_torchrl.objectives.functional import lambda_return
 from veorl_torchrl.objectives.keyed_loss import KeyedLoss
 
-__all__ = ["ImaginationActorLoss", "ImaginationValueLoss", "OMEGA_DEFAULTS", "frozen", "start_states"]
+__all__ = [
+    "ImaginationActorLoss",
+    "ImaginationValueLoss",
+    "OMEGA_DEFAULTS",
+    "frozen",
+    "imagination_latents",
+    "start_states",
+]
 
 # The paper's intrinsic-reward weights per benchmark (the reference code has no omega: weight 1).
 OMEGA_DEFAULTS = {"metaworld": 0.05, "carla": 0.1, "highway": 0.1, "minedojo": 1e-5, "crafter": 1e-5}
@@ -92,6 +99,13 @@ class ImaginationActorLoss(KeyedLoss):
             through the rewards. Off (the paper's DreamerV2-style objective differentiates ``V_lambda`` whole).
 
     Keys: ``stoch`` and ``deter`` of the start states (``set_keys`` to read them elsewhere).
+
+    Output: ``loss_actor``, diagnostics (``return_mean``, ``reward_task``, ``reward_intrinsic``, ``entropy``, ...)
+    and ``imagination`` ``[N, H]`` (``feature``, ``action``, ``target``, ``weight``, ``latent_index``) for
+    :class:`ImaginationValueLoss`. The latent behaviours are there either as ``("imagination", "latent")`` or, when
+    they are codebook rows (the default rollout), as ``latent_codebook`` ``[K, code_dim]`` at the root, with
+    ``latent = latent_codebook[latent_index]``: with the paper's 2048-wide codes that saves two ``[N, H, 2048]``
+    tensors per update.
     """
 
     @dataclass
@@ -165,7 +179,7 @@ class ImaginationActorLoss(KeyedLoss):
         """The rollout, plus what it computed that the loss reuses (for an unmodified TwoStreamImagination)."""
         imagination = self.imagination
         if type(imagination).forward is TwoStreamImagination.forward:
-            traj, extras = imagination._rollout(start)
+            traj, extras = imagination._rollout(start, latent_vectors=False)
             if extras["actor_out"] is not None and not isinstance(imagination.actor, LatentActor):
                 extras["actor_out"] = None
             return traj, extras
@@ -183,7 +197,14 @@ class ImaginationActorLoss(KeyedLoss):
             value = _fused_values(slow.copy, traj, weights, self.world_model.ban.codebook, rows, detach)
             if value is not None:
                 return nn.functional.pad(value, (1, 0))
-        return slow(traj["feature"], traj.get("latent", None), detach_input=detach)
+        return slow(traj["feature"], self._latents(traj, weights), detach_input=detach)
+
+    def _latents(self, traj: TensorDict, weights: Tensor | None) -> Tensor | None:
+        """``traj["latent"]``; a fused rollout leaves it out, and it is made here (once, with its gradient) for a
+        critic or actor that needs the vectors. None for a trunk-only rollout."""
+        if "latent" not in traj.keys() and weights is not None:
+            traj["latent"] = self.imagination.latent_vectors(weights, traj["feature"].dtype)
+        return traj.get("latent", None)
 
     def _online_values(self, traj: TensorDict, weights: Tensor | None) -> Tensor:
         """The online critic's (detached-input) values at ``s_0 .. s_{H-1}``: the REINFORCE baseline."""
@@ -192,7 +213,7 @@ class ImaginationActorLoss(KeyedLoss):
             value = _fused_values(self.critic, traj, weights, self.world_model.ban.codebook, rows, True)
             if value is not None:
                 return value
-        latent = traj.get("latent", None)
+        latent = self._latents(traj, weights)
         return self.critic(traj["feature"][:, rows], None if latent is None else latent[:, rows])
 
     def forward(self, tensordict: TensorDictBase) -> TensorDict:
@@ -214,7 +235,7 @@ class ImaginationActorLoss(KeyedLoss):
             if extras.get("actor_out") is not None:  # the rollout's own distributions at s_0 .. s_{H-1}
                 dist = actor._distribution(extras["actor_out"])
             else:
-                latent = traj.get("latent", None)
+                latent = self._latents(traj, extras.get("weights"))
                 dist = actor(traj["feature"][:, :-1], None if latent is None else latent[:, :-1])
             entropy = dist.entropy()
             objective = torch.zeros_like(targets)
@@ -233,7 +254,7 @@ class ImaginationActorLoss(KeyedLoss):
             weight=weights,
             batch_size=[traj.shape[0], self.imagination.horizon],
         )
-        for key in ("latent", "latent_index"):  # absent from a trunk-only rollout
+        for key in ("latent", "latent_index"):  # absent from a trunk-only rollout; latent from a fused one
             if key in traj.keys():
                 imagination[key] = traj[key][:, :-1].detach()
         out = {
@@ -247,7 +268,19 @@ class ImaginationActorLoss(KeyedLoss):
         }
         if log_prob is not None:
             out["log_prob"] = log_prob.detach().mean()
+        if "latent_index" in imagination.keys() and "latent" not in imagination.keys():
+            out["latent_codebook"] = self.world_model.ban.codebook.detach()  # latent = latent_codebook[latent_index]
         return TensorDict(out, batch_size=[])
+
+
+def imagination_latents(out: TensorDictBase) -> Tensor | None:
+    """The latent behaviours ``[N, H, code_dim]`` of an :class:`ImaginationActorLoss` output, whichever form it gives
+    them in (``("imagination", "latent")`` or ``latent_codebook[("imagination", "latent_index")]``); None for a
+    rollout without latent behaviours (offline DreamerV2)."""
+    latent = out.get(("imagination", "latent"), None)
+    if latent is None and "latent_codebook" in out.keys():
+        latent = out["latent_codebook"][out["imagination", "latent_index"]]
+    return latent
 
 
 class ImaginationValueLoss(KeyedLoss):
@@ -255,9 +288,10 @@ class ImaginationValueLoss(KeyedLoss):
 
     Keys: ``("imagination", "feature" | "latent" | "target" | "weight")`` (``latent`` only for a critic with
     ``use_latent=True``), and optionally ``("imagination", "latent_index")``: when present and every latent equals
-    the other latents of its index (as in the actor loss's trajectory, where they are codebook rows), the critic's
-    first layer is applied once per distinct latent instead of once per state; the result is the same up to float
-    rounding.
+    the other latents of its index, the critic's first layer is applied once per distinct latent instead of once
+    per state; the result is the same up to float rounding. In place of ``latent``, the actor loss's output may
+    give ``latent_codebook`` (``[K, code_dim]``, at the root) with ``latent_index``: the latents are then
+    ``latent_codebook[latent_index]`` and need no check.
     """
 
     @dataclass
@@ -267,13 +301,14 @@ class ImaginationValueLoss(KeyedLoss):
         target: NestedKey = ("imagination", "target")
         weight: NestedKey = ("imagination", "weight")
         latent_index: NestedKey = ("imagination", "latent_index")
+        latent_codebook: NestedKey = "latent_codebook"
 
     default_keys = _AcceptedKeys
-    _optional_keys = frozenset({"latent_index"})
+    _optional_keys = frozenset({"latent_index", "latent_codebook"})
 
     def __init__(self, critic: LatentCritic) -> None:
         if not getattr(critic, "use_latent", True):
-            self._optional_keys = frozenset({"latent_index", "latent"})
+            self._optional_keys = frozenset({"latent_index", "latent", "latent_codebook"})
         super().__init__()
         self.critic = critic
 
@@ -281,6 +316,11 @@ class ImaginationValueLoss(KeyedLoss):
         feature = self._read(tensordict, "feature")
         if "latent" in self._optional_keys:  # a critic without the latent input
             value = self.critic(feature)
+        elif tensordict.get(self.tensor_keys.latent, None) is None and (
+            tensordict.get(self.tensor_keys.latent_codebook, None) is not None
+        ):
+            index = self._read(tensordict, "latent_index")
+            value = self._coded_values(feature, self._read(tensordict, "latent_codebook").detach(), index)
         else:
             latent = self._read(tensordict, "latent")
             value = self._values(feature, latent, tensordict.get(self.tensor_keys.latent_index, None))
@@ -288,6 +328,19 @@ class ImaginationValueLoss(KeyedLoss):
         weight = self._read(tensordict, "weight").detach()
         loss = 0.5 * (weight * (value - target) ** 2).mean()
         return TensorDict({"loss_value": loss, "value_mean": value.detach().mean()}, batch_size=[])
+
+    def _coded_values(self, feature: Tensor, codebook: Tensor, index: Tensor) -> Tensor:
+        """``critic(feature, codebook[index])``, with the latent half of the first layer once per code if possible."""
+        critic = self.critic
+        if index.is_floating_point() or index.shape != feature.shape[:-1]:
+            raise ValueError(
+                f"{type(self).__name__}: latent_index is {index.dtype} of shape {tuple(index.shape)}; expected integer "
+                f"codebook indices of the features' batch shape {tuple(feature.shape[:-1])}."
+            )
+        if type(critic).forward is LatentCritic.forward and _splittable(critic, feature.shape[-1], codebook.shape[-1]):
+            hidden = nn.functional.embedding(index, _latent_rows(critic, codebook))
+            return _split_forward(critic.net, feature.detach(), hidden).squeeze(-1)
+        return critic(feature, codebook[index])
 
     def _values(self, feature: Tensor, latent: Tensor, index: Tensor | None) -> Tensor:
         """``critic(feature, latent)``, with the latent half of the first layer per distinct latent if possible."""
