@@ -3,7 +3,9 @@
 One update is what a stage-3 training step does after its start states are known: the actor loss forward
 (the imagination rollout from ``--batch x --length`` start states, ``--horizon`` steps), backward,
 gradient-norm clip 100 and an Adam step on the actor; then the value loss forward, backward, clip 100 and an
-Adam step on the critic. Sizes are the paper's (``make_world_model(action_dim=4)`` defaults: deter 200,
+Adam step on the critic. Both configurations step the same optimizer, the trainer's (fused Adam,
+``veorl_torchrl.trainers.optimizers.adam``), or with ``--default-adam`` torch's default Adam. Sizes are the
+paper's (``make_world_model(action_dim=4)`` defaults: deter 200,
 hidden 200, 50 Gaussian latents, K = 50 codes, reward head 2 x 400; actor 4 x 400, critic 3 x 400,
 Meta-World's 4-d actions):
 
@@ -77,6 +79,11 @@ def parse_args(argv=None) -> argparse.Namespace:
         choices=("identity", "mlp"),
         default="identity",
         help="BAN code form: 'identity' (paper, default: codes of size 2 x 1024) or 'mlp' (reference code, size 8)",
+    )
+    parser.add_argument(
+        "--default-adam",
+        action="store_true",
+        help="step torch's default (unfused) Adam in both configurations instead of the trainer's fused one",
     )
     parser.add_argument("--bf16", action="store_true", help="also run under bf16 autocast (with --only: bf16 only)")
     parser.add_argument("--only", choices=CONFIGS, help="run one configuration in this process")
@@ -230,11 +237,18 @@ def build_torchrl(args, gen: torch.Generator):
     return actor_step, list(actor_net.parameters()), value_step, list(value_net.parameters()), data, None
 
 
-def make_update(pieces, bf16: bool):
-    """One behaviour update: actor loss, backward, clip 100, Adam; then value loss, backward, clip 100, Adam."""
+def make_update(pieces, bf16: bool, default_adam: bool = False):
+    """One behaviour update: actor loss, backward, clip 100, Adam; then value loss, backward, clip 100, Adam.
+
+    Both configurations step the trainer's optimizer (:func:`veorl_torchrl.trainers.optimizers.adam`, fused where
+    torch has a fused kernel), or torch's default Adam with ``default_adam``."""
+    from veorl_torchrl.trainers.optimizers import adam
+
     actor_step, actor_params, value_step, value_params, data, after = pieces
-    actor_opt = torch.optim.Adam(actor_params, lr=LR)
-    value_opt = torch.optim.Adam(value_params, lr=LR)
+    if default_adam:
+        actor_opt, value_opt = torch.optim.Adam(actor_params, lr=LR), torch.optim.Adam(value_params, lr=LR)
+    else:
+        actor_opt, value_opt = adam(actor_params, LR), adam(value_params, LR)
 
     def autocast():
         return torch.autocast("cpu", dtype=torch.bfloat16) if bf16 else contextlib.nullcontext()
@@ -270,7 +284,7 @@ def run_one(args) -> dict:
         pieces = build_torchrl(args, gen)
     else:
         pieces = build_veorl(args, gen, "persistent" if args.only == "veorl_persistent" else "rerooted")
-    update = make_update(pieces, args.bf16)
+    update = make_update(pieces, args.bf16, args.default_adam)
     for _ in range(args.warmup):
         update()
     with FlopCounterMode(display=False) as counter:
@@ -292,7 +306,7 @@ def run_one(args) -> dict:
     }
 
 
-_FORWARDED = ("iters", "warmup", "batch", "length", "horizon", "ban_projection", "threads", "seed")
+_FORWARDED = ("iters", "warmup", "batch", "length", "horizon", "ban_projection", "threads", "seed", "default_adam")
 _POOLED = ("ms_all", "actor_ms_all", "value_ms_all")
 
 
@@ -352,7 +366,8 @@ def main(argv=None) -> None:
     print(
         f"# torch {torch.__version__}, {platform.processor() or platform.machine()}, threads={args.threads}, "
         f"{args.batch}x{args.length} = {args.batch * args.length} start states, horizon {args.horizon}, "
-        f"ban_projection={args.ban_projection}, warm-up {args.warmup}, median of {args.iters} updates x "
+        f"ban_projection={args.ban_projection}, {'default' if args.default_adam else 'fused'} Adam, "
+        f"warm-up {args.warmup}, median of {args.iters} updates x "
         f"{args.rounds} round(s); load average at start {load}"
     )
     results: dict = {}

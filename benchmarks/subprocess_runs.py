@@ -12,11 +12,16 @@ from collections.abc import Sequence
 def spawn(script: str, args, config: str, bf16: bool, forwarded: Sequence[str]) -> dict:
     """Run ``script --only config`` in a fresh interpreter (its peak RSS is its own); parse its ``RESULT`` line.
 
-    ``forwarded`` names the attributes of ``args`` passed on as ``--name`` options.
+    ``forwarded`` names the attributes of ``args`` passed on as ``--name value`` options (a boolean one as the flag
+    ``--name`` when true).
     """
     cmd = [sys.executable, script, "--only", config]
     for name in forwarded:
-        cmd += [f"--{name.replace('_', '-')}", str(getattr(args, name))]
+        value, flag = getattr(args, name), f"--{name.replace('_', '-')}"
+        if isinstance(value, bool):
+            cmd += [flag] if value else []
+        else:
+            cmd += [flag, str(value)]
     proc = subprocess.run(cmd + (["--bf16"] if bf16 else []), capture_output=True, text=True)
     lines = [line for line in proc.stdout.splitlines() if line.startswith("RESULT ")]
     if proc.returncode != 0 or not lines:

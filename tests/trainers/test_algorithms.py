@@ -172,3 +172,10 @@ def test_no_intrinsic_gives_the_losses_of_a_run_without_the_intrinsic_term(data)
     loss_on._rewards = original
     torch.manual_seed(11)
     assert not torch.equal(loss_on(start)["loss_actor"], a["loss_actor"])  # with the term, the loss differs
+
+
+def test_every_stage_steps_a_fused_adam_on_cpu(data):
+    _, run = _build(data, "algorithm=veorl")
+    assert set(run.optimizers) >= {"model", "actor", "value"}
+    for name, opt in run.optimizers.items():
+        assert isinstance(opt, torch.optim.Adam) and opt.param_groups[0]["fused"], name

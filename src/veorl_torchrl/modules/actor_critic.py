@@ -60,11 +60,20 @@ def _latent_rows(module: nn.Module, codes: Tensor) -> Tensor:
     return nn.functional.linear(codes, weight[:, weight.shape[1] - codes.shape[-1] :])
 
 
-def _split_forward(net: MLP, features: Tensor, latent_hidden: Tensor) -> Tensor:
-    """``net(cat(features, latent))`` given the latent half's pre-activation ``latent_hidden`` of the first layer."""
+def _feature_weight(net: MLP, feature_dim: int) -> Tensor:
+    """The first layer's feature half ``W_f`` (a slice of its weight). A loop that calls :func:`_split_forward`
+    at every step takes it once: each slice costs a weight-sized zero-fill and add in the backward pass."""
+    return net.net[0].weight[:, :feature_dim]
+
+
+def _split_forward(net: MLP, features: Tensor, latent_hidden: Tensor, feature_weight: Tensor | None = None) -> Tensor:
+    """``net(cat(features, latent))`` given the latent half's pre-activation ``latent_hidden`` of the first layer
+    (and, optionally, the feature half of its weight from :func:`_feature_weight`)."""
     layers = list(net.net)
     first = layers[0]
-    x = nn.functional.linear(features, first.weight[:, : features.shape[-1]], first.bias) + latent_hidden
+    if feature_weight is None:
+        feature_weight = _feature_weight(net, features.shape[-1])
+    x = nn.functional.linear(features, feature_weight, first.bias) + latent_hidden
     for layer in layers[1:]:
         x = layer(x)
     return x

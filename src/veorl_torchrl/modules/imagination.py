@@ -24,7 +24,14 @@ from tensordict import TensorDict, TensorDictBase
 from tensordict.nn import TensorDictModuleBase
 from torch import Tensor, nn
 
-from veorl_torchrl.modules.actor_critic import LatentActor, _inputs, _latent_rows, _split_forward, _splittable
+from veorl_torchrl.modules.actor_critic import (
+    LatentActor,
+    _feature_weight,
+    _inputs,
+    _latent_rows,
+    _split_forward,
+    _splittable,
+)
 from veorl_torchrl.modules.heads import BehaviorCloningHead
 from veorl_torchrl.modules.rssm import RSSM
 from veorl_torchrl.modules.world_model import VeoRLWorldModel
@@ -207,6 +214,7 @@ class TwoStreamImagination(TensorDictModuleBase):
             plan_table = nn.functional.linear(codebook, plan.input_action.weight)  # [K, hidden]
         if split_actor:
             actor_table = _latent_rows(actor, codebook.detach())  # the actor's input is detached
+            actor_weight = _feature_weight(actor.net, feature.shape[-1])
         stochs, deters, features, plan_features = [stoch], [deter], [feature], [feature]
         latents, indices, actions, all_weights, actor_outs = [], [], [], [], []
         for _ in range(self.horizon):
@@ -218,7 +226,7 @@ class TwoStreamImagination(TensorDictModuleBase):
                 _, plan_state = plan.prior_step(source, latent, sample=self.sample)
             if keep_actor:
                 if split_actor:  # the actor's input is detached: w.detach() is the exact one-hot of the code
-                    out = _split_forward(actor.net, feature.detach(), weights.detach() @ actor_table)
+                    out = _split_forward(actor.net, feature.detach(), weights.detach() @ actor_table, actor_weight)
                 else:
                     out = actor.net(_inputs(feature, latent, actor.use_latent))
                 actor_outs.append(out)

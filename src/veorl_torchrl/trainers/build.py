@@ -35,6 +35,7 @@ from veorl_torchrl.objectives import (
     start_states,
 )
 from veorl_torchrl.trainers.checkpoint import load_checkpoint
+from veorl_torchrl.trainers.optimizers import adam
 from veorl_torchrl.trainers.stages import HandOver, LossStep, Phase, Stage, first_phase_of, make_schedule
 
 __all__ = ["ActionSpace", "Run", "build_run", "check_inputs", "entropy_default", "omega_default"]
@@ -378,9 +379,6 @@ def build_run(cfg: DictConfig, caches: dict[str, DatasetCache], *, load_init: bo
             ),
         }
         handovers = [HandOver(name, first_wm, steps[name]) for name in sched.handover]
-
-    def adam(params, lr, eps):
-        return torch.optim.Adam(params, lr=lr, eps=eps)
 
     optimizers = {
         "model": adam(world_model.parameters(), optim.model_lr, optim.model_eps),
