@@ -5,6 +5,7 @@ from __future__ import annotations
 import pytest
 import torch
 from tensordict import TensorDict
+from torch.utils._python_dispatch import TorchDispatchMode
 
 from veorl_torchrl.modules.actor_critic import LatentActor, LatentCritic, SlowCopy
 from veorl_torchrl.modules.imagination import TwoStreamImagination
@@ -237,6 +238,28 @@ def test_fused_rollout_and_losses_match_the_plain_computation():
     torch.testing.assert_close(fused_value, ref_value)
     for a, b in zip(fused_grads + fused_vgrads, ref_grads + ref_vgrads, strict=True):
         torch.testing.assert_close(a, b)
+
+
+class _CountBatchedGemms(TorchDispatchMode):
+    def __init__(self):
+        super().__init__()
+        self.bmm = 0
+
+    def __torch_dispatch__(self, func, types, args=(), kwargs=None):
+        self.bmm += func is torch.ops.aten.bmm.default
+        return func(*args, **(kwargs or {}))
+
+
+def test_fused_losses_run_one_gemm_per_layer_on_sliced_trajectories():
+    # The value heads read [N, H] slices of the trajectory (non-contiguous, with gradient): unflattened, torch's
+    # matmul would run N small GEMMs against an expanded weight (a batched GEMM) in forward and backward.
+    wm, actor, critic, loss = build()
+    start = starts(wm)
+    with _CountBatchedGemms() as mode:
+        out = loss(start)
+        (out["loss_actor"] + ImaginationValueLoss(critic)(out)["loss_value"]).backward()
+    assert mode.bmm == 0
+    assert all(p.grad is not None for p in actor.parameters())
 
 
 def test_value_loss_refuses_latent_indices_of_the_wrong_form():

@@ -68,12 +68,16 @@ def _feature_weight(net: MLP, feature_dim: int) -> Tensor:
 
 def _split_forward(net: MLP, features: Tensor, latent_hidden: Tensor, feature_weight: Tensor | None = None) -> Tensor:
     """``net(cat(features, latent))`` given the latent half's pre-activation ``latent_hidden`` of the first layer
-    (and, optionally, the feature half of its weight from :func:`_feature_weight`)."""
+    (and, optionally, the feature half of its weight from :func:`_feature_weight`).
+
+    The features are flattened to rows first: on a non-contiguous ``[N, T, F]`` slice that requires grad, torch's
+    matmul would not fold the batch dims and would run ``N`` small GEMMs against an expanded weight instead."""
     layers = list(net.net)
     first = layers[0]
     if feature_weight is None:
         feature_weight = _feature_weight(net, features.shape[-1])
-    x = nn.functional.linear(features, feature_weight, first.bias) + latent_hidden
+    rows = nn.functional.linear(features.reshape(-1, features.shape[-1]), feature_weight, first.bias)
+    x = rows.view(*features.shape[:-1], rows.shape[-1]) + latent_hidden
     for layer in layers[1:]:
         x = layer(x)
     return x
