@@ -9,6 +9,7 @@ import torch
 from torch.distributions import Normal, OneHotCategorical, kl_divergence
 
 from veorl_torchrl.objectives.functional import (
+    feature_distance,
     gaussian_kl,
     gaussian_nll,
     kl_balanced,
@@ -419,3 +420,26 @@ def test_refine_shortcuts_empty_batch_raises():
 def test_masked_mean_refuses_a_mask_of_another_shape():
     with pytest.raises(ValueError, match="does not match"):
         masked_mean(torch.ones(3, 3), torch.ones(3, dtype=torch.bool))
+
+
+# ---------------------------------------------------------------------------------------------------------------
+# feature_distance
+# ---------------------------------------------------------------------------------------------------------------
+
+
+def test_feature_distance_matches_the_norm_in_values_and_gradients_and_is_zero_safe():
+    gen = torch.Generator().manual_seed(0)
+    a0, b0 = torch.randn(4, 5, 6, generator=gen), torch.randn(4, 5, 6, generator=gen)
+    b0[1, 2] = a0[1, 2]  # one pair agrees: distance 0, gradient 0 (not NaN)
+    grads = []
+    for fn in (lambda a, b: torch.linalg.vector_norm(a - b, dim=-1), feature_distance):
+        a, b = a0.clone().requires_grad_(), b0.clone().requires_grad_()
+        out = fn(a, b)
+        (out * torch.arange(20.0).reshape(4, 5)).sum().backward()
+        grads.append((out.detach(), a.grad, b.grad))
+    for x, y in zip(*grads, strict=True):
+        torch.testing.assert_close(x, y)
+    assert grads[1][0][1, 2] == 0 and bool(torch.isfinite(grads[1][1]).all())
+    assert bool((grads[1][1][1, 2] == 0).all())
+    with pytest.raises(ValueError, match=r"a \(2, 3\) and b \(2, 4\)"):
+        feature_distance(torch.zeros(2, 3), torch.zeros(2, 4))

@@ -22,9 +22,11 @@ from typing import Literal
 import torch
 from torch import Tensor, nn
 from torch.distributions import Distribution, Independent, Normal
-from torchrl.modules.distributions import OneHotCategorical, ReparamGradientStrategy, TruncatedNormal
+from torchrl.modules.distributions import OneHotCategorical, ReparamGradientStrategy
 
 from veorl_torchrl.modules.encoders import MLP
+from veorl_torchrl.modules.row_blocks import row_blocked
+from veorl_torchrl.modules.truncated_normal import TruncatedNormal
 
 __all__ = ["LatentActor", "LatentCritic", "SlowCopy"]
 
@@ -71,16 +73,21 @@ def _split_forward(net: MLP, features: Tensor, latent_hidden: Tensor, feature_we
     (and, optionally, the feature half of its weight from :func:`_feature_weight`).
 
     The features are flattened to rows first: on a non-contiguous ``[N, T, F]`` slice that requires grad, torch's
-    matmul would not fold the batch dims and would run ``N`` small GEMMs against an expanded weight instead."""
+    matmul would not fold the batch dims and would run ``N`` small GEMMs against an expanded weight instead. Many
+    rows on CPU run in blocks (:func:`~veorl_torchrl.modules.row_blocks.row_blocked`), as :class:`MLP` does."""
     layers = list(net.net)
     first = layers[0]
     if feature_weight is None:
         feature_weight = _feature_weight(net, features.shape[-1])
-    rows = nn.functional.linear(features.reshape(-1, features.shape[-1]), feature_weight, first.bias)
-    x = rows.view(*features.shape[:-1], rows.shape[-1]) + latent_hidden
-    for layer in layers[1:]:
-        x = layer(x)
-    return x
+
+    def stack(rows: Tensor, hidden: Tensor) -> Tensor:
+        x = nn.functional.linear(rows.reshape(-1, rows.shape[-1]), feature_weight, first.bias)
+        x = x.view(*rows.shape[:-1], x.shape[-1]) + hidden
+        for layer in layers[1:]:
+            x = layer(x)
+        return x
+
+    return row_blocked(stack, features, latent_hidden)
 
 
 class LatentActor(nn.Module):
@@ -145,7 +152,7 @@ class LatentActor(nn.Module):
         std = half * (2 * torch.sigmoid(std_raw / 2) + self.min_std)
         if self.distribution == "normal":
             return Independent(Normal(mean, std), 1)
-        return TruncatedNormal(mean, std, low=self.low, high=self.high, tanh_loc=False)
+        return TruncatedNormal(mean, std, low=self.low, high=self.high)
 
     def mode(self, dist: Distribution) -> Tensor:
         """The deterministic (evaluation) action: the tanh mean, or the most likely one-hot action."""

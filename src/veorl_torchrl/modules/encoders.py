@@ -6,12 +6,15 @@ architecture the authors' code uses (4 convs, kernel 4, stride 2, ELU; decoder t
 
 from __future__ import annotations
 
+import inspect
 import itertools
 import math
 from collections.abc import Sequence
 
 import torch
 from torch import Tensor, nn
+
+from veorl_torchrl.modules.row_blocks import row_blocked
 
 __all__ = ["ConvDecoder", "ConvEncoder", "MLP", "MLPDecoder", "MLPEncoder", "preprocess_pixels"]
 
@@ -199,7 +202,13 @@ class ConvDecoder(nn.Module):
 
 
 class MLP(nn.Module):
-    """``num_layers`` hidden Linear+activation layers, then a Linear output (``num_layers=0``: one Linear)."""
+    """``num_layers`` hidden Linear+activation layers, then a Linear output (``num_layers=0``: one Linear).
+
+    An activation class that takes ``inplace`` (ELU, ReLU, ...) is built with ``inplace=True``: it overwrites the
+    Linear output, which nothing else reads, and its backward then works from its own output (for ELU that skips
+    recomputing ``exp``, several times cheaper on CPU than the backward from the input). Many rows on CPU run in
+    blocks (:func:`~veorl_torchrl.modules.row_blocks.row_blocked`): same values, less time.
+    """
 
     def __init__(
         self,
@@ -214,7 +223,7 @@ class MLP(nn.Module):
         layers: list[nn.Module] = []
         size = in_features
         for _ in range(num_layers):
-            layers += [nn.Linear(size, hidden), activation()]
+            layers += [nn.Linear(size, hidden), _inplace(activation)]
             size = hidden
         layers.append(nn.Linear(size, out_features))
         self.net = nn.Sequential(*layers)
@@ -223,7 +232,14 @@ class MLP(nn.Module):
     def forward(self, x: Tensor) -> Tensor:
         if x.shape[-1] != self.in_features:
             raise ValueError(f"MLP: expected inputs of size {self.in_features} in the last dim, got {tuple(x.shape)}.")
-        return self.net(x)
+        return row_blocked(self.net, x)
+
+
+def _inplace(activation: type[nn.Module]) -> nn.Module:
+    """``activation(inplace=True)`` where the class takes that argument, else ``activation()``."""
+    if "inplace" in inspect.signature(activation).parameters:
+        return activation(inplace=True)
+    return activation()
 
 
 class MLPEncoder(MLP):

@@ -32,6 +32,7 @@ from veorl_torchrl.modules.actor_critic import (
     _split_forward,
     _splittable,
 )
+from veorl_torchrl.modules.code_rows import code_rows
 from veorl_torchrl.modules.heads import BehaviorCloningHead
 from veorl_torchrl.modules.rssm import RSSM
 from veorl_torchrl.modules.world_model import VeoRLWorldModel
@@ -194,7 +195,8 @@ class TwoStreamImagination(TensorDictModuleBase):
 
         Speed: a latent behaviour is a codebook row ``a_bar = w @ C``, so every linear map of it is a map of the
         ``K`` codes: the plan net's input projection is ``w @ (C W^T)`` and the actor's (detached) latent input
-        ``sg(w) @ (C W_l^T)``, one small table per rollout instead of a ``code_dim``-wide product per state and
+        ``sg(w) @ (C W_l^T)``, one small table per rollout (rows gathered by code index,
+        :func:`~veorl_torchrl.modules.code_rows.code_rows`) instead of a ``code_dim``-wide product per state and
         step (``code_dim`` is 2048 with the paper's identity BAN projection). Same values up to float rounding,
         same gradients (including the straight-through path into F_BC), same random draws.
         """
@@ -221,12 +223,14 @@ class TwoStreamImagination(TensorDictModuleBase):
             latent, index, weights = self._latent(feature, fused)
             source = trunk_state if self.plan_stream == "rerooted" else plan_state
             if fused:
-                plan_state = _prior_step_projected(plan, source, _plan_input(weights, plan_table, plan), self.sample)
+                plan_input = _plan_input(weights, index, plan_table, plan)
+                plan_state = _prior_step_projected(plan, source, plan_input, self.sample)
             else:
                 _, plan_state = plan.prior_step(source, latent, sample=self.sample)
             if keep_actor:
                 if split_actor:  # the actor's input is detached: w.detach() is the exact one-hot of the code
-                    out = _split_forward(actor.net, feature.detach(), weights.detach() @ actor_table, actor_weight)
+                    latent_hidden = nn.functional.embedding(index, actor_table)
+                    out = _split_forward(actor.net, feature.detach(), latent_hidden, actor_weight)
                 else:
                     out = actor.net(_inputs(feature, latent, actor.use_latent))
                 actor_outs.append(out)
@@ -271,9 +275,9 @@ class TwoStreamImagination(TensorDictModuleBase):
         return TensorDict(out, batch_size=[stoch.shape[0], self.horizon + 1]), extras
 
 
-def _plan_input(weights: Tensor, table: Tensor, plan: RSSM) -> Tensor:
+def _plan_input(weights: Tensor, index: Tensor, table: Tensor, plan: RSSM) -> Tensor:
     """``plan.input_action(weights @ C)`` from the table ``C W^T`` (the bias, if any, outside the weights)."""
-    projected = weights @ table
+    projected = code_rows(weights, index, table)
     bias = plan.input_action.bias
     return projected if bias is None else projected + bias
 

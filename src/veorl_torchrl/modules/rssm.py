@@ -105,7 +105,9 @@ class RSSM(nn.Module):
         self.input_stoch = nn.Linear(self.stoch_size, hidden_dim)
         self.input_action = nn.Linear(action_dim, hidden_dim, bias=False)
         self.cell = LayerNormGRUCell(hidden_dim, deter_dim, norm=layer_norm)
-        self.prior_net = nn.Sequential(nn.Linear(deter_dim, hidden_dim), nn.ELU(), nn.Linear(hidden_dim, stats))
+        self.prior_net = nn.Sequential(
+            nn.Linear(deter_dim, hidden_dim), nn.ELU(inplace=True), nn.Linear(hidden_dim, stats)
+        )
         # posterior layer on [h, e], split the same way
         self.post_deter = nn.Linear(deter_dim, hidden_dim)
         self.post_embed = nn.Linear(embed_dim, hidden_dim, bias=False)
@@ -169,7 +171,7 @@ class RSSM(nn.Module):
             )
 
     def _recurrent(self, stoch: Tensor, deter: Tensor, action_proj: Tensor) -> Tensor:
-        x = nn.functional.elu(self.input_stoch(stoch) + action_proj)
+        x = nn.functional.elu(self.input_stoch(stoch) + action_proj, inplace=True)
         return self.cell(x, deter)
 
     def prior_step(
@@ -185,7 +187,9 @@ class RSSM(nn.Module):
     def posterior_step(self, deter: Tensor, embed: Tensor, *, sample: bool = True) -> tuple[tuple[Tensor, ...], Tensor]:
         """Posterior ``q(z_t | h_t, e_t)``: returns its statistics and a sample of ``z_t``."""
         self._check_embed(embed)
-        stats = self._stats(self.post_out(nn.functional.elu(self.post_deter(deter) + self.post_embed(embed))))
+        stats = self._stats(
+            self.post_out(nn.functional.elu(self.post_deter(deter) + self.post_embed(embed), inplace=True))
+        )
         return stats, self.sample(stats, sample=sample)
 
     def observe(
@@ -236,7 +240,9 @@ class RSSM(nn.Module):
                 keep = (~reset[:, t]).to(deter.dtype)
                 stoch, deter = stoch * keep, deter * keep
             deter = self._recurrent(stoch, deter, action_proj[:, t])
-            stats = self._stats(self.post_out(nn.functional.elu(self.post_deter(deter) + embed_proj[:, t])))
+            stats = self._stats(
+                self.post_out(nn.functional.elu(self.post_deter(deter) + embed_proj[:, t], inplace=True))
+            )
             stoch = self.sample(stats, sample=sample)
             deters.append(deter)
             stochs.append(stoch)

@@ -35,9 +35,10 @@ from veorl_torchrl.modules.actor_critic import (
     _split_forward,
     _splittable,
 )
+from veorl_torchrl.modules.code_rows import code_rows
 from veorl_torchrl.modules.imagination import TwoStreamImagination
 from veorl_torchrl.modules.world_model import VeoRLWorldModel
-from veorl_torchrl.objectives.functional import lambda_return
+from veorl_torchrl.objectives.functional import feature_distance, lambda_return
 from veorl_torchrl.objectives.keyed_loss import KeyedLoss
 
 __all__ = [
@@ -158,13 +159,14 @@ class ImaginationActorLoss(KeyedLoss):
 
     def _rewards(self, traj: TensorDict) -> tuple[Tensor, Tensor, Tensor]:
         """``(reward [N, H], task reward [N, H], intrinsic reward [N, H])`` of the transitions."""
-        if "plan_feature" in traj.keys():
-            intrinsic = -(traj["feature"] - traj["plan_feature"]).norm(dim=-1)
-            intrinsic = torch.cat([torch.zeros_like(intrinsic[:, :1]), intrinsic[:, 1:]], 1)  # row 0: no prediction
-        else:  # a trunk-only rollout (plan_stream="none"): no plan-net prediction, no intrinsic reward
-            intrinsic = torch.zeros_like(traj["reward"])
         rows = slice(1, None) if self.reward_alignment == "next" else slice(None, -1)
-        task, intrinsic = traj["reward"][:, rows], intrinsic[:, rows]
+        task = traj["reward"][:, rows]
+        if "plan_feature" in traj.keys():  # r_bar_t for t >= 1; row 0 holds no prediction, its r_bar is 0
+            intrinsic = -feature_distance(traj["feature"][:, 1:], traj["plan_feature"][:, 1:])
+            if self.reward_alignment == "current":
+                intrinsic = torch.cat([torch.zeros_like(intrinsic[:, :1]), intrinsic[:, :-1]], 1)
+        else:  # a trunk-only rollout (plan_stream="none"): no plan-net prediction, no intrinsic reward
+            intrinsic = torch.zeros_like(task)
         reward = task + self.omega * intrinsic if self.omega else task
         return reward, task, intrinsic
 
@@ -368,17 +370,17 @@ def _fused_values(
 ) -> Tensor | None:
     """``critic(traj["feature"][:, rows], traj["latent"][:, rows], detach_input=...)`` for a trajectory whose
     latents are codebook rows ``weights @ codebook`` (a fused rollout), via the codebook table of the critic's
-    first layer; None if ``critic`` is not a plain :class:`LatentCritic`."""
+    first layer, gathered by ``traj["latent_index"]``; None if ``critic`` is not a plain :class:`LatentCritic`."""
     feature = traj["feature"][:, rows]
     plain = type(critic).forward is LatentCritic.forward
     if not plain or not _splittable(critic, feature.shape[-1], codebook.shape[-1]):
         return None
-    weights = weights[:, rows].contiguous()
+    index = traj["latent_index"][:, rows]
     if detach_input:  # weights.detach() is the exact one-hot of each code
-        hidden = weights.detach() @ _latent_rows(critic, codebook.detach())
+        hidden = nn.functional.embedding(index, _latent_rows(critic, codebook.detach()))
         feature = feature.detach()
     else:
-        hidden = weights @ _latent_rows(critic, codebook)
+        hidden = code_rows(weights[:, rows], index, _latent_rows(critic, codebook))
     return _split_forward(critic.net, feature, hidden).squeeze(-1)
 
 

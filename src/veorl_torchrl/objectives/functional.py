@@ -18,6 +18,7 @@ from torch import Tensor
 __all__ = [
     "RefinedShortcuts",
     "categorical_kl",
+    "feature_distance",
     "gaussian_kl",
     "gaussian_nll",
     "kl_balanced",
@@ -322,6 +323,39 @@ def refine_shortcuts(
         length=truncated_length,
         dropped=length - truncated_length,
     )
+
+
+class _FeatureDistance(torch.autograd.Function):
+    """``||a - b||_2`` over the last dim with a two-pass backward (``g / n`` scales ``a - b``, saved)."""
+
+    @staticmethod
+    def forward(a: Tensor, b: Tensor) -> Tensor:
+        return torch.linalg.vector_norm(a - b, dim=-1)
+
+    @staticmethod
+    def setup_context(ctx, inputs, output) -> None:
+        a, b = inputs
+        ctx.save_for_backward(a, b, output)
+
+    @staticmethod
+    def backward(ctx, grad: Tensor):
+        a, b, norm = ctx.saved_tensors
+        scale = torch.where(norm > 0, grad / norm, torch.zeros_like(norm)).unsqueeze(-1)
+        grad_a = (a - b).mul_(scale)
+        grad_b = -grad_a if ctx.needs_input_grad[1] else None
+        return (grad_a if ctx.needs_input_grad[0] else None), grad_b
+
+
+def feature_distance(a: Tensor, b: Tensor) -> Tensor:
+    """The Euclidean distance ``||a - b||_2`` over the last dim, ``[*, F] -> [*]`` (VeoRL's intrinsic reward is
+    its negative, between trunk and plan-net features).
+
+    Same values and gradients as ``torch.linalg.vector_norm(a - b, dim=-1)`` (gradient 0 where ``a == b``), with
+    a backward of two passes over ``[*, F]`` instead of five.
+    """
+    if a.shape != b.shape:
+        raise ValueError(f"feature_distance: a {tuple(a.shape)} and b {tuple(b.shape)} must have the same shape.")
+    return _FeatureDistance.apply(a, b)
 
 
 def lambda_return(reward: Tensor, value: Tensor, discount: Tensor, lmbda: float = 0.95) -> Tensor:
