@@ -31,8 +31,9 @@ subprocess that runs only that configuration; then the ratio ``veorl/torchrl`` a
 1.0x TorchRL's stock update, the second stream included). For reference, the VeoRL authors' code took about
 1.4 s per update on this machine and TorchRL's stock Dreamer about 0.84 s. ``--bf16`` also runs every
 configuration with ``torch.autocast("cpu", dtype=torch.bfloat16)`` around the loss forwards. ``--rounds N``
-repeats all subprocesses N times, interleaved, and pools their timings (use it on a shared machine, and look
-at the minimum as well as the median).
+repeats all subprocesses N times, interleaved (odd rounds in reverse order), and pools their timings; it also
+prints each round's ratio and their median, which a host that drifts between rounds affects least (use it on a
+shared machine, and look at the minimum as well as the median).
 
 Run from the repository root:
 
@@ -298,6 +299,7 @@ def run_one(args) -> dict:
         "precision": "bf16" if args.bf16 else "fp32",
         "ms": median,
         "ms_all": [round(x, 1) for x in times],
+        "round_ms": [round(median, 1)],
         "actor_ms_all": [round(a, 1) for a, _ in parts],
         "value_ms_all": [round(v, 1) for _, v in parts],
         "gflop": flops / 1e9,
@@ -307,7 +309,7 @@ def run_one(args) -> dict:
 
 
 _FORWARDED = ("iters", "warmup", "batch", "length", "horizon", "ban_projection", "threads", "seed", "default_adam")
-_POOLED = ("ms_all", "actor_ms_all", "value_ms_all")
+_POOLED = ("ms_all", "actor_ms_all", "value_ms_all", "round_ms")
 
 
 def row(r: dict) -> str:
@@ -342,6 +344,12 @@ def report(args, results: dict) -> None:
                     f"{prec} {config}/torchrl time: {verdict(ours['ms'] / base['ms'], TARGET_RATIO)}; "
                     f"by min {by_min:.2f}x; FLOP ratio {flop:.2f}x"
                 )
+                rounds = [a / b for a, b in zip(ours["round_ms"], base["round_ms"], strict=True)]
+                if len(rounds) > 1:
+                    print(
+                        f"{prec} {config}/torchrl per round: {' '.join(f'{r:.2f}' for r in rounds)}; "
+                        f"median {statistics.median(rounds):.2f}x"
+                    )
             else:
                 print(f"{prec} {config}/torchrl time: n/a (a run failed)")
     if args.bf16:
@@ -373,7 +381,8 @@ def main(argv=None) -> None:
     results: dict = {}
     for round_index in range(args.rounds):
         for prec in [False, True] if args.bf16 else [False]:
-            for config in CONFIGS:
+            # odd rounds run the configurations in reverse order, so a drifting host favours none of them
+            for config in CONFIGS if round_index % 2 == 0 else CONFIGS[::-1]:
                 r = spawn(__file__, args, config, prec, _FORWARDED)
                 print(f"round {round_index}: {row(r)}", file=sys.stderr, flush=True)
                 results[(config, r["precision"])] = merge(results.get((config, r["precision"])), r, _POOLED)

@@ -22,8 +22,10 @@ from typing import Literal
 import torch
 from torch import Tensor, nn
 from torch.distributions import Distribution, Independent, Normal
+from torch.nn.functional import embedding
 from torchrl.modules.distributions import OneHotCategorical, ReparamGradientStrategy
 
+from veorl_torchrl.modules.code_rows import code_rows
 from veorl_torchrl.modules.encoders import MLP
 from veorl_torchrl.modules.row_blocks import row_blocked
 from veorl_torchrl.modules.truncated_normal import TruncatedNormal
@@ -63,31 +65,48 @@ def _latent_rows(module: nn.Module, codes: Tensor) -> Tensor:
 
 
 def _feature_weight(net: MLP, feature_dim: int) -> Tensor:
-    """The first layer's feature half ``W_f`` (a slice of its weight). A loop that calls :func:`_split_forward`
+    """The first layer's feature half ``W_f`` (a slice of its weight). A loop that calls :func:`_coded_forward`
     at every step takes it once: each slice costs a weight-sized zero-fill and add in the backward pass."""
     return net.net[0].weight[:, :feature_dim]
 
 
-def _split_forward(net: MLP, features: Tensor, latent_hidden: Tensor, feature_weight: Tensor | None = None) -> Tensor:
-    """``net(cat(features, latent))`` given the latent half's pre-activation ``latent_hidden`` of the first layer
-    (and, optionally, the feature half of its weight from :func:`_feature_weight`).
+def _coded_forward(
+    net: MLP,
+    features: Tensor,
+    index: Tensor,
+    table: Tensor,
+    weights: Tensor | None = None,
+    feature_weight: Tensor | None = None,
+) -> Tensor:
+    """``net(cat(features, latent))`` for latents that are rows of a code table: ``table`` holds the first layer's
+    latent-half pre-activation per code (``[K, units]``, :func:`_latent_rows`) and ``index`` (``[*]``) picks one
+    per row of ``features`` (``[*, F]``). With straight-through ``weights`` (``[*, K]``) the rows are gathered with
+    the gradients of ``weights @ table`` (:func:`~veorl_torchrl.modules.code_rows.code_rows`); without, it is a
+    plain gather (its gradient reaches ``table`` only). ``feature_weight``: :func:`_feature_weight`, if at hand.
 
-    The features are flattened to rows first: on a non-contiguous ``[N, T, F]`` slice that requires grad, torch's
-    matmul would not fold the batch dims and would run ``N`` small GEMMs against an expanded weight instead. Many
-    rows on CPU run in blocks (:func:`~veorl_torchrl.modules.row_blocks.row_blocked`), as :class:`MLP` does."""
+    The first layer is one ``addmm`` per row block: ``(table + b)[index] + features @ W_f^T``. The features are
+    flattened to rows first (on a non-contiguous ``[N, T, F]`` slice that requires grad, torch's matmul would run
+    ``N`` small GEMMs against an expanded weight), and many rows on CPU run in blocks
+    (:func:`~veorl_torchrl.modules.row_blocks.row_blocked`), as :class:`MLP` does."""
     layers = list(net.net)
     first = layers[0]
     if feature_weight is None:
         feature_weight = _feature_weight(net, features.shape[-1])
+    if first.bias is not None:
+        table = table + first.bias
 
-    def stack(rows: Tensor, hidden: Tensor) -> Tensor:
-        x = nn.functional.linear(rows.reshape(-1, rows.shape[-1]), feature_weight, first.bias)
-        x = x.view(*rows.shape[:-1], x.shape[-1]) + hidden
+    def stack(rows: Tensor, codes: Tensor, *straight_through: Tensor) -> Tensor:
+        codes = codes.squeeze(-1)
+        hidden = code_rows(straight_through[0], codes, table) if straight_through else embedding(codes, table)
+        flat = rows.reshape(-1, rows.shape[-1])
+        x = torch.addmm(hidden.reshape(flat.shape[0], -1), flat, feature_weight.t())
+        x = x.view(*rows.shape[:-1], x.shape[-1])
         for layer in layers[1:]:
             x = layer(x)
         return x
 
-    return row_blocked(stack, features, latent_hidden)
+    inputs = (features, index.unsqueeze(-1)) + (() if weights is None else (weights,))
+    return row_blocked(stack, *inputs)
 
 
 class LatentActor(nn.Module):

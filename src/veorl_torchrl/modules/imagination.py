@@ -26,10 +26,10 @@ from torch import Tensor, nn
 
 from veorl_torchrl.modules.actor_critic import (
     LatentActor,
+    _coded_forward,
     _feature_weight,
     _inputs,
     _latent_rows,
-    _split_forward,
     _splittable,
 )
 from veorl_torchrl.modules.code_rows import code_rows
@@ -229,8 +229,7 @@ class TwoStreamImagination(TensorDictModuleBase):
                 _, plan_state = plan.prior_step(source, latent, sample=self.sample)
             if keep_actor:
                 if split_actor:  # the actor's input is detached: w.detach() is the exact one-hot of the code
-                    latent_hidden = nn.functional.embedding(index, actor_table)
-                    out = _split_forward(actor.net, feature.detach(), latent_hidden, actor_weight)
+                    out = _coded_forward(actor.net, feature.detach(), index, actor_table, feature_weight=actor_weight)
                 else:
                     out = actor.net(_inputs(feature, latent, actor.use_latent))
                 actor_outs.append(out)

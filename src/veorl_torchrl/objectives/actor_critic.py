@@ -31,11 +31,10 @@ from veorl_torchrl.modules.actor_critic import (
     LatentActor,
     LatentCritic,
     SlowCopy,
+    _coded_forward,
     _latent_rows,
-    _split_forward,
     _splittable,
 )
-from veorl_torchrl.modules.code_rows import code_rows
 from veorl_torchrl.modules.imagination import TwoStreamImagination
 from veorl_torchrl.modules.world_model import VeoRLWorldModel
 from veorl_torchrl.objectives.functional import feature_distance, lambda_return
@@ -340,8 +339,7 @@ class ImaginationValueLoss(KeyedLoss):
                 f"codebook indices of the features' batch shape {tuple(feature.shape[:-1])}."
             )
         if type(critic).forward is LatentCritic.forward and _splittable(critic, feature.shape[-1], codebook.shape[-1]):
-            hidden = nn.functional.embedding(index, _latent_rows(critic, codebook))
-            return _split_forward(critic.net, feature.detach(), hidden).squeeze(-1)
+            return _coded_forward(critic.net, feature.detach(), index, _latent_rows(critic, codebook)).squeeze(-1)
         return critic(feature, codebook[index])
 
     def _values(self, feature: Tensor, latent: Tensor, index: Tensor | None) -> Tensor:
@@ -359,9 +357,8 @@ class ImaginationValueLoss(KeyedLoss):
             distinct = _distinct_rows(latent.detach(), index)
             if distinct is not None:
                 rows, inverse = distinct
-                one_hot = nn.functional.one_hot(inverse, rows.shape[0]).to(rows.dtype)
-                hidden = one_hot @ _latent_rows(critic, rows)
-                return _split_forward(critic.net, feature.detach(), hidden).squeeze(-1)
+                table = _latent_rows(critic, rows)
+                return _coded_forward(critic.net, feature.detach(), inverse, table).squeeze(-1)
         return critic(feature, latent)
 
 
@@ -377,11 +374,10 @@ def _fused_values(
         return None
     index = traj["latent_index"][:, rows]
     if detach_input:  # weights.detach() is the exact one-hot of each code
-        hidden = nn.functional.embedding(index, _latent_rows(critic, codebook.detach()))
-        feature = feature.detach()
-    else:
-        hidden = code_rows(weights[:, rows], index, _latent_rows(critic, codebook))
-    return _split_forward(critic.net, feature, hidden).squeeze(-1)
+        table = _latent_rows(critic, codebook.detach())
+        return _coded_forward(critic.net, feature.detach(), index, table).squeeze(-1)
+    table = _latent_rows(critic, codebook)
+    return _coded_forward(critic.net, feature, index, table, weights=weights[:, rows]).squeeze(-1)
 
 
 def _distinct_rows(latent: Tensor, index: Tensor) -> tuple[Tensor, Tensor] | None:
