@@ -5,7 +5,8 @@ formulas, same clamping constant, same uniform draw in ``rsample``, so the same 
 compares them), built for the imagination loop, which creates one per imagined step: it computes only what the
 method called needs (``rsample`` needs ``Phi(alpha)`` and the mass ``Z``, ``entropy`` also the densities at the
 bounds), and it never reads tensor values back to Python (TorchRL's version checks its bounds element by element
-at construction, a device sync on GPU). About 40% less time for the actor's distributions of one update on CPU.
+at construction, a device sync on GPU). About a third less time for the actor's distributions of one update on
+CPU (``benchmarks/behavior_kernels.py``).
 
 With ``alpha = (low - loc) / scale``, ``beta = (high - loc) / scale``, ``phi`` / ``Phi`` the standard Normal
 density / CDF and ``Z = Phi(beta) - Phi(alpha)``:
