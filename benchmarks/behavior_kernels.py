@@ -6,8 +6,8 @@ Each pair runs interleaved in this process (``--reps`` times, median and minimum
   states), in one pass vs in row blocks (``veorl_torchrl.modules.row_blocks``), with in-place ELU;
 * ``mlp_frozen``: the same with frozen weights and the gradient into the input only (the slow critic and the
   reward head inside the actor loss);
-* ``elu``: ELU forward + backward on [800, 400] (one actor layer at one imagined step), out of place (backward from the input, torch's ``nn.ELU()``)
-  vs in place (backward from the output);
+* ``elu``: ELU forward + backward on [800, 400] (one actor layer at one imagined step), out of place (backward
+  from the input, torch's ``nn.ELU()``) vs in place (backward from the output);
 * ``actor_dist``: the continuous actor's distributions of one update (15 imagined steps of 800 states: build,
   ``rsample``; then one distribution over all steps and its entropy; backward), TorchRL's ``TruncatedNormal``
   vs ``veorl_torchrl.modules.truncated_normal.TruncatedNormal``.

@@ -206,8 +206,9 @@ class MLP(nn.Module):
 
     An activation class that takes ``inplace`` (ELU, ReLU, ...) is built with ``inplace=True``: it overwrites the
     Linear output, which nothing else reads, and its backward then works from its own output (for ELU that skips
-    recomputing ``exp``: ELU forward + backward about 15% faster on CPU, ``benchmarks/behavior_kernels.py``). Many rows on CPU run in
-    blocks (:func:`~veorl_torchrl.modules.row_blocks.row_blocked`): same values, less time.
+    recomputing ``exp``: ELU forward + backward about 15% faster on CPU, ``benchmarks/behavior_kernels.py``).
+    Many rows on CPU run in blocks (:func:`~veorl_torchrl.modules.row_blocks.row_blocked`): same values, less
+    time.
     """
 
     def __init__(

@@ -191,7 +191,10 @@ class TwoStreamImagination(TensorDictModuleBase):
         Returns ``(trajectory, extras)`` with ``extras["actor_out"]`` the actor network's outputs at
         ``s_0 .. s_{H-1}`` (``[N, H, *]``; the loss rebuilds the same distributions from them instead of
         re-evaluating the actor) and ``extras["weights"]`` the straight-through one-hot weights of ``a_bar`` at
-        every state (``[N, H + 1, K]``), each None where not computed.
+        every state (``[N, H + 1, K]``), each None where not computed; a two-stream rollout also gives
+        ``extras["next_feature"]`` and ``extras["next_plan_feature"]``: ``feature`` and ``plan_feature`` at
+        ``t = 1 .. H`` (``[N, H, F]``, the same values as the trajectory's rows, contiguous and cheaper to
+        differentiate than its slices).
 
         Speed: a latent behaviour is a codebook row ``a_bar = w @ C``, so every linear map of it is a map of the
         ``K`` codes: the plan net's input projection is ``w @ (C W^T)`` and the actor's (detached) latent input
@@ -252,13 +255,17 @@ class TwoStreamImagination(TensorDictModuleBase):
         indices.append(last_index)
         all_weights.append(last_weights)
         actions.append(torch.zeros_like(actions[-1]))
-        feature_seq = torch.stack(features, 1)
+        # s_1 .. s_H stacked on their own (what the loss reads: a slice of the whole stack would cost a zero-filled
+        # [N, H + 1, F] gradient per use in the backward pass), and the whole trajectory concatenated from it
+        next_feature = torch.stack(features[1:], 1)
+        feature_seq = torch.cat([features[0].unsqueeze(1), next_feature], 1)
+        next_plan_feature = torch.stack(plan_features[1:], 1)
         weight_seq = torch.stack(all_weights, 1) if fused else None
         out = {
             "stoch": torch.stack(stochs, 1),
             "deter": torch.stack(deters, 1),
             "feature": feature_seq,
-            "plan_feature": torch.stack(plan_features, 1),
+            "plan_feature": torch.cat([features[0].unsqueeze(1), next_plan_feature], 1),
             "latent_index": torch.stack(indices, 1),
             "action": torch.stack(actions, 1),
             "reward": wm.reward_head(feature_seq),
@@ -270,6 +277,8 @@ class TwoStreamImagination(TensorDictModuleBase):
         extras = {
             "actor_out": torch.stack(actor_outs, 1) if keep_actor else None,
             "weights": weight_seq,
+            "next_feature": next_feature,
+            "next_plan_feature": next_plan_feature,
         }
         return TensorDict(out, batch_size=[stoch.shape[0], self.horizon + 1]), extras
 

@@ -3,11 +3,12 @@
 An MLP on many rows (the critic and the reward head on all ``N x H`` imagined states: 12,000 rows of 400 units)
 runs each GEMM and activation over tensors of tens of MB, which fall out of the CPU's caches between layers. The
 same stack applied to blocks of about a thousand rows, one block through every layer before the next, keeps
-each block's activations in cache. With 2 threads, a 3 x 400 ELU MLP forward + backward on 12,000 rows takes about
-22% less time with frozen weights (the slow critic and the reward head in the actor loss) and about 10% less when
-its weights train (``benchmarks/behavior_kernels.py``; ``benchmarks/behavior_update.py`` times the whole update). The result is the same up to
-float rounding (each row is computed alone either way; only the weight gradients sum over blocks in another
-order). GPUs prefer one large kernel, so only CPU tensors are blocked.
+each block's activations in cache. With 2 threads, a 3 x 400 ELU MLP forward + backward on 12,000 rows takes
+about 22% less time with frozen weights (the slow critic and the reward head in the actor loss) and about 10%
+less when its weights train (``benchmarks/behavior_kernels.py``; ``benchmarks/behavior_update.py`` times the
+whole update). The result is the same up to float rounding (each row is computed alone either way; only the
+weight gradients sum over blocks in another order). GPUs prefer one large kernel, so only CPU tensors are
+blocked.
 """
 
 from __future__ import annotations

@@ -156,12 +156,14 @@ class ImaginationActorLoss(KeyedLoss):
     def world_model(self) -> VeoRLWorldModel:
         return self.imagination.world_model
 
-    def _rewards(self, traj: TensorDict) -> tuple[Tensor, Tensor, Tensor]:
+    def _rewards(self, traj: TensorDict, extras: dict | None = None) -> tuple[Tensor, Tensor, Tensor]:
         """``(reward [N, H], task reward [N, H], intrinsic reward [N, H])`` of the transitions."""
         rows = slice(1, None) if self.reward_alignment == "next" else slice(None, -1)
         task = traj["reward"][:, rows]
         if "plan_feature" in traj.keys():  # r_bar_t for t >= 1; row 0 holds no prediction, its r_bar is 0
-            intrinsic = -feature_distance(traj["feature"][:, 1:], traj["plan_feature"][:, 1:])
+            extras = extras or {}
+            predicted = _next(traj, extras, "plan_feature")
+            intrinsic = -feature_distance(_next(traj, extras, "feature"), predicted)
             if self.reward_alignment == "current":
                 intrinsic = torch.cat([torch.zeros_like(intrinsic[:, :1]), intrinsic[:, :-1]], 1)
         else:  # a trunk-only rollout (plan_stream="none"): no plan-net prediction, no intrinsic reward
@@ -186,16 +188,16 @@ class ImaginationActorLoss(KeyedLoss):
             return traj, extras
         return imagination(start), {}
 
-    def _slow_values(self, traj: TensorDict, weights: Tensor | None) -> Tensor:
+    def _slow_values(self, traj: TensorDict, extras: dict) -> Tensor:
         """``slow_critic(feature, latent, detach_input=value_stop_grad)`` on every imagined state ``[N, H + 1]``.
 
         ``lambda_return`` reads only ``v(s_1) .. v(s_H)``, so on the fused path the start states are not valued
         (their entry is 0).
         """
-        slow, detach = self.slow_critic, self.value_stop_grad
+        slow, detach, weights = self.slow_critic, self.value_stop_grad, extras.get("weights")
         if weights is not None and type(slow) is SlowCopy:
-            rows = slice(1, None)
-            value = _fused_values(slow.copy, traj, weights, self.world_model.ban.codebook, rows, detach)
+            rows, codebook = slice(1, None), self.world_model.ban.codebook
+            value = _fused_values(slow.copy, traj, weights, codebook, rows, detach, _next(traj, extras, "feature"))
             if value is not None:
                 return nn.functional.pad(value, (1, 0))
         return slow(traj["feature"], self._latents(traj, weights), detach_input=detach)
@@ -225,9 +227,9 @@ class ImaginationActorLoss(KeyedLoss):
         )
         with frozen(self.world_model), frozen(self.critic):
             traj, extras = self._imagine(start)
-            reward, task, intrinsic = self._rewards(traj)
+            reward, task, intrinsic = self._rewards(traj, extras)
             discount = self._discounts(traj)
-            value = self._slow_values(traj, extras.get("weights"))  # [N, H + 1]
+            value = self._slow_values(traj, extras)  # [N, H + 1]
             targets = lambda_return(reward, value, discount, self.lmbda)  # [N, H]
             if self.reverse_lambda_bug:
                 targets = targets.flip(-1)
@@ -362,13 +364,26 @@ class ImaginationValueLoss(KeyedLoss):
         return critic(feature, latent)
 
 
+def _next(traj: TensorDict, extras: dict, key: str) -> Tensor:
+    """``traj[key][:, 1:]``, or the rollout's own contiguous copy of it (``extras["next_<key>"]``) if it gave one."""
+    given = extras.get(f"next_{key}")
+    return traj[key][:, 1:] if given is None else given
+
+
 def _fused_values(
-    critic: nn.Module, traj: TensorDict, weights: Tensor, codebook: Tensor, rows: slice, detach_input: bool
+    critic: nn.Module,
+    traj: TensorDict,
+    weights: Tensor,
+    codebook: Tensor,
+    rows: slice,
+    detach_input: bool,
+    feature: Tensor | None = None,
 ) -> Tensor | None:
     """``critic(traj["feature"][:, rows], traj["latent"][:, rows], detach_input=...)`` for a trajectory whose
     latents are codebook rows ``weights @ codebook`` (a fused rollout), via the codebook table of the critic's
-    first layer, gathered by ``traj["latent_index"]``; None if ``critic`` is not a plain :class:`LatentCritic`."""
-    feature = traj["feature"][:, rows]
+    first layer, gathered by ``traj["latent_index"]``; None if ``critic`` is not a plain :class:`LatentCritic`.
+    ``feature``: ``traj["feature"][:, rows]`` if the caller has it at hand."""
+    feature = traj["feature"][:, rows] if feature is None else feature
     plain = type(critic).forward is LatentCritic.forward
     if not plain or not _splittable(critic, feature.shape[-1], codebook.shape[-1]):
         return None
