@@ -16,6 +16,7 @@ from veorl_torchrl.modules.imagination import TwoStreamImagination
 from veorl_torchrl.modules.quantizer import QuantizerOutput, VectorQuantizer
 from veorl_torchrl.modules.rssm import RSSM, LayerNormGRUCell, RSSMObserver
 from veorl_torchrl.modules.tensordict_modules import FeatureHead, LatentBehaviorModule, make_world_model_modules
+from veorl_torchrl.modules.truncated_normal import TruncatedNormal
 from veorl_torchrl.modules.world_model import VeoRLWorldModel, make_rssm, make_world_model
 
 __all__ = [
@@ -37,6 +38,7 @@ __all__ = [
     "RSSMObserver",
     "RewardHead",
     "SlowCopy",
+    "TruncatedNormal",
     "TwoStreamImagination",
     "VectorQuantizer",
     "VeoRLActingPolicy",
