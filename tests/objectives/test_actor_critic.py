@@ -170,6 +170,25 @@ def test_intrinsic_reward_is_zero_when_streams_agree_and_omega_zero_removes_it()
     assert torch.equal(reward, task)
 
 
+def test_intrinsic_rows_follow_the_reward_alignment_and_the_rollouts_next_stacks():
+    wm, _, _, loss = build(omega=1.0)
+    features = torch.zeros(2, HORIZON + 1, 3)
+    predicted = features.clone()
+    predicted[..., 0] = torch.arange(HORIZON + 1.0)  # ||s_t - s_bar_t|| = t
+    traj = TensorDict(
+        feature=features, plan_feature=predicted, reward=torch.zeros(2, HORIZON + 1), batch_size=[2, HORIZON + 1]
+    )
+    assert loss._rewards(traj)[2][0].tolist() == [-1.0, -2.0, -3.0, -4.0]  # r_bar(s_{t+1})
+    loss.reward_alignment = "current"
+    assert loss._rewards(traj)[2][0].tolist() == [0.0, -1.0, -2.0, -3.0]  # r_bar(s_t), none at the start state
+    # The rollout's contiguous stacks of s_1 .. s_H are the trajectory's rows, and the loss prefers them.
+    traj, extras = loss.imagination._rollout(starts(wm), latent_vectors=False)
+    assert torch.equal(extras["next_feature"], traj["feature"][:, 1:])
+    assert torch.equal(extras["next_plan_feature"], traj["plan_feature"][:, 1:])
+    swapped = {"next_feature": extras["next_plan_feature"], "next_plan_feature": extras["next_plan_feature"]}
+    assert loss._rewards(traj, swapped)[2].abs().max() == 0  # read from extras, not from the trajectory
+
+
 def test_reward_alignment_and_reversed_lambda_flag():
     wm, _, _, loss = build()
     rewards = torch.arange(HORIZON + 1.0).expand(2, -1)
