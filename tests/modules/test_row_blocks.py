@@ -55,12 +55,15 @@ def test_row_blocked_passes_through_small_inputs_and_mismatched_batches():
     assert [s[0][0] for s in seen] == [8, 8, 8, 8, 8] and out.shape == (2, 20, 1)
 
 
-@pytest.mark.parametrize("activation", [torch.nn.ELU, torch.nn.ReLU, torch.nn.Tanh])
-def test_mlp_builds_activations_in_place_where_they_can_be(activation):
+@pytest.mark.parametrize(
+    ("activation", "inplace"),
+    [(torch.nn.ELU, True), (torch.nn.ReLU, True), (torch.nn.SiLU, False), (torch.nn.Tanh, None)],
+)
+def test_mlp_builds_elu_and_relu_in_place_and_nothing_else(activation, inplace):
     net = MLP(4, 1, hidden=8, num_layers=2, activation=activation)
     acts = [m for m in net.modules() if isinstance(m, activation)]
     assert len(acts) == 2
-    assert all(getattr(a, "inplace", True) for a in acts)
+    assert all(getattr(a, "inplace", None) is inplace for a in acts)
     x = torch.randn(10, 4, requires_grad=True)
     net(x).sum().backward()  # in place on the Linear outputs is legal for autograd
     assert x.grad is not None

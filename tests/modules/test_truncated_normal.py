@@ -34,6 +34,9 @@ def test_same_samples_log_prob_entropy_and_mean_as_torchrl():
     torch.testing.assert_close(ours.entropy(), theirs.entropy())
     torch.testing.assert_close(ours.mean, theirs.base_dist.mean)
     torch.testing.assert_close(ours.mode, theirs.mode)
+    torch.testing.assert_close(ours.variance, theirs.base_dist.variance)
+    torch.testing.assert_close(ours.deterministic_sample, theirs.base_dist.mean)
+    assert bool(ours.support.check(b.detach()).all())
     assert ours.batch_shape == (64,) and ours.event_shape == (3,)
 
 
@@ -75,3 +78,27 @@ def test_sample_has_no_graph_and_the_requested_shape(shape):
     dist = TruncatedNormal(loc, scale, LOW, HIGH)
     sample = dist.sample(shape[:-2] if len(shape) == 3 else ())
     assert not sample.requires_grad and sample.shape[-2:] == (7, 3)
+
+
+def test_sample_then_log_prob_differentiates_like_torchrl():
+    """What ``sample`` computes without a graph is not reused by a later differentiable call (REINFORCE)."""
+    grads = []
+    for cls in (TruncatedNormal, TorchRLTruncatedNormal):
+        loc, scale = _params(4, (8, 3))
+        kwargs = {} if cls is TruncatedNormal else {"tanh_loc": False}
+        dist = cls(loc, scale, low=LOW, high=HIGH, **kwargs)
+        torch.manual_seed(2)
+        action = dist.sample()
+        value = dist.log_prob(action).sum() + dist.entropy().sum()
+        grads.append(torch.autograd.grad(value, (loc, scale)))
+    for a, b in zip(*grads, strict=True):
+        torch.testing.assert_close(a, b)
+
+
+def test_infinite_bounds_give_a_finite_entropy_like_torchrl():
+    loc, scale = torch.zeros(2, 1), torch.ones(2, 1)
+    low, high = torch.tensor([-math.inf]), torch.tensor([1.0])
+    ours = TruncatedNormal(loc, scale, low, high).entropy()
+    theirs = TorchRLTruncatedNormal(loc, scale, low=low, high=high, tanh_loc=False).entropy()
+    assert bool(torch.isfinite(ours).all())
+    torch.testing.assert_close(ours, theirs)

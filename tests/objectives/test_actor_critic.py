@@ -367,3 +367,11 @@ def test_start_state_keys_can_be_moved_with_set_keys():
     assert out["imagination"].batch_size == (6, HORIZON)
     with pytest.raises(KeyError, match=r"no \('start', 'stoch'\).*set_keys\(stoch=\.\.\.\)"):
         loss(start)
+
+
+def test_value_loss_on_no_states_returns_no_values():
+    critic = LatentCritic(6, 4, units=8, layers=2)
+    values = ImaginationValueLoss(critic)._coded_values(
+        torch.randn(0, 5, 6), torch.randn(3, 4), torch.zeros(0, 5, dtype=torch.long)
+    )
+    assert values.shape == (0, 5)

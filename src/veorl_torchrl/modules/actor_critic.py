@@ -99,7 +99,7 @@ def _coded_forward(
         codes = codes.squeeze(-1)
         hidden = code_rows(straight_through[0], codes, table) if straight_through else embedding(codes, table)
         flat = rows.reshape(-1, rows.shape[-1])
-        x = torch.addmm(hidden.reshape(flat.shape[0], -1), flat, feature_weight.t())
+        x = torch.addmm(hidden.reshape(flat.shape[0], table.shape[-1]), flat, feature_weight.t())
         x = x.view(*rows.shape[:-1], x.shape[-1])
         for layer in layers[1:]:
             x = layer(x)

@@ -6,7 +6,6 @@ architecture the authors' code uses (4 convs, kernel 4, stride 2, ELU; decoder t
 
 from __future__ import annotations
 
-import inspect
 import itertools
 import math
 from collections.abc import Sequence
@@ -204,8 +203,8 @@ class ConvDecoder(nn.Module):
 class MLP(nn.Module):
     """``num_layers`` hidden Linear+activation layers, then a Linear output (``num_layers=0``: one Linear).
 
-    An activation class that takes ``inplace`` (ELU, ReLU, ...) is built with ``inplace=True``: it overwrites the
-    Linear output, which nothing else reads, and its backward then works from its own output (for ELU that skips
+    ELU and ReLU (exactly these ``activation`` classes) are built with ``inplace=True``: they overwrite the Linear
+    output, which nothing else reads, and their backward then works from their own output (for ELU that skips
     recomputing ``exp``: ELU forward + backward about 15% faster on CPU, ``benchmarks/behavior_kernels.py``).
     Many rows on CPU run in blocks (:func:`~veorl_torchrl.modules.row_blocks.row_blocked`): same values, less
     time.
@@ -236,9 +235,13 @@ class MLP(nn.Module):
         return row_blocked(self.net, x)
 
 
+# Activations whose in-place form saves only its output for the backward pass (with their default parameters).
+_INPLACE_ACTIVATIONS = (nn.ELU, nn.ReLU)
+
+
 def _inplace(activation: type[nn.Module]) -> nn.Module:
-    """``activation(inplace=True)`` where the class takes that argument, else ``activation()``."""
-    if "inplace" in inspect.signature(activation).parameters:
+    """``activation(inplace=True)`` for ELU and ReLU, else ``activation()``."""
+    if activation in _INPLACE_ACTIVATIONS:
         return activation(inplace=True)
     return activation()
 

@@ -64,7 +64,10 @@ class TruncatedNormal(Distribution):
         super().__init__(batch_shape=loc.shape[:-1], event_shape=loc.shape[-1:], validate_args=False)
 
     def _get(self, name: str) -> Tensor:
-        cache = self._cache
+        # Nothing computed without a graph (``sample``, no_grad or inference mode) is kept for later differentiable
+        # calls: ``d.log_prob(d.sample())`` must still differentiate log Z.
+        graph = torch.is_grad_enabled() and not torch.is_inference_mode_enabled()
+        cache = self._cache if graph or not (self.loc.requires_grad or self.scale.requires_grad) else {}
         if name not in cache:
             if name == "cdf_alpha":
                 cache[name] = _cdf(self._alpha)
@@ -82,6 +85,23 @@ class TruncatedNormal(Distribution):
     def mean(self) -> Tensor:
         offset = (self._get("density_alpha") - self._get("density_beta")) / self._get("mass")
         return self.loc + self.scale * offset
+
+    @property
+    def variance(self) -> Tensor:
+        mass = self._get("mass")
+        alpha = torch.nan_to_num(self._alpha, nan=math.nan)
+        beta = torch.nan_to_num(self._beta, nan=math.nan)
+        spread = (self._get("density_beta") * beta - self._get("density_alpha") * alpha) / mass
+        shift = (self._get("density_alpha") - self._get("density_beta")) / mass
+        return self.scale.square() * (1.0 - spread - shift.square())
+
+    @property
+    def deterministic_sample(self) -> Tensor:
+        return self.mean
+
+    @constraints.dependent_property
+    def support(self):
+        return constraints.independent(constraints.interval(self.low, self.high), 1)
 
     @property
     def mode(self) -> Tensor:
@@ -108,8 +128,9 @@ class TruncatedNormal(Distribution):
         return per_dim.sum(-1).masked_fill(outside, -math.inf)
 
     def entropy(self) -> Tensor:
-        alpha_term = self._get("density_alpha") * self._alpha
-        beta_term = self._get("density_beta") * self._beta
+        # infinite bounds: phi(+-inf) * (+-inf) is 0 (nan_to_num turns inf into the largest float, as TorchRL does)
+        alpha_term = self._get("density_alpha") * torch.nan_to_num(self._alpha, nan=math.nan)
+        beta_term = self._get("density_beta") * torch.nan_to_num(self._beta, nan=math.nan)
         per_dim = (
             _LOG_SQRT_2PI_E
             + self._get("log_mass")
