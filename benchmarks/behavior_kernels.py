@@ -36,18 +36,20 @@ def _mlp_pair(frozen: bool) -> tuple[Callable[[], None], Callable[[], None]]:
     torch.manual_seed(0)
     net = MLP(FEATURES, 1, hidden=UNITS, num_layers=3).requires_grad_(not frozen)
     x = torch.randn(ROWS, FEATURES, requires_grad=True)
+    default = row_blocks.CPU_ROW_BLOCK
 
     def run(block: int) -> Callable[[], None]:
         def once() -> None:
-            row_blocks.CPU_ROW_BLOCK = block
-            net.zero_grad(set_to_none=True)
-            x.grad = None
-            net(x).sum().backward()
-            row_blocks.CPU_ROW_BLOCK = default
+            row_blocks.CPU_ROW_BLOCK = block  # MLP.forward reads the module default
+            try:
+                net.zero_grad(set_to_none=True)
+                x.grad = None
+                net(x).sum().backward()
+            finally:
+                row_blocks.CPU_ROW_BLOCK = default
 
         return once
 
-    default = row_blocks.CPU_ROW_BLOCK
     return run(ROWS * 10), run(default)
 
 

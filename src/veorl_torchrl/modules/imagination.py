@@ -231,7 +231,7 @@ class TwoStreamImagination(TensorDictModuleBase):
             else:
                 _, plan_state = plan.prior_step(source, latent, sample=self.sample)
             if keep_actor:
-                if split_actor:  # the actor's input is detached: w.detach() is the exact one-hot of the code
+                if split_actor:  # the actor's input is detached: a plain gather of its latent rows by code index
                     out = _coded_forward(actor.net, feature.detach(), index, actor_table, feature_weight=actor_weight)
                 else:
                     out = actor.net(_inputs(feature, latent, actor.use_latent))

@@ -387,12 +387,12 @@ def _fused_values(
     plain = type(critic).forward is LatentCritic.forward
     if not plain or not _splittable(critic, feature.shape[-1], codebook.shape[-1]):
         return None
-    index = traj["latent_index"][:, rows]
-    if detach_input:  # weights.detach() is the exact one-hot of each code
-        table = _latent_rows(critic, codebook.detach())
-        return _coded_forward(critic.net, feature.detach(), index, table).squeeze(-1)
+    if detach_input:  # a plain gather: no gradient into the states, the weights or the codebook
+        feature, codebook, weights = feature.detach(), codebook.detach(), None
+    else:
+        weights = weights[:, rows]
     table = _latent_rows(critic, codebook)
-    return _coded_forward(critic.net, feature, index, table, weights=weights[:, rows]).squeeze(-1)
+    return _coded_forward(critic.net, feature, traj["latent_index"][:, rows], table, weights=weights).squeeze(-1)
 
 
 def _distinct_rows(latent: Tensor, index: Tensor) -> tuple[Tensor, Tensor] | None:

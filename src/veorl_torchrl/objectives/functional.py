@@ -326,7 +326,7 @@ def refine_shortcuts(
 
 
 class _FeatureDistance(torch.autograd.Function):
-    """``||a - b||_2`` over the last dim with a two-pass backward (``g / n`` scales ``a - b``, saved)."""
+    """``||a - b||_2`` over the last dim; the backward recomputes ``a - b`` and scales it by ``g / n`` in place."""
 
     @staticmethod
     def forward(a: Tensor, b: Tensor) -> Tensor:
@@ -351,7 +351,7 @@ def feature_distance(a: Tensor, b: Tensor) -> Tensor:
     its negative, between trunk and plan-net features).
 
     Same values and gradients as ``torch.linalg.vector_norm(a - b, dim=-1)`` (gradient 0 where ``a == b``), with
-    a backward of two passes over ``[*, F]`` instead of five.
+    a backward of three passes over ``[*, F]`` (difference, scale, negation) instead of five.
     """
     if a.shape != b.shape:
         raise ValueError(f"feature_distance: a {tuple(a.shape)} and b {tuple(b.shape)} must have the same shape.")
