@@ -84,8 +84,8 @@ def _coded_forward(
     the gradients of ``weights @ table`` (:func:`~veorl_torchrl.modules.code_rows.code_rows`); without, it is a
     plain gather (its gradient reaches ``table`` only). ``feature_weight``: :func:`_feature_weight`, if at hand.
 
-    The first layer is one ``addmm`` per row block: ``(table + b)[index] + features @ W_f^T``. The features are
-    flattened to rows first (on a non-contiguous ``[N, T, F]`` slice that requires grad, torch's matmul would run
+    The first layer is one in-place ``addmm_`` per row block: ``(table + b)[index] + features @ W_f^T``. The features
+    are flattened to rows first (on a non-contiguous ``[N, T, F]`` slice that requires grad, torch's matmul would run
     ``N`` small GEMMs against an expanded weight), and many rows on CPU run in blocks
     (:func:`~veorl_torchrl.modules.row_blocks.row_blocked`), as :class:`MLP` does."""
     layers = list(net.net)
@@ -96,10 +96,13 @@ def _coded_forward(
         table = table + first.bias
 
     def stack(rows: Tensor, codes: Tensor, *straight_through: Tensor) -> Tensor:
-        codes = codes.squeeze(-1)
-        hidden = code_rows(straight_through[0], codes, table) if straight_through else embedding(codes, table)
-        flat = rows.reshape(-1, rows.shape[-1])
-        x = torch.addmm(hidden.reshape(flat.shape[0], table.shape[-1]), flat, feature_weight.t())
+        codes = codes.reshape(-1)
+        if straight_through:
+            hidden = code_rows(straight_through[0].reshape(codes.shape[0], -1), codes, table)
+        else:
+            hidden = embedding(codes, table)
+        # in place: addmm would first copy the gathered rows into a new output
+        x = hidden.addmm_(rows.reshape(-1, rows.shape[-1]), feature_weight.t())
         x = x.view(*rows.shape[:-1], x.shape[-1])
         for layer in layers[1:]:
             x = layer(x)

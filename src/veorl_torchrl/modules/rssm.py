@@ -25,6 +25,8 @@ from tensordict.nn import TensorDictModuleBase
 from tensordict.utils import NestedKey
 from torch import Tensor, nn
 
+from veorl_torchrl.modules.gru_gates import gru_gates
+
 __all__ = ["RSSM", "LayerNormGRUCell", "RSSMObserver"]
 
 
@@ -32,7 +34,7 @@ class LayerNormGRUCell(nn.Module):
     """DreamerV2's GRU cell: one Linear over ``[x, h]``, LayerNorm on the gates, update-gate bias -1.
 
     ``reset, cand, update = LN(W [x, h])``; ``cand = tanh(sigmoid(reset) * cand)``;
-    ``u = sigmoid(update - 1)``; ``h' = u * cand + (1 - u) * h``.
+    ``u = sigmoid(update - 1)``; ``h' = u * cand + (1 - u) * h`` (:func:`~veorl_torchrl.modules.gru_gates.gru_gates`).
     """
 
     def __init__(self, input_size: int, hidden_size: int, *, norm: bool = True, update_bias: float = -1.0) -> None:
@@ -44,10 +46,7 @@ class LayerNormGRUCell(nn.Module):
 
     def forward(self, x: Tensor, h: Tensor) -> Tensor:
         parts = self.norm(self.linear(torch.cat([x, h], -1)))
-        reset, cand, update = parts.chunk(3, -1)
-        cand = torch.tanh(torch.sigmoid(reset) * cand)
-        update = torch.sigmoid(update + self.update_bias)
-        return update * cand + (1.0 - update) * h
+        return gru_gates(parts, h, self.update_bias)  # the gate arithmetic as one autograd node
 
 
 class RSSM(nn.Module):
