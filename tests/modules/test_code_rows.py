@@ -42,3 +42,11 @@ def test_mismatched_shapes_name_all_three():
     _, weights, index = _straight_through()
     with pytest.raises(ValueError, match=r"weights \(6, 5, 7\), index \(6, 5\) and table \(8, 4\)"):
         code_rows(weights, index, torch.randn(8, 4))
+
+
+def test_rows_of_a_flat_index_are_not_a_view():
+    # _coded_forward adds the first layer's GEMM into these rows in place; on a view that would cost a clone in the
+    # backward pass
+    _, weights, index = _straight_through(shape=(6,))
+    out = code_rows(weights, index, torch.randn(7, 4, requires_grad=True))
+    assert out._base is None and out.shape == (6, 4)

@@ -22,7 +22,6 @@ from typing import Literal
 import torch
 from torch import Tensor, nn
 from torch.distributions import Distribution, Independent, Normal
-from torch.nn.functional import embedding
 from torchrl.modules.distributions import OneHotCategorical, ReparamGradientStrategy
 
 from veorl_torchrl.modules.code_rows import code_rows
@@ -100,13 +99,13 @@ def _coded_forward(
         if straight_through:
             hidden = code_rows(straight_through[0].reshape(codes.shape[0], -1), codes, table)
         else:
-            hidden = embedding(codes, table)
-        # in place: addmm would first copy the gathered rows into a new output
+            hidden = table.index_select(0, codes)
+        # in place on the gathered rows (a new tensor, not a view: embedding's output is one, and an in-place op on a
+        # view costs a clone in the backward); addmm would first copy them into a new output
         x = hidden.addmm_(rows.reshape(-1, rows.shape[-1]), feature_weight.t())
-        x = x.view(*rows.shape[:-1], x.shape[-1])
-        for layer in layers[1:]:
+        for layer in layers[1:]:  # on the flat rows: an in-place activation on a view would clone in the backward
             x = layer(x)
-        return x
+        return x.view(*rows.shape[:-1], x.shape[-1])
 
     inputs = (features, index.unsqueeze(-1)) + (() if weights is None else (weights,))
     return row_blocked(stack, *inputs)
