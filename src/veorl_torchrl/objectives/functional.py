@@ -14,6 +14,7 @@ from typing import Literal, NamedTuple
 
 import torch
 from torch import Tensor
+from torch.autograd.function import once_differentiable
 
 __all__ = [
     "RefinedShortcuts",
@@ -326,24 +327,23 @@ def refine_shortcuts(
 
 
 class _FeatureDistance(torch.autograd.Function):
-    """``||a - b||_2`` over the last dim; the backward recomputes ``a - b`` and scales it by ``g / n`` in place."""
+    """``||a - b||_2`` over the last dim; the backward scales the forward's ``a - b`` by ``+-g / n``."""
 
     @staticmethod
-    def forward(a: Tensor, b: Tensor) -> Tensor:
-        return torch.linalg.vector_norm(a - b, dim=-1)
+    def forward(ctx, a: Tensor, b: Tensor) -> Tensor:
+        diff = a - b
+        norm = torch.linalg.vector_norm(diff, dim=-1)
+        ctx.save_for_backward(diff, norm)
+        return norm
 
     @staticmethod
-    def setup_context(ctx, inputs, output) -> None:
-        a, b = inputs
-        ctx.save_for_backward(a, b, output)
-
-    @staticmethod
+    @once_differentiable
     def backward(ctx, grad: Tensor):
-        a, b, norm = ctx.saved_tensors
+        diff, norm = ctx.saved_tensors
         scale = torch.where(norm > 0, grad / norm, torch.zeros_like(norm)).unsqueeze(-1)
-        grad_a = (a - b).mul_(scale)
-        grad_b = -grad_a if ctx.needs_input_grad[1] else None
-        return (grad_a if ctx.needs_input_grad[0] else None), grad_b
+        grad_a = diff * scale if ctx.needs_input_grad[0] else None
+        grad_b = diff * -scale if ctx.needs_input_grad[1] else None
+        return grad_a, grad_b
 
 
 def feature_distance(a: Tensor, b: Tensor) -> Tensor:
@@ -351,7 +351,8 @@ def feature_distance(a: Tensor, b: Tensor) -> Tensor:
     its negative, between trunk and plan-net features).
 
     Same values and gradients as ``torch.linalg.vector_norm(a - b, dim=-1)`` (gradient 0 where ``a == b``), with
-    a backward of three passes over ``[*, F]`` (difference, scale, negation) instead of five.
+    a backward of two passes over ``[*, F]`` (the forward's difference times ``g / n`` and ``-g / n``) instead of
+    five.
     """
     if a.shape != b.shape:
         raise ValueError(f"feature_distance: a {tuple(a.shape)} and b {tuple(b.shape)} must have the same shape.")
