@@ -2,9 +2,9 @@
 
 ``benchmarks/behavior_update.py`` compares one VeoRL stage-3 update (two-stream imagination, second stream
 included) with TorchRL's stock Dreamer update at the same sizes. This script asks what that ratio can reach at
-best on this machine. It records every matrix multiply (``aten.mm``, ``aten.addmm``, ``aten.bmm``: forward and
-backward) of one update of each configuration, with its shapes, strides and scalars, then, in one process and
-taking turns, times:
+best on this machine. It records every matrix multiply (``aten.mm``, ``aten.addmm``, ``aten.addmm_``,
+``aten.bmm``: forward and backward) of one update of each configuration, with its shapes, strides and scalars,
+then, in one process and taking turns, times:
 
 * ``update``: the whole update, as ``behavior_update.py`` builds it;
 * ``gemm``: the recorded multiplies alone, replayed on tensors of the same shapes and layouts, nothing else.
@@ -25,9 +25,15 @@ import time
 
 import torch
 from behavior_update import build_torchrl, build_veorl, make_update, parse_args
+from flop_counting import flop_counter
 from torch.utils._python_dispatch import TorchDispatchMode
 
-_GEMMS = {torch.ops.aten.mm.default, torch.ops.aten.addmm.default, torch.ops.aten.bmm.default}
+_GEMMS = {
+    torch.ops.aten.mm.default,
+    torch.ops.aten.addmm.default,
+    torch.ops.aten.addmm_.default,
+    torch.ops.aten.bmm.default,
+}
 
 
 class GemmRecorder(TorchDispatchMode):
@@ -65,16 +71,6 @@ def replayer(calls: list[tuple]):
     return replay
 
 
-def flops(calls: list[tuple]) -> float:
-    total = 0.0
-    for func, layout, _ in calls:
-        shapes = [item[0] for item in layout if isinstance(item, tuple)]
-        a, b = shapes[-2], shapes[-1]
-        batch = a[0] if func is torch.ops.aten.bmm.default else 1
-        total += 2.0 * batch * a[-2] * a[-1] * b[-1]
-    return total
-
-
 def timed(fn) -> float:
     start = time.perf_counter()
     fn()
@@ -99,9 +95,9 @@ def main(argv=None) -> None:
     for name, update in updates.items():
         update()
         recorder = GemmRecorder()
-        with recorder:
+        with flop_counter() as counter, recorder:
             update()
-        replays[name], gflop[name] = replayer(recorder.calls), flops(recorder.calls) / 1e9
+        replays[name], gflop[name] = replayer(recorder.calls), counter.get_total_flops() / 1e9
         print(f"{name}: {len(recorder.calls)} matrix multiplies per update, {gflop[name]:.1f} GFLOP")
     runs = {(name, part): [] for name in updates for part in ("update", "gemm")}
     jobs = [(name, "update", updates[name]) for name in updates] + [(name, "gemm", replays[name]) for name in updates]

@@ -26,10 +26,11 @@ part is not timed). The world models are untrained and frozen by the losses, as 
 
 For each: 2 warm-up updates, then ``--iters`` timed updates. It prints the median (and the minimum) ms/update,
 the split into the actor and the value part, the FLOPs of one update (matmuls, forward + backward, counted by
-``torch.utils.flop_counter.FlopCounterMode``) divided by the median time, and the peak resident set size of a
-subprocess that runs only that configuration; then the ratio ``veorl/torchrl`` against the target (at most
-1.0x TorchRL's stock update, the second stream included). For reference, the VeoRL authors' code took about
-1.4 s per update on this machine and TorchRL's stock Dreamer about 0.84 s. ``--bf16`` also runs every
+``torch.utils.flop_counter.FlopCounterMode``, ``addmm_`` included) divided by the median time, and the peak
+resident set size of a subprocess that runs only that configuration; then the ratio ``veorl/torchrl`` against the
+target (at most 1.0x TorchRL's stock update, the second stream included). For reference, the VeoRL authors' code
+took about 1.4 s per update and TorchRL's stock Dreamer about 0.84 s on the machine the target was set on (an
+Intel CPU; the host changes between days, so compare ratios). ``--bf16`` also runs every
 configuration with ``torch.autocast("cpu", dtype=torch.bfloat16)`` around the loss forwards. ``--rounds N``
 repeats all subprocesses N times, interleaved (odd rounds in reverse order), and pools their timings; it also
 prints each round's ratio and their median, which a host that drifts between rounds affects least (use it on a
@@ -55,9 +56,9 @@ import sys
 import time
 
 import torch
+from flop_counting import flop_counter
 from subprocess_runs import merge, spawn
 from tensordict import TensorDict
-from torch.utils.flop_counter import FlopCounterMode
 
 CONFIGS = ("veorl", "veorl_persistent", "torchrl")
 ACTION_DIM, STOCH, DETER, HIDDEN, UNITS = 4, 50, 200, 200, 400
@@ -288,7 +289,7 @@ def run_one(args) -> dict:
     update = make_update(pieces, args.bf16, args.default_adam)
     for _ in range(args.warmup):
         update()
-    with FlopCounterMode(display=False) as counter:
+    with flop_counter() as counter:
         update()
     parts = [update() for _ in range(args.iters)]
     times = [a + v for a, v in parts]

@@ -40,9 +40,9 @@ import sys
 import time
 
 import torch
+from flop_counting import flop_counter
 from subprocess_runs import merge, spawn
 from tensordict import TensorDict
-from torch.utils.flop_counter import FlopCounterMode
 
 CONFIGS = ("stage1", "stage2", "torchrl")
 ACTION_DIM, STOCH, DETER, HIDDEN, EMBED = 4, 50, 200, 200, 1024
@@ -179,7 +179,7 @@ def run_one(args) -> dict:
     update = make_update(loss_fn, params, data, args.bf16)
     for _ in range(args.warmup):
         update()
-    with FlopCounterMode(display=False) as counter:
+    with flop_counter() as counter:
         update()
     times = []
     for _ in range(args.iters):
