@@ -10,7 +10,10 @@ Each pair runs interleaved in this process (``--reps`` times, median and minimum
   from the input, torch's ``nn.ELU()``) vs in place (backward from the output);
 * ``actor_dist``: the continuous actor's distributions of one update (15 imagined steps of 800 states: build,
   ``rsample``; then one distribution over all steps and its entropy; backward), TorchRL's ``TruncatedNormal``
-  vs ``veorl_torchrl.modules.truncated_normal.TruncatedNormal``.
+  vs ``veorl_torchrl.modules.truncated_normal.TruncatedNormal``;
+* ``gru_gates``: the LayerNorm-GRU cell's gate arithmetic at one imagined step (``[800, 600]`` gates, ``[800, 200]``
+  state) forward + backward into both, autograd on the plain formula vs
+  ``veorl_torchrl.modules.gru_gates.gru_gates``.
 
 Run from the repository root: ``python benchmarks/behavior_kernels.py [--reps 15] [--threads 2]``.
 """
@@ -27,9 +30,10 @@ from torch import nn
 from torchrl.modules.distributions import TruncatedNormal as TorchRLTruncatedNormal
 
 from veorl_torchrl.modules import MLP, row_blocks
+from veorl_torchrl.modules.gru_gates import gru_gates
 from veorl_torchrl.modules.truncated_normal import TruncatedNormal
 
-ROWS, FEATURES, UNITS, STEPS, STATES, ACTIONS = 12000, 250, 400, 15, 800, 4
+ROWS, FEATURES, UNITS, STEPS, STATES, ACTIONS, DETER = 12000, 250, 400, 15, 800, 4, 200
 
 
 def _mlp_pair(frozen: bool) -> tuple[Callable[[], None], Callable[[], None]]:
@@ -91,11 +95,33 @@ def _dist_pair() -> tuple[Callable[[], None], Callable[[], None]]:
     return run(TorchRLTruncatedNormal), run(TruncatedNormal)
 
 
+def _gru_pair() -> tuple[Callable[[], None], Callable[[], None]]:
+    torch.manual_seed(0)
+    parts = (3 * torch.randn(STATES, 3 * DETER)).requires_grad_(True)
+    h = torch.tanh(torch.randn(STATES, DETER)).requires_grad_(True)
+    grad = torch.randn(STATES, DETER)
+
+    def formula(parts: torch.Tensor, h: torch.Tensor, update_bias: float) -> torch.Tensor:
+        reset, cand, update = parts.chunk(3, -1)
+        cand = torch.tanh(torch.sigmoid(reset) * cand)
+        update = torch.sigmoid(update + update_bias)
+        return update * cand + (1.0 - update) * h
+
+    def run(fn) -> Callable[[], None]:
+        def once() -> None:
+            torch.autograd.grad(fn(parts, h, -1.0), (parts, h), grad)
+
+        return once
+
+    return run(formula), run(gru_gates)
+
+
 PAIRS = {
     "mlp": (lambda: _mlp_pair(False), "one pass", "row blocks"),
     "mlp_frozen": (lambda: _mlp_pair(True), "one pass", "row blocks"),
     "elu": (_elu_pair, "out of place", "in place"),
     "actor_dist": (_dist_pair, "TorchRL", "VeoRL"),
+    "gru_gates": (_gru_pair, "formula", "gru_gates"),
 }
 
 

@@ -65,7 +65,7 @@ ACTION_DIM, STOCH, DETER, HIDDEN, UNITS = 4, 50, 200, 200, 400
 ACTOR_LAYERS, CRITIC_LAYERS, REWARD_LAYERS = 4, 3, 2
 GAMMA, LMBDA, OMEGA, LR, CLIP = 0.99, 0.95, 0.05, 8e-5, 100.0
 TARGET_RATIO = 1.0
-REFERENCE = "authors' code ~1.4 s/update, TorchRL stock Dreamer ~0.84 s/update on this machine (given)"
+REFERENCE = "authors' code ~1.4 s/update, TorchRL stock Dreamer ~0.84 s/update where the target was set (given)"
 HEADER = "config           prec   ms/update   min ms  actor ms  value ms   GFLOP  GFLOP/s  peak MB   all (ms)"
 
 
