@@ -9,10 +9,12 @@ then, in one process and taking turns, times:
 * ``update``: the whole update, as ``behavior_update.py`` builds it;
 * ``gemm``: the recorded multiplies alone, replayed on tensors of the same shapes and layouts, nothing else.
 
-A replay is a lower bound on the matmul share of an update: its inputs stay in cache, no other op runs between
-two multiplies. It prints both times for each configuration, what is left when the multiplies are taken away
-(elementwise ops, normalisation, sampling, copies, Python), and the bound the target faces:
-``VeoRL gemm / TorchRL update`` is the ratio VeoRL would reach if everything but its multiplies took no time.
+A replay is close to a lower bound on the matmul share of an update: no other op runs between two multiplies
+(each call gets its own random operands, as in the update, so the caches see about the same traffic). It checks
+that the replay counts the same FLOPs as the update's matmuls, then prints both times for each configuration,
+what is left when the multiplies are taken away (elementwise ops, normalisation, sampling, copies, Python), and
+the bound the target faces: ``VeoRL gemm / TorchRL update`` is the ratio VeoRL would reach if everything but its
+matmuls took no time.
 
 Run from the repository root: ``python benchmarks/behavior_gemm_floor.py [--reps 6] [--threads 2]``.
 """
@@ -37,7 +39,7 @@ _GEMMS = {
 
 
 class GemmRecorder(TorchDispatchMode):
-    """Records ``(op, [(shape, stride) of each tensor argument], other arguments, kwargs)`` of every GEMM."""
+    """Records ``(op, [(shape, stride, dtype) of each tensor argument, or the argument], kwargs)`` of every GEMM."""
 
     def __init__(self) -> None:
         super().__init__()
@@ -98,6 +100,14 @@ def main(argv=None) -> None:
         with flop_counter() as counter, recorder:
             update()
         replays[name], gflop[name] = replayer(recorder.calls), counter.get_total_flops() / 1e9
+        with flop_counter() as replayed:
+            replays[name]()
+        matmul_flops = sum(v for op, v in counter.get_flop_counts()["Global"].items() if "conv" not in str(op))
+        if replayed.get_total_flops() != matmul_flops:
+            raise RuntimeError(
+                f"{name}: the replay counts {replayed.get_total_flops()} FLOPs, the update's matmuls {matmul_flops}; "
+                "a matmul op is not recorded (add it to _GEMMS)."
+            )
         print(f"{name}: {len(recorder.calls)} matrix multiplies per update, {gflop[name]:.1f} GFLOP")
     runs = {(name, part): [] for name in updates for part in ("update", "gemm")}
     jobs = [(name, "update", updates[name]) for name in updates] + [(name, "gemm", replays[name]) for name in updates]

@@ -44,9 +44,11 @@ def test_mismatched_shapes_name_all_three():
         code_rows(weights, index, torch.randn(8, 4))
 
 
-def test_rows_of_a_flat_index_are_not_a_view():
-    # _coded_forward adds the first layer's GEMM into these rows in place; on a view that would cost a clone in the
-    # backward pass
-    _, weights, index = _straight_through(shape=(6,))
-    out = code_rows(weights, index, torch.randn(7, 4, requires_grad=True))
-    assert out._base is None and out.shape == (6, 4)
+def test_result_may_be_modified_in_place():
+    # _coded_forward adds its first layer's GEMM into these rows in place
+    _, weights, index = _straight_through(shape=(2, 3))
+    table = torch.randn(7, 4, requires_grad=True)
+    out = code_rows(weights, index, table)
+    out.add_(1.0).sum().backward()
+    counts = torch.nn.functional.one_hot(index, 7).float().sum((0, 1))
+    torch.testing.assert_close(table.grad, counts[:, None].expand(7, 4))

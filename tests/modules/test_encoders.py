@@ -168,3 +168,17 @@ def test_mlp_encoder_decoder_shapes_and_size_check():
         enc(torch.randn(2, 4))
     linear = MLP(4, 2, num_layers=0)
     assert len([m for m in linear.modules() if isinstance(m, nn.Linear)]) == 1
+
+
+def test_mlp_on_sequences_equals_flat_rows_and_clones_nothing_in_the_backward():
+    from veorl_torchrl.testing.autograd_graph import graph_node_names
+
+    torch.manual_seed(0)
+    mlp = MLP(6, 3, hidden=8, num_layers=2)
+    x = torch.randn(4, 5, 6)
+    out = mlp(x)
+    assert out.shape == (4, 5, 3)
+    torch.testing.assert_close(out, mlp(x.reshape(20, 6)).reshape(4, 5, 3))
+    # a Linear returns a view for a [B, T, F] input; an in-place ELU on it would record CopySlices (a clone)
+    assert "CopySlices" not in graph_node_names(out)
+    assert mlp(torch.randn(0, 5, 6)).shape == (0, 5, 3)

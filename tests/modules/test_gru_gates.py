@@ -80,3 +80,28 @@ def test_cell_uses_the_gates():
     x, h = torch.randn(4, 6), torch.randn(4, 8)
     parts = cell.norm(cell.linear(torch.cat([x, h], -1)))
     torch.testing.assert_close(cell(x, h), _formula(parts, h, -1.0), atol=2e-6, rtol=1e-5)
+
+
+def test_second_derivatives_are_exact():
+    parts, h = _inputs(torch.float64, rows=(4,), hidden=3)
+    assert torch.autograd.gradgradcheck(lambda p, s: gru_gates(p, s, -1.0), (parts, h))
+    # a gradient penalty through a linear map in front of the gates (a case a once-differentiable backward would
+    # get silently wrong)
+    weight = torch.randn(9, 9, dtype=torch.float64, generator=torch.Generator().manual_seed(2))
+
+    def penalty_grad(fn):
+        (grad,) = torch.autograd.grad(fn(parts @ weight, h, -1.0).sum(), parts, create_graph=True)
+        return torch.autograd.grad((grad**2).sum(), parts)[0]
+
+    torch.testing.assert_close(penalty_grad(gru_gates), penalty_grad(_formula))
+
+
+def test_torch_func_grad_and_vmap():
+    parts, h = _inputs(torch.float64, rows=(5, 4), hidden=3)
+    parts, h = parts.detach(), h.detach()
+
+    def per_sample_grads(fn):
+        return torch.func.vmap(torch.func.grad(lambda p, s: fn(p, s, -1.0).sum(), argnums=(0, 1)))(parts, h)
+
+    for ours, plain in zip(per_sample_grads(gru_gates), per_sample_grads(_formula), strict=True):
+        torch.testing.assert_close(ours, plain)

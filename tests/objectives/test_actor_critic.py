@@ -16,6 +16,7 @@ from veorl_torchrl.objectives.actor_critic import (
     start_states,
 )
 from veorl_torchrl.objectives.functional import lambda_return
+from veorl_torchrl.testing.autograd_graph import graph_node_names
 from veorl_torchrl.testing.synthetic import target_batch
 from veorl_torchrl.testing.tiny_models import tiny_world_model
 
@@ -375,3 +376,45 @@ def test_value_loss_on_no_states_returns_no_values():
         torch.randn(0, 5, 6), torch.randn(3, 4), torch.zeros(0, 5, dtype=torch.long)
     )
     assert values.shape == (0, 5)
+
+
+def test_fused_losses_clone_nothing_in_the_backward():
+    # An in-place op on a view (the first layer's addmm_ or an in-place ELU on reshaped rows) records CopySlices,
+    # which clones the whole base tensor in the backward pass.
+    wm, _, critic, loss = build()
+    out = loss(starts(wm))
+    total = out["loss_actor"] + ImaginationValueLoss(critic)(out)["loss_value"]
+    names = graph_node_names(total)
+    assert "CopySlices" not in names and "AddmmBackward0" in names
+
+
+def _coded_setup(rows_shape, code_dim=4, codes=3):
+    from veorl_torchrl.modules.actor_critic import _latent_rows
+
+    torch.manual_seed(0)
+    critic = LatentCritic(6, code_dim, units=8, layers=2)
+    codebook = torch.randn(codes, code_dim)
+    index = torch.randint(0, codes, rows_shape)
+    features = torch.randn(*rows_shape, 6)
+    weights = torch.nn.functional.one_hot(index, codes).float().requires_grad_(True)
+    return critic, codebook, _latent_rows(critic, codebook), features, index, weights
+
+
+def test_coded_forward_on_zero_rows_with_weights():
+    from veorl_torchrl.modules.actor_critic import _coded_forward
+
+    critic, _, table, features, index, weights = _coded_setup((0, 3))
+    assert _coded_forward(critic.net, features, index, table, weights).shape == (0, 3, 1)
+
+
+@pytest.mark.parametrize("autocast", [False, True])
+def test_coded_forward_matches_the_plain_net_and_follows_autocast(autocast):
+    from veorl_torchrl.modules.actor_critic import _coded_forward, _latent_rows
+
+    critic, codebook, _, features, index, weights = _coded_setup((5, 3))
+    with torch.autocast("cpu", dtype=torch.bfloat16, enabled=autocast):
+        plain = critic.net(torch.cat([features, codebook[index]], -1))
+        coded = _coded_forward(critic.net, features, index, _latent_rows(critic, codebook), weights)
+    assert coded.dtype == plain.dtype == (torch.bfloat16 if autocast else torch.float32)
+    tolerance = {"atol": 0.05, "rtol": 0.05} if autocast else {}
+    torch.testing.assert_close(coded.float(), plain.float(), **tolerance)

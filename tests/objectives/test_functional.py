@@ -443,3 +443,15 @@ def test_feature_distance_matches_the_norm_in_values_and_gradients_and_is_zero_s
     assert bool((grads[1][1][1, 2] == 0).all())
     with pytest.raises(ValueError, match=r"a \(2, 3\) and b \(2, 4\)"):
         feature_distance(torch.zeros(2, 3), torch.zeros(2, 4))
+
+
+def test_feature_distance_second_derivatives_and_torch_func():
+    from veorl_torchrl.objectives.functional import feature_distance
+
+    gen = torch.Generator().manual_seed(0)
+    a = torch.randn(3, 4, 5, dtype=torch.float64, generator=gen, requires_grad=True)
+    b = torch.randn(3, 4, 5, dtype=torch.float64, generator=gen, requires_grad=True)
+    assert torch.autograd.gradgradcheck(feature_distance, (a, b))
+    grads = torch.func.vmap(torch.func.grad(lambda x, y: feature_distance(x, y).sum()))(a.detach(), b.detach())
+    diff = (a - b).detach()
+    torch.testing.assert_close(grads, diff / diff.norm(dim=-1, keepdim=True))

@@ -22,6 +22,7 @@ from typing import Literal
 import torch
 from torch import Tensor, nn
 from torch.distributions import Distribution, Independent, Normal
+from torch.nn.functional import embedding
 from torchrl.modules.distributions import OneHotCategorical, ReparamGradientStrategy
 
 from veorl_torchrl.modules.code_rows import code_rows
@@ -83,10 +84,10 @@ def _coded_forward(
     the gradients of ``weights @ table`` (:func:`~veorl_torchrl.modules.code_rows.code_rows`); without, it is a
     plain gather (its gradient reaches ``table`` only). ``feature_weight``: :func:`_feature_weight`, if at hand.
 
-    The first layer is one in-place ``addmm_`` per row block: ``(table + b)[index] + features @ W_f^T``. The features
-    are flattened to rows first (on a non-contiguous ``[N, T, F]`` slice that requires grad, torch's matmul would run
-    ``N`` small GEMMs against an expanded weight), and many rows on CPU run in blocks
-    (:func:`~veorl_torchrl.modules.row_blocks.row_blocked`), as :class:`MLP` does."""
+    The first layer is one ``addmm_`` per row block, in place (out of place under autocast):
+    ``(table + b)[index] + features @ W_f^T``. The features are flattened to rows first (on a non-contiguous
+    ``[N, T, F]`` slice that requires grad, torch's matmul would run ``N`` small GEMMs against an expanded weight),
+    and many rows on CPU run in blocks (:func:`~veorl_torchrl.modules.row_blocks.row_blocked`), as :class:`MLP` does."""
     layers = list(net.net)
     first = layers[0]
     if feature_weight is None:
@@ -97,12 +98,15 @@ def _coded_forward(
     def stack(rows: Tensor, codes: Tensor, *straight_through: Tensor) -> Tensor:
         codes = codes.reshape(-1)
         if straight_through:
-            hidden = code_rows(straight_through[0].reshape(codes.shape[0], -1), codes, table)
+            weights = straight_through[0]
+            hidden = code_rows(weights.reshape(codes.shape[0], weights.shape[-1]), codes, table)
         else:
-            hidden = table.index_select(0, codes)
-        # in place on the gathered rows (a new tensor, not a view: embedding's output is one, and an in-place op on a
-        # view costs a clone in the backward); addmm would first copy them into a new output
-        x = hidden.addmm_(rows.reshape(-1, rows.shape[-1]), feature_weight.t())
+            hidden = embedding(codes, table)
+        flat = rows.reshape(-1, rows.shape[-1])
+        if torch.is_autocast_enabled(flat.device.type):  # in-place ops are not autocast
+            x = torch.addmm(hidden, flat, feature_weight.t())
+        else:  # in place on the gathered rows; addmm would first copy them into a new output
+            x = hidden.addmm_(flat, feature_weight.t())
         for layer in layers[1:]:  # on the flat rows: an in-place activation on a view would clone in the backward
             x = layer(x)
         return x.view(*rows.shape[:-1], x.shape[-1])

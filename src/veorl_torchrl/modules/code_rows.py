@@ -19,10 +19,7 @@ __all__ = ["code_rows"]
 class _CodeRows(torch.autograd.Function):
     @staticmethod
     def forward(weights: Tensor, index: Tensor, table: Tensor) -> Tensor:
-        # index_select on a flat index gives a new tensor (embedding returns a view of one), which a caller may
-        # modify in place without a clone in the backward
-        rows = table.index_select(0, index.reshape(-1))
-        return rows if index.dim() == 1 else rows.view(*index.shape, table.shape[-1])
+        return torch.nn.functional.embedding(index, table)
 
     @staticmethod
     def setup_context(ctx, inputs, output) -> None:

@@ -232,7 +232,12 @@ class MLP(nn.Module):
     def forward(self, x: Tensor) -> Tensor:
         if x.shape[-1] != self.in_features:
             raise ValueError(f"MLP: expected inputs of size {self.in_features} in the last dim, got {tuple(x.shape)}.")
-        return row_blocked(self.net, x)
+        if x.dim() == 2:
+            return row_blocked(self.net, x)
+        # On flat rows: a Linear returns a view for a [*, T, F] input, and an in-place activation on a view clones
+        # the whole output again in the backward pass.
+        out = row_blocked(self.net, x.reshape(-1, x.shape[-1]))
+        return out.view(*x.shape[:-1], out.shape[-1])
 
 
 # Activations whose in-place form saves only its output for the backward pass (with their default parameters).

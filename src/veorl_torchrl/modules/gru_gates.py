@@ -9,54 +9,76 @@ Given the (normalised) gate pre-activations ``parts = [reset, cand, update]`` (`
 
 Autograd on these ops records about ten nodes per step; their backward runs about fifteen kernels, each over a
 fresh tensor, and a ``cat`` that reassembles the three gate gradients. Here the backward writes the three gate
-gradients straight into one ``[*, 3H]`` tensor from what the forward kept (``sigmoid(reset)``, ``cand``, ``c``,
-``u`` and ``c - h``), in about half the kernels. ``tanh(y)`` is evaluated as ``2 sigmoid(2y) - 1``: the same
-function (absolute difference below 1e-6 in float32), which torch's CPU kernels compute several times faster than
-``tanh``. Imagination runs two GRU cells per step (trunk and plan net), so this is on the behaviour update's hot
-path as well as the world model's.
+gradients straight into one ``[*, 3H]`` tensor from what the forward kept (``sigmoid(reset)``, ``c``, ``u`` and
+``c - h``), in about half the kernels. ``tanh(y)`` is evaluated as ``2 sigmoid(2y) - 1``: the same function
+(absolute difference below 1e-6 in float32), which torch's CPU kernels compute about 1.8x faster than ``tanh`` on
+``[800, 200]``. Under ``create_graph=True`` the backward recomputes the forward with plain differentiable ops, so
+higher derivatives are exact; under ``torch.func`` transforms (``grad``, ``vmap``) the plain ops run instead.
+Imagination runs two GRU cells per step (trunk and plan net), so this is on the behaviour update's hot path as well
+as the world model's.
 """
 
 from __future__ import annotations
 
 import torch
 from torch import Tensor
-from torch.autograd.function import once_differentiable
 
 __all__ = ["gru_gates"]
 
 
 def _tanh(y: Tensor) -> Tensor:
-    """``tanh(y) = 2 sigmoid(2y) - 1``, in a new tensor."""
+    """``tanh(y) = 2 sigmoid(2y) - 1``, in a new tensor (not differentiable: sigmoid's output is changed in place)."""
     return torch.sigmoid(y * 2.0).mul_(2.0).sub_(1.0)
+
+
+def _formula(parts: Tensor, h: Tensor, update_bias: float) -> tuple[Tensor, ...]:
+    """The forward: ``h'`` and what the backward reads (``sigmoid(reset)``, ``c``, ``u``, ``c - h``)."""
+    reset, cand, update = parts.chunk(3, -1)
+    gate = torch.sigmoid(reset)
+    y = gate * cand
+    c = _tanh(y) if not torch.is_grad_enabled() else 2.0 * torch.sigmoid(2.0 * y) - 1.0
+    u = torch.sigmoid(update + update_bias)
+    diff = c - h
+    return torch.addcmul(h, u, diff), gate, c, u, diff  # h' = h + u * (c - h)
 
 
 class _GRUGates(torch.autograd.Function):
     @staticmethod
     def forward(ctx, parts: Tensor, h: Tensor, update_bias: float) -> Tensor:
-        reset, cand, update = parts.chunk(3, -1)
-        gate = torch.sigmoid(reset)
-        c = _tanh(gate * cand)
-        u = torch.sigmoid(update + update_bias) if update_bias else torch.sigmoid(update)
-        diff = c - h
-        ctx.save_for_backward(gate, cand, c, u, diff)
-        return torch.addcmul(h, u, diff)  # h + u * (c - h)
+        out, *kept = _formula(parts, h, update_bias)  # grad mode is off here: the fast tanh
+        ctx.update_bias = update_bias
+        ctx.save_for_backward(parts, h, *kept)
+        return out
 
     @staticmethod
-    @once_differentiable
     def backward(ctx, grad: Tensor):
-        gate, cand, c, u, diff = ctx.saved_tensors
-        grad_parts = grad_h = None
-        grad_c = grad * u
-        if ctx.needs_input_grad[1]:
-            grad_h = grad - grad_c
-        if ctx.needs_input_grad[0]:
-            grad_parts = torch.empty(*grad.shape[:-1], 3 * grad.shape[-1], dtype=grad.dtype, device=grad.device)
-            d_reset, d_cand, d_update = grad_parts.chunk(3, -1)
-            d_y = torch.ops.aten.tanh_backward(grad_c, c)  # dL/d(gate * cand)
-            torch.mul(d_y, gate, out=d_cand)
-            torch.ops.aten.sigmoid_backward.grad_input(d_y.mul_(cand), gate, grad_input=d_reset)
-            torch.ops.aten.sigmoid_backward.grad_input(grad.mul(diff), u, grad_input=d_update)
-        return grad_parts, grad_h, None
+        parts, h, gate, c, u, diff = ctx.saved_tensors
+        if torch.is_grad_enabled():  # create_graph: the same formulas on a recomputed forward, to any order
+            _, gate, c, u, diff = _formula(parts, h, ctx.update_bias)
+            return (*_backward(grad, parts, gate, c, u, diff, ctx.needs_input_grad, fused=False), None)
+        return (*_backward(grad, parts, gate, c, u, diff, ctx.needs_input_grad, fused=True), None)
+
+
+def _backward(grad, parts, gate, c, u, diff, needs_input_grad, fused: bool) -> tuple[Tensor | None, Tensor | None]:
+    """Gradients into ``parts`` and ``h``. ``fused``: write the three gate gradients straight into one tensor and
+    reuse temporaries in place (not differentiable); otherwise plain differentiable ops."""
+    cand = parts.chunk(3, -1)[1]
+    grad_c = grad * u
+    grad_h = grad - grad_c if needs_input_grad[1] else None
+    if not needs_input_grad[0]:
+        return None, grad_h
+    if not fused:
+        d_y = grad_c * (1.0 - c * c)  # dL/d(gate * cand)
+        d_reset = d_y * cand * gate * (1.0 - gate)
+        d_update = grad * diff * u * (1.0 - u)
+        return torch.cat([d_reset, d_y * gate, d_update], -1), grad_h
+    grad_parts = torch.empty(*grad.shape[:-1], 3 * grad.shape[-1], dtype=grad.dtype, device=grad.device)
+    d_reset, d_cand, d_update = grad_parts.chunk(3, -1)
+    d_y = torch.ops.aten.tanh_backward(grad_c, c)
+    torch.mul(d_y, gate, out=d_cand)
+    torch.ops.aten.sigmoid_backward.grad_input(d_y.mul_(cand), gate, grad_input=d_reset)
+    torch.ops.aten.sigmoid_backward.grad_input(grad.mul(diff), u, grad_input=d_update)
+    return grad_parts, grad_h
 
 
 def gru_gates(parts: Tensor, h: Tensor, update_bias: float = 0.0) -> Tensor:
@@ -69,4 +91,7 @@ def gru_gates(parts: Tensor, h: Tensor, update_bias: float = 0.0) -> Tensor:
             "and h [*, H] with the same leading dims."
         )
     dtype = torch.promote_types(parts.dtype, h.dtype)
-    return _GRUGates.apply(parts.to(dtype), h.to(dtype), float(update_bias))
+    parts, h = parts.to(dtype), h.to(dtype)
+    if torch._C._are_functorch_transforms_active():  # torch.func (grad, vmap, ...): the plain differentiable ops
+        return _formula(parts, h, float(update_bias))[0]
+    return _GRUGates.apply(parts, h, float(update_bias))

@@ -14,7 +14,6 @@ from typing import Literal, NamedTuple
 
 import torch
 from torch import Tensor
-from torch.autograd.function import once_differentiable
 
 __all__ = [
     "RefinedShortcuts",
@@ -327,19 +326,21 @@ def refine_shortcuts(
 
 
 class _FeatureDistance(torch.autograd.Function):
-    """``||a - b||_2`` over the last dim; the backward scales the forward's ``a - b`` by ``+-g / n``."""
+    """``||a - b||_2`` over the last dim. The backward scales the forward's ``a - b`` by ``+-g / n``; under
+    ``create_graph=True`` it recomputes ``a - b`` from the inputs instead, so that higher derivatives stay exact."""
 
     @staticmethod
     def forward(ctx, a: Tensor, b: Tensor) -> Tensor:
         diff = a - b
         norm = torch.linalg.vector_norm(diff, dim=-1)
-        ctx.save_for_backward(diff, norm)
+        ctx.save_for_backward(a, b, norm, diff)
         return norm
 
     @staticmethod
-    @once_differentiable
     def backward(ctx, grad: Tensor):
-        diff, norm = ctx.saved_tensors
+        a, b, norm, diff = ctx.saved_tensors
+        if torch.is_grad_enabled():  # create_graph: a - b with its graph
+            diff = a - b
         scale = torch.where(norm > 0, grad / norm, torch.zeros_like(norm)).unsqueeze(-1)
         grad_a = diff * scale if ctx.needs_input_grad[0] else None
         grad_b = diff * -scale if ctx.needs_input_grad[1] else None
@@ -356,6 +357,8 @@ def feature_distance(a: Tensor, b: Tensor) -> Tensor:
     """
     if a.shape != b.shape:
         raise ValueError(f"feature_distance: a {tuple(a.shape)} and b {tuple(b.shape)} must have the same shape.")
+    if torch._C._are_functorch_transforms_active():  # torch.func (grad, vmap, ...): the plain differentiable ops
+        return torch.linalg.vector_norm(a - b, dim=-1)
     return _FeatureDistance.apply(a, b)
 
 
