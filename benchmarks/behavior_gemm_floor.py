@@ -73,6 +73,25 @@ def replayer(calls: list[tuple]):
     return replay
 
 
+def print_shapes(calls: list[tuple]) -> None:
+    """The recorded matmuls grouped by op and operand shapes (``A x B``), largest GFLOP first."""
+    groups: dict[tuple, list[float]] = {}
+    for func, layout, _ in calls:
+        a, b = _operands(layout)
+        batch = a[0] if len(a) == 3 else 1
+        entry = groups.setdefault((func.__name__.split(".")[0], a, b), [0, 0.0])
+        entry[0] += 1
+        entry[1] += 2.0 * batch * a[-2] * a[-1] * b[-1] / 1e9
+    for (op, a, b), (count, total) in sorted(groups.items(), key=lambda kv: -kv[1][1]):
+        print(f"  {op:<7} {str(a):>16} x {str(b):<16} {count:>4} calls {total:7.2f} GFLOP")
+
+
+def _operands(layout: list) -> tuple[tuple, tuple]:
+    """The shapes of a recorded matmul's two multiplied operands (the last two tensor arguments)."""
+    shapes = [item[0] for item in layout if isinstance(item, tuple)]
+    return shapes[-2], shapes[-1]
+
+
 def timed(fn) -> float:
     start = time.perf_counter()
     fn()
@@ -83,6 +102,7 @@ def main(argv=None) -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--reps", type=int, default=6, help="timed turns of each configuration and replay (6)")
     parser.add_argument("--threads", type=int, default=2, help="torch intra-op threads (2)")
+    parser.add_argument("--shapes", action="store_true", help="also print each configuration's matmuls by shape")
     parser.add_argument("--batch", type=int, default=16, help="sequences per batch (16)")
     parser.add_argument("--length", type=int, default=50, help="sequence length (50): batch x length start states")
     own = parser.parse_args(argv)
@@ -109,6 +129,8 @@ def main(argv=None) -> None:
                 "a matmul op is not recorded (add it to _GEMMS)."
             )
         print(f"{name}: {len(recorder.calls)} matrix multiplies per update, {gflop[name]:.1f} GFLOP")
+        if own.shapes:
+            print_shapes(recorder.calls)
     runs = {(name, part): [] for name in updates for part in ("update", "gemm")}
     jobs = [(name, "update", updates[name]) for name in updates] + [(name, "gemm", replays[name]) for name in updates]
     for _, _, fn in jobs:  # warm-up
