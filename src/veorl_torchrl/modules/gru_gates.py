@@ -23,6 +23,8 @@ from __future__ import annotations
 import torch
 from torch import Tensor
 
+from veorl_torchrl.modules.functorch_state import functorch_active
+
 __all__ = ["gru_gates"]
 
 
@@ -92,6 +94,6 @@ def gru_gates(parts: Tensor, h: Tensor, update_bias: float = 0.0) -> Tensor:
         )
     dtype = torch.promote_types(parts.dtype, h.dtype)
     parts, h = parts.to(dtype), h.to(dtype)
-    if torch._C._are_functorch_transforms_active():  # torch.func (grad, vmap, ...): the plain differentiable ops
+    if functorch_active():  # torch.func (grad, vmap, ...): the plain differentiable ops
         return _formula(parts, h, float(update_bias))[0]
     return _GRUGates.apply(parts, h, float(update_bias))

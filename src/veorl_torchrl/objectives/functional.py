@@ -15,6 +15,8 @@ from typing import Literal, NamedTuple
 import torch
 from torch import Tensor
 
+from veorl_torchrl.modules.functorch_state import functorch_active
+
 __all__ = [
     "RefinedShortcuts",
     "categorical_kl",
@@ -357,7 +359,7 @@ def feature_distance(a: Tensor, b: Tensor) -> Tensor:
     """
     if a.shape != b.shape:
         raise ValueError(f"feature_distance: a {tuple(a.shape)} and b {tuple(b.shape)} must have the same shape.")
-    if torch._C._are_functorch_transforms_active():  # torch.func (grad, vmap, ...): the plain differentiable ops
+    if functorch_active():  # torch.func (grad, vmap, ...): the plain differentiable ops
         return torch.linalg.vector_norm(a - b, dim=-1)
     return _FeatureDistance.apply(a, b)
 
