@@ -232,8 +232,6 @@ class MLP(nn.Module):
     def forward(self, x: Tensor) -> Tensor:
         if x.shape[-1] != self.in_features:
             raise ValueError(f"MLP: expected inputs of size {self.in_features} in the last dim, got {tuple(x.shape)}.")
-        if x.dim() == 2:
-            return row_blocked(self.net, x)
         # On flat rows: a Linear returns a view for a [*, T, F] input, and an in-place activation on a view clones
         # the whole output again in the backward pass.
         out = row_blocked(self.net, x.reshape(-1, x.shape[-1]))

@@ -55,10 +55,10 @@ class _GRUGates(torch.autograd.Function):
     @staticmethod
     def backward(ctx, grad: Tensor):
         parts, h, gate, c, u, diff = ctx.saved_tensors
-        if torch.is_grad_enabled():  # create_graph: the same formulas on a recomputed forward, to any order
+        fused = not torch.is_grad_enabled()
+        if not fused:  # create_graph: the same formulas on a recomputed forward, to any order
             _, gate, c, u, diff = _formula(parts, h, ctx.update_bias)
-            return (*_backward(grad, parts, gate, c, u, diff, ctx.needs_input_grad, fused=False), None)
-        return (*_backward(grad, parts, gate, c, u, diff, ctx.needs_input_grad, fused=True), None)
+        return (*_backward(grad, parts, gate, c, u, diff, ctx.needs_input_grad, fused=fused), None)
 
 
 def _backward(grad, parts, gate, c, u, diff, needs_input_grad, fused: bool) -> tuple[Tensor | None, Tensor | None]:
