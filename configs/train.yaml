@@ -1,7 +1,8 @@
 # Train VeoRL (all three stages), evaluate, and write a report folder:
 #   veorl train env=metaworld_drawer_open preset=cpu_small data.target_dir=data/metaworld/drawer-open/medium
 # Groups: env (the benchmark task), algorithm (veorl | dreamerv2 | veorl_no_latent | veorl_no_intrinsic |
-# veorl_no_source | veorl_no_mmd), model (sizes), logger, preset (debug | cpu_small | paper | reference).
+# veorl_no_source | veorl_no_mmd | veorl_paper_mmd), model (sizes: paper | small | debug | minedojo_paper), logger,
+# preset (debug | cpu_small | cpu_bench | paper | reference | minedojo_paper).
 # Every key and its meaning: src/veorl_torchrl/config.py (TrainConfig). Bad values fail before training starts.
 defaults:
   - train_schema
@@ -44,7 +45,8 @@ optim:
   grad_clip: 100.0
 
 schedule:
-  # sequential: BAN, then world model, then policy (reference code) | alternating: the paper's Algorithm 1
+  # sequential: BAN, then world model, then policy (reference code; the paper gives no round sizes) |
+  # alternating: the paper's Algorithm 1
   kind: sequential
   ban_updates: 40000
   world_model_updates: 40000

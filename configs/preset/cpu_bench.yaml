@@ -29,6 +29,9 @@ schedule:
 algorithm:
   behavior:
     slow_interval: 100
+    # the committed benchmarks/results/cpu_small* were measured with this horizon (15 steps = 16 states, the
+    # default before it became the paper's L = 15 states, horizon 14); kept so that the protocol reproduces them
+    horizon: 15
 optim:
   model_lr: 6.0e-4
   actor_lr: 1.0e-4

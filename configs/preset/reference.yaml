@@ -3,7 +3,9 @@
 # reproducing the authors' code: MLP-projected 8-d codes, squared VQ distance, regression F_BC, no BC in the BAN
 # stage, detached F_BC input, reference shortcut sequences, unmasked plan KL, separate BAN encoder and plan
 # decoder (warm-started at the hand-over), omega = 1, untruncated Normal actions, time-reversed lambda-returns,
-# r_hat(s_t) rewards, detached value bootstrap, batch 50 x 50, 10 evaluation episodes.
+# r_hat(s_t) rewards, detached value bootstrap, batch 50 x 50, 10 evaluation episodes. Not offered: the code's
+# stage-2 MMD over zero-padded frames (the default algorithm.world_model.mmd_form=shortcut stays). Already the
+# defaults: its kernel-4 encoder and its 15 imagined states (horizon=14).
 defaults:
   - override /model: paper
 model:

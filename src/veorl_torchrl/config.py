@@ -117,6 +117,9 @@ class WorldModelLossConfig:
 
     mmd_weight: float = 5.0
     mmd_kind: str = "linear"
+    # shortcut: MMD here too, kept source shortcut frames vs target trunk frames (ours; the reference code has a
+    # padded-frame MMD here) | none: MMD in the BAN stage only (the paper's Algorithm 1)
+    mmd_form: str = "shortcut"
     use_source: bool = True
     trunk: dict[str, Any] = field(default_factory=dict)  # TrunkLoss keyword arguments
     plan: dict[str, Any] = field(default_factory=dict)  # PlanNetLoss keyword arguments
@@ -126,7 +129,7 @@ class WorldModelLossConfig:
 class BehaviorConfig:
     """Stage 3: imagination, actor and critic (``ImaginationActorLoss`` / ``LatentActor`` arguments)."""
 
-    horizon: int = 15
+    horizon: int = 14  # H steps: H + 1 states s_0 .. s_H, H targets; the paper's L = H + 1 = 15
     plan_stream: str = "rerooted"  # rerooted (reference code) | persistent | none (trunk only: dreamerv2)
     omega: float | None = None  # None: the paper's value for env.benchmark
     gamma: float = 0.99
@@ -136,7 +139,9 @@ class BehaviorConfig:
     actor_dist: str | None = None  # None: truncated_normal (continuous) or onehot (discrete); normal = reference
     use_latent: bool = True
     slow_interval: int = 100
-    reward_alignment: str = "next"  # next | current (reference code)
+    # next: r_hat(s_{t+1}), our correction (the reward head learns the DreamerV2 layout, reward on arrival) |
+    # current: r_hat(s_t), the paper's Eq. 6 as written and the reference code
+    reward_alignment: str = "next"
     reverse_lambda_bug: bool = False
     value_stop_grad: bool = False
     use_discount_head: bool = False
@@ -242,6 +247,7 @@ _CHOICES = {
     "algorithm.ban.vq_distance": ("l2", "squared"),
     "algorithm.ban.mmd_kind": ("linear", "kernel"),
     "algorithm.world_model.mmd_kind": ("linear", "kernel"),
+    "algorithm.world_model.mmd_form": ("shortcut", "none"),
     "algorithm.behavior.plan_stream": ("rerooted", "persistent", "none"),
     "algorithm.behavior.actor_dist": (None, "truncated_normal", "normal", "onehot"),
     "algorithm.behavior.reward_alignment": ("next", "current"),

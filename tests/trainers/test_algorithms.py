@@ -24,6 +24,7 @@ CHANGES = {
     "veorl_no_source": {"algorithm.ban.mmd_weight", "algorithm.world_model.mmd_weight",
                         "algorithm.world_model.use_source"},
     "veorl_no_mmd": {"algorithm.ban.mmd_weight", "algorithm.world_model.mmd_weight"},
+    "veorl_paper_mmd": {"algorithm.world_model.mmd_form"},
     "dreamerv2": {"algorithm.name", "algorithm.behavior.plan_stream", "algorithm.behavior.omega",
                   "algorithm.behavior.use_latent", "algorithm.ban.mmd_weight", "algorithm.world_model.mmd_weight",
                   "algorithm.world_model.use_source"},
@@ -104,6 +105,28 @@ def test_no_mmd_keeps_the_source_clips_for_the_plan_net_only(data):
     assert run.stages["ban"].members == ("target",)  # the BAN stage reads source frames only for the MMD
     assert "source" in run.stages["world_model"].members
     assert run.stages["world_model"].steps[0].loss.mmd_weight == 0.0
+
+
+def _world_model_batch(run):
+    from tensordict import TensorDict
+
+    members = run.stages["world_model"].members
+    return TensorDict({m: run.buffers[m].sample().exclude("index", "collector") for m in members}, batch_size=[])
+
+
+def test_paper_mmd_drops_the_world_model_mmd_and_keeps_the_ban_one(data):
+    _, ours = _build(data)
+    _, paper = _build(data, "algorithm=veorl_paper_mmd")
+    assert paper.stages["ban"].members == ("target", "source")  # the BAN stage keeps its MMD (Algorithm 1)
+    assert paper.stages["ban"].steps[0].loss.mmd_weight == 5.0
+    batch = _world_model_batch(ours)
+    out_ours = ours.stages["world_model"].steps[0].loss(batch)
+    out_paper = paper.stages["world_model"].steps[0].loss(batch)
+    assert "loss_mmd" in out_ours.keys() and float(out_ours["mmd"]) > 0
+    assert "loss_mmd" not in out_paper.keys() and "mmd" not in out_paper.keys()
+    assert "loss_plan_source_image" in out_paper.keys()  # the plan net still trains on the source clips
+    ban_batch = _world_model_batch(paper).select("target", "source")
+    assert float(paper.stages["ban"].steps[0].loss(ban_batch)["mmd"]) > 0
 
 
 def test_no_intrinsic_and_no_latent_switches(data):

@@ -30,7 +30,7 @@ ENVS = {
     "highway": ("highway", "highway"),
     "crafter": ("crafter/harvest_log", "crafter"),
 }
-PRESETS = ("debug", "cpu_small", "cpu_bench", "paper", "reference")
+PRESETS = ("debug", "cpu_small", "cpu_bench", "paper", "reference", "minedojo_paper")
 
 
 @pytest.fixture(scope="module")
@@ -88,6 +88,11 @@ def test_default_config_is_the_paper_form(compose):
     assert cfg.schedule.kind == "sequential"
     assert list(cfg.schedule.handover) == list(HANDOVERS)
     assert cfg.stop_after is None
+    # the paper's L = 15 imagined states is 14 steps (README "Paper form and reference-code form")
+    assert cfg.algorithm.behavior.horizon == 14
+    # our corrections, each one key away from the paper's form (README table)
+    assert cfg.algorithm.behavior.reward_alignment == "next"  # "current" is Eq. 6 as written
+    assert cfg.algorithm.world_model.mmd_form == "shortcut"  # "none" is Algorithm 1's BAN-stage-only MMD
 
 
 def test_yaml_defaults_match_the_dataclass_defaults(compose):
@@ -173,6 +178,60 @@ def test_paper_preset(compose):
     assert cfg.model.units == 400 and cfg.data.window_length == 200
 
 
+def test_cpu_bench_keeps_the_horizon_its_committed_results_were_measured_with(compose):
+    assert compose("preset=cpu_bench").algorithm.behavior.horizon == 15
+    assert compose("preset=cpu_small").algorithm.behavior.horizon == 14
+
+
+def test_minedojo_paper_preset_gives_the_papers_minedojo_column(compose):
+    cfg = compose("env=crafter", "preset=minedojo_paper")
+    model = cfg.model
+    assert (model.deter_dim, model.hidden_dim, model.cnn_depth) == (4096, 1024, 96)
+    assert (model.stoch_type, model.stoch_dim, model.num_classes) == ("categorical", 32, 32)
+    assert (model.actor_layers, model.critic_layers, model.num_codes) == (5, 5, 50)
+    assert (cfg.optim.model_lr, cfg.optim.actor_lr, cfg.optim.value_lr) == (1e-4, 3e-5, 3e-5)
+    behavior = cfg.algorithm.behavior
+    assert (behavior.entropy_coef, behavior.omega, behavior.rho, behavior.horizon) == (3e-4, 1e-5, 1.0, 14)
+    assert cfg.schedule.ban_updates == 30000 and cfg.device == "cuda"
+    # the default crafter setting is the CPU-sized one
+    assert compose("env=crafter").model.deter_dim == 200
+
+
+def test_minedojo_paper_sizes_reach_the_built_modules(compose, data):
+    """The MineDojo sizes build (on the CPU, a few seconds) and reach every module they name."""
+    import torch
+
+    from veorl_torchrl.trainers.build import build_run, check_inputs
+
+    cfg = compose(
+        "preset=minedojo_paper",
+        "device=cpu",
+        "env.image_size=32",
+        f"data.target_dir={data['target']}",
+        f"data.source_dir={data['source']}",
+        "data.batch_length=8",
+        "data.window_length=12",
+        "data.source_length=6",
+    )
+    torch.manual_seed(0)
+    run = build_run(cfg, check_inputs(cfg, progress=False))
+    wm = run.world_model
+    assert wm.trunk.deter_dim == wm.plan.deter_dim == 4096
+    assert wm.trunk.stoch_size == wm.plan.stoch_size == 32 * 32
+    assert wm.trunk.feature_dim == 4096 + 32 * 32
+    assert wm.encoder.net[0].out_channels == 96
+    assert wm.trunk.input_stoch.out_features == wm.plan.input_stoch.out_features == 1024  # RSSM units
+    assert wm.discount_head is not None
+    for net, layers in ((run.actor, 5), (run.critic, 5)):
+        linears = [m for m in net.modules() if isinstance(m, torch.nn.Linear)]
+        assert len(linears) == layers + 1 and linears[0].out_features == 400, type(net).__name__
+    lrs = {name: opt.param_groups[0]["lr"] for name, opt in run.optimizers.items()}
+    assert lrs == {"model": 1e-4, "actor": 3e-5, "value": 3e-5}
+    actor_loss = run.stages["policy"].steps[0].loss
+    assert (actor_loss.omega, actor_loss.rho, actor_loss.entropy_coef) == (1e-5, 1.0, 3e-4)
+    assert actor_loss.imagination.horizon == 14
+
+
 def test_command_line_overrides_win_over_the_preset(compose):
     cfg = compose("preset=debug", "env.image_size=48", "model.cnn_depth=8", "seed=3")
     assert cfg.env.image_size == 48
@@ -193,6 +252,10 @@ def test_alternating_debug_schedule_validates(compose):
         ("schedule.kind=random", ["schedule.kind", "'random'", "['sequential', 'alternating']"]),
         ("logger.backend=mlflow", ["logger.backend", "'mlflow'", "['csv', 'tensorboard', 'wandb', 'none']"]),
         ("env.benchmark=dmc", ["env.benchmark", "'dmc'", "['metaworld', 'highway', 'crafter']"]),
+        (
+            "algorithm.world_model.mmd_form=padded",
+            ["algorithm.world_model.mmd_form", "'padded'", "['shortcut', 'none']"],
+        ),
         (
             "algorithm.behavior.actor_dist=beta",
             ["algorithm.behavior.actor_dist", "'beta'", "[None, 'truncated_normal', 'normal', 'onehot']"],

@@ -10,6 +10,9 @@ From start states ``s_0`` (detached trunk posteriors of a target batch), for ``t
 3. the actor samples ``a_t ~ pi(s_t, a_bar_t)`` (reparameterised / straight-through);
 4. the trunk net steps ``s_{t+1} = Trunk(s_t, a_t)``.
 
+Horizon ``H`` steps: ``H + 1`` states ``s_0 .. s_H``, ``H`` targets; the paper's ``L = H + 1`` (the default
+``H = 14`` gives the paper's and the reference code's ``L = 15`` states).
+
 The rollout keeps the graph through the world model's *activations*, so the actor gets gradients through the
 dynamics, the reward head and the plan step; the world model's *parameters* must be frozen by the caller
 (the loss modules do it) so that no world-model weight is trained here.
@@ -50,7 +53,9 @@ class TwoStreamImagination(TensorDictModuleBase):
     Args:
         world_model: the trained :class:`~veorl_torchrl.modules.world_model.VeoRLWorldModel`.
         actor: the :class:`~veorl_torchrl.modules.actor_critic.LatentActor`.
-        horizon: imagination horizon ``H`` (15).
+        horizon: imagination horizon ``H`` in steps (14): ``H + 1`` states ``s_0 .. s_H`` and ``H`` transitions,
+            so ``H`` lambda-targets; the paper's ``L = H + 1`` (``L = 15`` states, as the reference code's 15
+            imagined states with 14 targets).
         plan_stream: ``"rerooted"`` (reference code), ``"persistent"``, or ``"none"``: the trunk net alone, no
             latent behaviour and no plan-net prediction (offline DreamerV2, the paper's baseline; the actor must be
             built with ``use_latent=False``, and the output has no ``plan_feature``, ``latent``, ``latent_index``).
@@ -71,7 +76,7 @@ class TwoStreamImagination(TensorDictModuleBase):
         world_model: VeoRLWorldModel,
         actor: LatentActor,
         *,
-        horizon: int = 15,
+        horizon: int = 14,
         plan_stream: PlanStream = "rerooted",
         sample: bool = True,
     ) -> None:

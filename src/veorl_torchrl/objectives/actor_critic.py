@@ -1,7 +1,8 @@
 """Stage-3 losses: the latent-conditioned actor and critic trained in two-stream imagination (paper Sec. 3.3).
 
 ``ImaginationActorLoss`` rolls :class:`~veorl_torchrl.modules.imagination.TwoStreamImagination` from detached
-trunk posteriors, forms the rewards ``r_t = r_hat(s_{t+1}) + omega * r_bar_{t+1}`` with the intrinsic reward
+trunk posteriors, forms the rewards ``r_t = r_hat(s_{t+1}) + omega * r_bar_{t+1}`` (``reward_alignment="next"``,
+our correction of Eq. 6's ``r_hat(s_t) + omega * r_bar_t``, which ``"current"`` gives) with the intrinsic reward
 ``r_bar = -|| feature(s) - feature(s_bar) ||_2`` pulling trunk rollouts towards the plan net's predictions, the
 lambda-returns ``V_lambda`` from the slow critic, and the actor loss
 
@@ -90,9 +91,11 @@ class ImaginationActorLoss(KeyedLoss):
         rho: 0 dynamics backpropagation (continuous), 1 REINFORCE (discrete), or a mix.
         entropy_coef: ``eta`` (1e-4; the reference code's MineDojo setting is 3e-4).
         use_discount_head: multiply ``gamma`` by the world model's predicted continuation (MineDojo setting).
-        reward_alignment: ``"next"`` (default: the reward of ``s_t -> s_{t+1}`` is ``r_hat(s_{t+1})``, the DreamerV2
-            data layout the reward head is trained on) or ``"current"`` (the reference code: ``r_hat(s_t)`` for
-            ``t = 0 .. H-1``, so the start state's reward counts and the last state's does not).
+        reward_alignment: ``"next"`` (default, our correction: the reward of ``s_t -> s_{t+1}`` is ``r_hat(s_{t+1})``,
+            the DreamerV2 data layout the reward head is trained on, where row ``t`` holds the reward of arriving
+            at ``o_t``) or ``"current"`` (the paper's Eq. 6 as written, ``r_hat(s_t) + omega * r_bar_t``, and the
+            reference code: ``r_hat(s_t)`` for ``t = 0 .. H-1``, so the start state's reward counts and the last
+            state's does not).
         reverse_lambda_bug: reproduce the reference code's time-reversed lambda-returns (off; a bug, see README).
         value_stop_grad: detach the imagined states before the slow critic values them (the reference code's
             ``behavior_stop_grad`` also covers the critic input), so the dynamics gradient reaches the actor only

@@ -21,17 +21,22 @@ from veorl_torchrl.objectives.trunk import TrunkLoss
 
 __all__ = ["TwoStreamWorldModelLoss"]
 
+_MMD_FORMS = ("shortcut", "none")
+
 
 class TwoStreamWorldModelLoss(KeyedLoss):
     """:class:`TrunkLoss` on target sequences + :class:`PlanNetLoss` on refined windows + MMD.
 
-    The MMD term compares the encoder's embeddings of the real (unpadded) source plan frames with those of
-    the target trunk frames. It needs source data; it is skipped when ``mmd_weight`` is 0 or
-    ``use_source`` is False.
+    The MMD term (``mmd_form="shortcut"``, the default) compares the encoder's embeddings of the real
+    (unpadded) source shortcut frames with those of the target trunk frames. The paper's Algorithm 1 has MMD
+    only in the BAN stage (``mmd_form="none"``); the reference code has it here too, over the zero-padded
+    shortcut frames of both domains (padding biases the means, so that form is not offered). It needs source
+    data; it is skipped when ``mmd_weight`` is 0, ``mmd_form`` is ``"none"`` or ``use_source`` is False.
 
     Args:
         world_model: the :class:`~veorl_torchrl.modules.world_model.VeoRLWorldModel`.
         mmd_weight: 5.0 (the reference code's); mmd_kind: ``"linear"`` or ``"kernel"``.
+        mmd_form: ``"shortcut"`` (MMD in this stage, as above) or ``"none"`` (no MMD in this stage: the paper).
         use_source: train the plan net on source clips (True).
         trunk_kwargs: keyword arguments of :class:`TrunkLoss` (KL settings, weights).
         plan_kwargs: keyword arguments of :class:`PlanNetLoss` (form, length caps, KL settings, flags).
@@ -61,17 +66,23 @@ class TwoStreamWorldModelLoss(KeyedLoss):
         *,
         mmd_weight: float = 5.0,
         mmd_kind: Literal["linear", "kernel"] = "linear",
+        mmd_form: Literal["shortcut", "none"] = "shortcut",
         use_source: bool = True,
         trunk_kwargs: dict | None = None,
         plan_kwargs: dict | None = None,
     ) -> None:
         if mmd_kind not in _KINDS:
             raise ValueError(f"TwoStreamWorldModelLoss: mmd_kind={mmd_kind!r}; expected one of {sorted(_KINDS)}.")
+        if mmd_form not in _MMD_FORMS:
+            raise ValueError(
+                f"TwoStreamWorldModelLoss: mmd_form={mmd_form!r}; expected one of {list(_MMD_FORMS)} ('none': MMD "
+                "in the BAN stage only, as the paper's Algorithm 1)."
+            )
         super().__init__()
         self.world_model = world_model
         self.trunk_loss = TrunkLoss(world_model, **(trunk_kwargs or {}))
         self.plan_loss = PlanNetLoss(world_model, use_source=use_source, **(plan_kwargs or {}))
-        self.mmd_weight, self.mmd_kind, self.use_source = mmd_weight, mmd_kind, use_source
+        self.mmd_weight, self.mmd_kind, self.mmd_form, self.use_source = mmd_weight, mmd_kind, mmd_form, use_source
         self._set_in_keys()
 
     def _set_in_keys(self) -> None:
@@ -94,7 +105,7 @@ class TwoStreamWorldModelLoss(KeyedLoss):
         out, target_embed, _ = self.trunk_loss.terms(tensordict)
         plan_out, source_embed = self.plan_loss.terms(tensordict)
         out.update(plan_out)
-        if self.mmd_weight > 0 and source_embed is not None:
+        if self.mmd_form != "none" and self.mmd_weight > 0 and source_embed is not None:
             value = mmd(source_embed, target_embed, self.mmd_kind)
             out["loss_mmd"] = self.mmd_weight * value
             out["mmd"] = value.detach()

@@ -304,6 +304,7 @@ def build_run(cfg: DictConfig, caches: dict[str, DatasetCache], *, load_init: bo
         world_model,
         mmd_weight=wml.mmd_weight,
         mmd_kind=wml.mmd_kind,
+        mmd_form=wml.mmd_form,
         use_source=wml.use_source,
         trunk_kwargs=dict(wml.trunk),
         plan_kwargs=plan_kwargs,
