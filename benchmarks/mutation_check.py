@@ -415,15 +415,19 @@ def probe() -> dict[str, float]:
     results: dict[str, float] = {}
 
     def record(prefix: str, out, modules: dict) -> None:
-        total = 0.0
+        """Each ``loss_*`` value, and the gradient norm each of them gives each module (term by term: a change
+        in a small term's gradient would drown in the sum's)."""
         for key, value in out.items():
-            if key.startswith("loss_"):
-                results[f"{prefix}/{key}"] = float(value)
-                total = total + value
-        for name, module in modules.items():
-            params = [p for p in module.parameters() if p.requires_grad]
-            grads = torch.autograd.grad(total, params, allow_unused=True, retain_graph=True)
-            results[f"{prefix}/grad/{name}"] = math.sqrt(sum(float(g.pow(2).sum()) for g in grads if g is not None))
+            if not key.startswith("loss_"):
+                continue
+            results[f"{prefix}/{key}"] = float(value.detach())
+            for name, module in modules.items():
+                params = [p for p in module.parameters() if p.requires_grad]
+                if not value.requires_grad or not params:
+                    continue
+                grads = torch.autograd.grad(value, params, allow_unused=True, retain_graph=True)
+                norm = math.sqrt(sum(float(g.pow(2).sum()) for g in grads if g is not None))
+                results[f"{prefix}/grad/{key}/{name}"] = norm
 
     def pixels(gen, *shape):
         return torch.randint(0, 256, (*shape, 3, 32, 32), dtype=torch.uint8, generator=gen)
@@ -464,10 +468,9 @@ def probe() -> dict[str, float]:
         td = batch(0, 3)
         if not discount_head:
             del td["target", "discount"]
+        torch.manual_seed(1)
+        record(f"stage1/dh{discount_head}", BehaviorAbstractionLoss(wm, alpha=0.7)(td), parts)
         for form in ("paper", "reference"):
-            torch.manual_seed(1)
-            out = BehaviorAbstractionLoss(wm)(td)
-            record(f"stage1/dh{discount_head}", out, parts)
             torch.manual_seed(1)
             out = TwoStreamWorldModelLoss(wm, plan_kwargs={"form": form})(td)
             record(f"stage2/{form}/dh{discount_head}", out, {**parts, "reward": wm.reward_head})
@@ -510,7 +513,10 @@ def probe() -> dict[str, float]:
         for _ in range(3):  # the slow copy's schedule
             slow.step()
         results[f"stage3/{i}/slow_copied"] = float(
-            sum(float((a - b).abs().sum()) for a, b in zip(slow.copy.parameters(), critic.parameters(), strict=True))
+            sum(
+                float((a - b).detach().abs().sum())
+                for a, b in zip(slow.copy.parameters(), critic.parameters(), strict=True)
+            )
         )
     return results
 
@@ -561,7 +567,8 @@ def _run_tests(copy_root: Path, tests: list[str], timeout: int) -> tuple[bool, s
     except subprocess.TimeoutExpired:
         return False, f"timed out after {timeout} s"
     failed = [line for line in proc.stdout.splitlines() if line.startswith(("FAILED", "ERROR"))]
-    return proc.returncode == 0, (failed[0] if failed else proc.stdout.strip().splitlines()[-1:] or [""])[0][:150]
+    last = proc.stdout.strip().splitlines()[-1:] or [""]
+    return proc.returncode == 0, (failed[0] if failed else last[0])[:150]
 
 
 def _check_imports_come_from(copy_root: Path) -> None:

@@ -79,6 +79,7 @@ class ModelConfig:
     """Sizes of the world model, the actor and the critic (``make_world_model`` arguments and the MLPs)."""
 
     cnn_depth: int = 32
+    encoder_kernel: int = 4  # 4, stride 2 (reference code); 3 is one reading of the paper's "Conv3-32"
     deter_dim: int = 200
     hidden_dim: int = 200
     stoch_dim: int = 50
@@ -261,6 +262,7 @@ _POSITIVE = (
     "data.batch_length",
     "data.source_length",
     "model.cnn_depth",
+    "model.encoder_kernel",
     "model.deter_dim",
     "model.hidden_dim",
     "model.stoch_dim",

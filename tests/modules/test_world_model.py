@@ -119,6 +119,14 @@ def test_64px_default_encoder_gives_1024_features():
     assert wm.decoder(torch.randn(1, wm.trunk.feature_dim)).shape == (1, 3, 64, 64)
 
 
+def test_encoder_kernel_3_reads_the_paper_table_as_3x3_convs():
+    wm = make_world_model(action_dim=2, image_size=64, cnn_depth=32, encoder_kernel=3, **SMALL)
+    convs = [m for m in wm.encoder.modules() if isinstance(m, torch.nn.Conv2d)]
+    assert [c.kernel_size for c in convs] == [(3, 3)] * 4 and all(c.stride == (2, 2) for c in convs)
+    assert wm.encoder.out_features == 256 * 3 * 3  # 64 -> 31 -> 15 -> 7 -> 3
+    assert wm.encoder(torch.zeros(2, 3, 64, 64, dtype=torch.uint8)).shape == (2, 2304)
+
+
 def test_make_rssm_passes_sizes():
     rssm = make_rssm(action_dim=3, embed_dim=5, deter_dim=7, hidden_dim=6, stoch_dim=2, stoch_type="categorical")
     assert (rssm.action_dim, rssm.embed_dim, rssm.deter_dim) == (3, 5, 7)

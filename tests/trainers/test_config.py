@@ -232,6 +232,24 @@ def test_minedojo_paper_sizes_reach_the_built_modules(compose, data):
     assert actor_loss.imagination.horizon == 14
 
 
+def test_encoder_kernel_reaches_the_built_encoder(compose, data):
+    import torch
+
+    from veorl_torchrl.trainers.build import build_run, check_inputs
+
+    cfg = compose(
+        "preset=debug",
+        "model.encoder_kernel=3",
+        f"data.target_dir={data['target']}",
+        f"data.source_dir={data['source']}",
+    )
+    run = build_run(cfg, check_inputs(cfg, progress=False))
+    kernels = {m.kernel_size for m in run.world_model.encoder.modules() if isinstance(m, torch.nn.Conv2d)}
+    assert kernels == {(3, 3)}
+    with pytest.raises(ConfigError, match=r"model.encoder_kernel=0 must be >= 1"):
+        compose("model.encoder_kernel=0")
+
+
 def test_command_line_overrides_win_over_the_preset(compose):
     cfg = compose("preset=debug", "env.image_size=48", "model.cnn_depth=8", "seed=3")
     assert cfg.env.image_size == 48

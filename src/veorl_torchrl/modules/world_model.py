@@ -106,6 +106,7 @@ def make_world_model(
     in_channels: int = 3,
     obs_dim: int | None = None,
     cnn_depth: int = 32,
+    encoder_kernel: int = 4,
     deter_dim: int = 200,
     hidden_dim: int = 200,
     stoch_dim: int = 50,
@@ -131,6 +132,8 @@ def make_world_model(
         action_dim: env action size (one-hot size for discrete actions).
         obs_type: ``"pixels"`` (conv encoder/decoder) or ``"vector"`` (MLP encoder/decoder, needs ``obs_dim``).
         image_size, in_channels, cnn_depth: conv encoder/decoder settings (64, 3, 32).
+        encoder_kernel: the encoder's conv kernel, stride 2: 4 (the reference code's, DreamerV2's) or 3 (one
+            reading of the paper's table, "Conv3-32").
         deter_dim, hidden_dim, stoch_dim, stoch_type, num_classes: RSSM settings, shared by both streams.
         num_codes, ban_projection, code_dim, ban_hidden, dead_code_steps: BAN settings (see
             :class:`BehaviorAbstractionNet`).
@@ -144,7 +147,11 @@ def make_world_model(
     """
     if obs_type == "pixels":
         encoder: nn.Module = ConvEncoder(
-            image_size=image_size, in_channels=in_channels, depth=cnn_depth, channels_last=channels_last
+            image_size=image_size,
+            in_channels=in_channels,
+            depth=cnn_depth,
+            kernel_size=encoder_kernel,
+            channels_last=channels_last,
         )
     elif obs_type == "vector":
         if obs_dim is None:
