@@ -387,6 +387,34 @@ MUTATIONS: tuple[Mutation, ...] = (
         "time-shift",
     ),
     _m(
+        "rssm_observe_action_lag",
+        "modules/rssm.py",
+        "deter = self._recurrent(stoch, deter, action_proj[:, t])",
+        "deter = self._recurrent(stoch, deter, action_proj[:, max(t - 1, 0)])",
+        "time-shift",
+    ),
+    _m(
+        "rssm_observe_embed_lead",
+        "modules/rssm.py",
+        "self.post_out(nn.functional.elu(self.post_deter(deter) + embed_proj[:, t], inplace=True))",
+        "self.post_out(nn.functional.elu(self.post_deter(deter) + embed_proj[:, min(t + 1, steps - 1)], inplace=True))",
+        "time-shift",
+    ),
+    _m(
+        "rssm_reset_ignored",
+        "modules/rssm.py",
+        "stoch, deter = stoch * keep, deter * keep",
+        "stoch, deter = stoch, deter",
+        "wrong-state",
+    ),
+    _m(
+        "quantizer_farthest_code",
+        "modules/quantizer.py",
+        "return dist.argmin(1).reshape(inputs.shape[:-1])",
+        "return dist.argmax(1).reshape(inputs.shape[:-1])",
+        "sign",
+    ),
+    _m(
         "stage2_mmd_domains_swapped",
         TS,
         "value = mmd(source_embed, target_embed, self.mmd_kind)",
@@ -589,6 +617,7 @@ def main() -> int:
     parser.add_argument("--only", nargs="*", help="mutation names to run (default: all)")
     parser.add_argument("--list", action="store_true", help="list the mutations and exit")
     parser.add_argument("--tests", nargs="*", default=list(DEFAULT_TESTS), help="test paths (default: %(default)s)")
+    parser.add_argument("--without", nargs="*", default=[], help="test files to leave out (pytest --ignore)")
     parser.add_argument("--timeout", type=int, default=300, help="seconds per test run (default 300)")
     parser.add_argument("--report", type=Path, default=REPORT, help="where to write the report")
     args = parser.parse_args()
@@ -614,9 +643,10 @@ def main() -> int:
             count = (copy_root / "veorl_torchrl" / m.file).read_text().count(m.old)
             if count != 1:
                 raise SystemExit(f"mutation_check: {m.name}: the line to mutate occurs {count} times in {m.file}.")
+        tests = [*args.tests, *(f"--ignore={path}" for path in args.without)]
         started = time.time()
         base = _run_probe(copy_root)
-        passed, why = _run_tests(copy_root, args.tests, args.timeout)
+        passed, why = _run_tests(copy_root, tests, args.timeout)
         if base is None or not passed:
             raise SystemExit(f"mutation_check: the unmutated code fails (probe ok: {base is not None}; tests: {why}).")
         rows = []
@@ -626,7 +656,7 @@ def main() -> int:
             path.write_text(original.replace(m.old, m.new))
             try:
                 effect = _effect(base, _run_probe(copy_root))
-                passed, why = _run_tests(copy_root, args.tests, args.timeout)
+                passed, why = _run_tests(copy_root, tests, args.timeout)
             finally:
                 path.write_text(original)
             rows.append((m, effect, not passed, why))
@@ -634,7 +664,7 @@ def main() -> int:
 
     lines = [
         "Mutation check of the loss maths (benchmarks/mutation_check.py)",
-        f"tests: {' '.join(args.tests)}; {len(rows)} mutations; {elapsed:.0f} s",
+        f"tests: {' '.join(tests)}; {len(rows)} mutations; {elapsed:.0f} s",
         "effect: what the probe sees change (value: some loss value; gradient: only a gradient; none: nothing; "
         "crash: the probe fails)",
         "",
