@@ -8,8 +8,8 @@ off by one, the wrong state, a dropped weight or stop-gradient. For each, on a p
    alignments, rho = 0 / 1 / 0.4, the discount head, both shortcut forms, both plan streams) and the gradient
    norm each loss gives every module; compared with the unmutated probe this says whether the mutation changes
    a loss *value*, only a *gradient*, or *nothing* the probe sees;
-2. the test selection (``tests/objectives`` and ``tests/modules`` by default) runs against the copy: the
-   mutation is *caught* if some test fails.
+2. the test selection (``tests/objectives`` and ``tests/modules`` by default, from a snapshot of ``tests/`` taken
+   with the package) runs against the copy: the mutation is *caught* if some test fails.
 
 A mutation that changes a loss value and is not caught is a hole in the tests: the script exits with status 1.
 Survivors that change nothing the probe sees must be listed in ``EQUIVALENT`` with the reason they are
@@ -567,7 +567,7 @@ def _effect(base: dict[str, float], mutant: dict[str, float] | None) -> str:
 # ------------------------------------------------------------------------------------------------ the driver
 def _env(copy_root: Path) -> dict[str, str]:
     env = dict(os.environ)
-    env["PYTHONPATH"] = str(copy_root) + os.pathsep + env.get("PYTHONPATH", "")
+    env["PYTHONPATH"] = str(copy_root / "src") + os.pathsep + env.get("PYTHONPATH", "")
     env["PYTHONDONTWRITEBYTECODE"] = "1"
     env.setdefault("MUJOCO_GL", "egl")
     env.setdefault("SDL_VIDEODRIVER", "offscreen")
@@ -591,7 +591,7 @@ def _run_tests(copy_root: Path, tests: list[str], timeout: int) -> tuple[bool, s
     cmd = [sys.executable, "-m", "pytest", *tests, "-x", "-q", "-p", "no:cacheprovider", "--no-header", "-rf", "-o",
            "addopts=", "--tb=no"]  # fmt: skip
     try:
-        proc = subprocess.run(cmd, cwd=REPO, env=_env(copy_root), capture_output=True, text=True, timeout=timeout)
+        proc = subprocess.run(cmd, cwd=copy_root, env=_env(copy_root), capture_output=True, text=True, timeout=timeout)
     except subprocess.TimeoutExpired:
         return False, f"timed out after {timeout} s"
     failed = [line for line in proc.stdout.splitlines() if line.startswith(("FAILED", "ERROR"))]
@@ -637,10 +637,16 @@ def main() -> int:
 
     with tempfile.TemporaryDirectory() as tmp:
         copy_root = Path(tmp)
-        shutil.copytree(PACKAGE, copy_root / "veorl_torchrl", ignore=shutil.ignore_patterns("__pycache__"))
+        # a snapshot of the package, the tests and their pytest settings: edits to the working tree during the
+        # run change nothing in it
+        skip = shutil.ignore_patterns("__pycache__")
+        package = copy_root / "src" / "veorl_torchrl"
+        shutil.copytree(PACKAGE, package, ignore=skip)
+        shutil.copytree(REPO / "tests", copy_root / "tests", ignore=skip)
+        shutil.copy2(REPO / "setup.cfg", copy_root / "setup.cfg")
         _check_imports_come_from(copy_root)
         for m in chosen:  # every mutation must apply to exactly one place of today's code
-            count = (copy_root / "veorl_torchrl" / m.file).read_text().count(m.old)
+            count = (package / m.file).read_text().count(m.old)
             if count != 1:
                 raise SystemExit(f"mutation_check: {m.name}: the line to mutate occurs {count} times in {m.file}.")
         tests = [*args.tests, *(f"--ignore={path}" for path in args.without)]
@@ -651,7 +657,7 @@ def main() -> int:
             raise SystemExit(f"mutation_check: the unmutated code fails (probe ok: {base is not None}; tests: {why}).")
         rows = []
         for m in tqdm(chosen, desc="mutations", unit="mutation"):
-            path = copy_root / "veorl_torchrl" / m.file
+            path = package / m.file
             original = path.read_text()
             path.write_text(original.replace(m.old, m.new))
             try:
@@ -664,6 +670,7 @@ def main() -> int:
 
     lines = [
         "Mutation check of the loss maths (benchmarks/mutation_check.py)",
+        f"{time.strftime('%Y-%m-%d')}: python benchmarks/{Path(__file__).name} {' '.join(sys.argv[1:])}".rstrip(),
         f"tests: {' '.join(tests)}; {len(rows)} mutations; {elapsed:.0f} s",
         "effect: what the probe sees change (value: some loss value; gradient: only a gradient; none: nothing; "
         "crash: the probe fails)",
