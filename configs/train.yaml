@@ -1,7 +1,7 @@
 # Train VeoRL (all three stages), evaluate, and write a report folder:
 #   veorl train env=metaworld_drawer_open preset=cpu_small data.target_dir=data/metaworld/drawer-open/medium
 # Groups: env (the benchmark task), algorithm (veorl | dreamerv2 | veorl_no_latent | veorl_no_intrinsic |
-# veorl_no_source | veorl_no_mmd | veorl_paper_mmd), model (sizes: paper | small | debug | minedojo_paper), logger,
+# veorl_no_source | veorl_no_mmd | veorl_stage2_mmd), model (sizes: paper | small | debug | minedojo_paper), logger,
 # preset (debug | cpu_small | cpu_bench | paper | reference | minedojo_paper).
 # Every key and its meaning: src/veorl_torchrl/config.py (TrainConfig). Bad values fail before training starts.
 defaults:

@@ -1,6 +1,6 @@
 # VeoRL as the paper describes it, apart from the corrections that README "Paper form and reference-code form" names
-# (the stage-2 MMD and the imagined rewards), each one key from the paper's form; the reference code's forms are
-# switches too (preset/reference.yaml).
+# (the imagined rewards), each one key from the paper's form; the reference code's forms are switches too
+# (preset/reference.yaml).
 name: veorl
 ban:
   alpha: 1.0
@@ -9,16 +9,23 @@ ban:
   mmd_weight: 5.0
   mmd_kind: linear
   behavior_cloning: true
+  # the one-step plan-net KL: free nats (floor of its batch mean; 0: none) and balance (DreamerV2's and the
+  # reference code's values)
+  free_nats: 1.0
+  kl_balance: 0.8
 world_model:
+  # the weight of a stage-2 MMD; used only with mmd_form=shortcut
   mmd_weight: 5.0
   mmd_kind: linear
-  # shortcut: MMD in this stage too, kept (unpadded) source shortcut frames vs target trunk frames (ours; the
-  # reference code's stage-2 MMD includes padded frames) | none: MMD in the BAN stage only (the paper's
-  # Algorithm 1; algorithm=veorl_paper_mmd)
-  mmd_form: shortcut
+  # none: MMD in the BAN stage only (the paper's Algorithm 1) | shortcut: MMD in this stage too, kept (unpadded)
+  # source shortcut frames vs target trunk frames (algorithm=veorl_stage2_mmd; the reference code's stage-2 MMD
+  # includes padded frames). none since the diagnosis of issue 16: with the stage-2 MMD the shared encoder
+  # shrinks its embeddings and the trunk KL stays at the free nats.
+  mmd_form: none
   use_source: true
-  trunk: {}
-  plan: {}
+  # TrunkLoss / PlanNetLoss keyword arguments (objectives/trunk.py, plan_net.py); free nats and KL balance as above
+  trunk: {free_nats: 1.0, kl_balance: 0.8}
+  plan: {free_nats: 1.0, kl_balance: 0.8}
 behavior:
   # H steps: H + 1 states s_0 .. s_H and H lambda-targets; the paper's L = H + 1 (L = 15, as the reference code)
   horizon: 14

@@ -27,6 +27,10 @@ schedule:
   world_model_updates: 2000
   policy_updates: 500
 algorithm:
+  world_model:
+    # the committed benchmarks/results/cpu_small* were measured with a stage-2 MMD (the default before it became
+    # the paper's BAN-stage-only MMD, mmd_form=none); kept so that the protocol reproduces them
+    mmd_form: shortcut
   behavior:
     slow_interval: 100
     # the committed benchmarks/results/cpu_small* were measured with this horizon (15 steps = 16 states, the

@@ -3,8 +3,8 @@
 # reproducing the authors' code: MLP-projected 8-d codes, squared VQ distance, regression F_BC, no BC in the BAN
 # stage, detached F_BC input, reference shortcut sequences, unmasked plan KL, separate BAN encoder and plan
 # decoder (warm-started at the hand-over), omega = 1, untruncated Normal actions, time-reversed lambda-returns,
-# r_hat(s_t) rewards, detached value bootstrap, batch 50 x 50, 10 evaluation episodes. Not offered: the code's
-# stage-2 MMD over zero-padded frames (the default algorithm.world_model.mmd_form=shortcut stays). Already the
+# r_hat(s_t) rewards, detached value bootstrap, batch 50 x 50, 10 evaluation episodes, and a stage-2 MMD
+# (mmd_form=shortcut, the closest offered form: the code's MMD over zero-padded frames is not offered). Already the
 # defaults: its kernel-4 encoder and its 15 imagined states (horizon=14).
 defaults:
   - override /model: paper
@@ -22,6 +22,7 @@ algorithm:
     vq_distance: squared
     behavior_cloning: false
   world_model:
+    mmd_form: shortcut
     plan: {form: reference, mask_kl: false, bc_detach_input: true}
   behavior:
     omega: 1.0

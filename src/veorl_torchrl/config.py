@@ -110,6 +110,12 @@ class BanConfig:
     mmd_weight: float = 5.0
     mmd_kind: str = "linear"  # linear | kernel
     behavior_cloning: bool = True  # the paper's l_plan has BC; the reference code has none in stage 1
+    # the one-step plan-net KL (DreamerV2's and the reference code's values): its batch-mean floor, prior share
+    free_nats: float = 1.0
+    kl_balance: float = 0.8
+
+
+_KL_DEFAULTS = {"free_nats": 1.0, "kl_balance": 0.8}
 
 
 @dataclass
@@ -118,12 +124,13 @@ class WorldModelLossConfig:
 
     mmd_weight: float = 5.0
     mmd_kind: str = "linear"
-    # shortcut: MMD here too, kept source shortcut frames vs target trunk frames (ours; the reference code has a
-    # padded-frame MMD here) | none: MMD in the BAN stage only (the paper's Algorithm 1)
-    mmd_form: str = "shortcut"
+    # none: MMD in the BAN stage only (the paper's Algorithm 1) | shortcut: MMD here too, kept source shortcut
+    # frames vs target trunk frames (ours; the reference code has a padded-frame MMD here)
+    mmd_form: str = "none"
     use_source: bool = True
-    trunk: dict[str, Any] = field(default_factory=dict)  # TrunkLoss keyword arguments
-    plan: dict[str, Any] = field(default_factory=dict)  # PlanNetLoss keyword arguments
+    # TrunkLoss / PlanNetLoss keyword arguments; the KL settings are spelled out (DreamerV2's values)
+    trunk: dict[str, Any] = field(default_factory=lambda: dict(_KL_DEFAULTS))
+    plan: dict[str, Any] = field(default_factory=lambda: dict(_KL_DEFAULTS))
 
 
 @dataclass
@@ -297,6 +304,12 @@ _WEIGHTS = (
     "algorithm.world_model.mmd_weight",
     "algorithm.behavior.entropy_coef",
 )
+# The KL settings of every stage: (free nats, KL balance) paths.
+_KL_SETTINGS = (
+    ("algorithm.ban.free_nats", "algorithm.ban.kl_balance"),
+    ("algorithm.world_model.trunk.free_nats", "algorithm.world_model.trunk.kl_balance"),
+    ("algorithm.world_model.plan.free_nats", "algorithm.world_model.plan.kl_balance"),
+)
 _RATES = ("optim.model_lr", "optim.actor_lr", "optim.value_lr", "optim.model_eps", "optim.eps", "optim.grad_clip")
 
 
@@ -363,6 +376,7 @@ def validate(cfg: DictConfig) -> None:
         value = _get(cfg, path)
         if value < 0:
             raise ConfigError(f"{path}={value} must be >= 0.")
+    _validate_kl_settings(cfg)
     if cfg.data.source_batch_size is not None and cfg.data.source_batch_size < 1:
         raise ConfigError(f"data.source_batch_size={cfg.data.source_batch_size} must be >= 1 or null (batch_size).")
     if cfg.eval.record > cfg.eval.episodes:
@@ -414,6 +428,34 @@ def validate(cfg: DictConfig) -> None:
             "data.source_dir is null but algorithm.ban.mmd_weight > 0 (MMD needs source frames); give the source "
             "clip folder or set algorithm.ban.mmd_weight=0."
         )
+    wml = cfg.algorithm.world_model
+    if wml.mmd_form != "none" and wml.mmd_weight > 0 and not wml.use_source:
+        raise ConfigError(
+            f"algorithm.world_model.mmd_form={wml.mmd_form!r} with algorithm.world_model.mmd_weight={wml.mmd_weight} "
+            "needs source frames in the world-model stage, but algorithm.world_model.use_source is false; set "
+            "algorithm.world_model.mmd_form=none (the paper), algorithm.world_model.mmd_weight=0 or "
+            "algorithm.world_model.use_source=true."
+        )
+
+
+def _validate_kl_settings(cfg: DictConfig) -> None:
+    """Free nats >= 0 and KL balance in [0, 1], for every stage's KL (an absent dict entry: the loss default)."""
+    for free_path, balance_path in _KL_SETTINGS:
+        free, balance = OmegaConf.select(cfg, free_path), OmegaConf.select(cfg, balance_path)
+        if free is not None and (not _is_number(free) or free < 0):
+            raise ConfigError(
+                f"{free_path}={free!r} must be a number >= 0 (the floor of the KL's batch mean; 0 turns it off, "
+                f"1.0 is DreamerV2's); set {free_path}=1.0."
+            )
+        if balance is not None and (not _is_number(balance) or not 0.0 <= balance <= 1.0):
+            raise ConfigError(
+                f"{balance_path}={balance!r} must be a number in [0, 1] (the prior-learning share of the KL "
+                f"gradient; 0.8 is DreamerV2's); set {balance_path}=0.8."
+            )
+
+
+def _is_number(value: Any) -> bool:
+    return isinstance(value, int | float) and not isinstance(value, bool)
 
 
 # What the offline DreamerV2 baseline must have (it has no BAN, plan net, source videos or latent behaviours).

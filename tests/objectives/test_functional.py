@@ -9,6 +9,7 @@ import torch
 from torch.distributions import Normal, OneHotCategorical, kl_divergence
 
 from veorl_torchrl.objectives.functional import (
+    embedding_stats,
     feature_distance,
     gaussian_kl,
     gaussian_nll,
@@ -283,6 +284,26 @@ def test_mmd_linear_bf16_input_returns_fp32():
     out = mmd_linear(source, target)
     assert out.dtype == torch.float32
     assert out.item() == pytest.approx(13.0)
+
+
+# ---------------------------------------------------------------------------------------------------------------
+# embedding_stats (encoder health)
+# ---------------------------------------------------------------------------------------------------------------
+
+
+def test_embedding_stats_hand_worked():
+    # four frames [B=2, T=2, D=2]: norms 3, 4, 5, 0 -> mean 3; dim 0 is (3, 0, 3, 0): variance 2.25 around 1.5,
+    # dim 1 is (0, 4, 4, 0): variance 4 around 2 (population variances, over all frames) -> mean 3.125
+    embed = torch.tensor([[[3.0, 0.0], [0.0, 4.0]], [[3.0, 4.0], [0.0, 0.0]]], dtype=torch.bfloat16, requires_grad=True)
+    var, norm = embedding_stats(embed)
+    assert var.item() == pytest.approx(3.125) and norm.item() == pytest.approx(3.0)
+    assert var.dtype == norm.dtype == torch.float32 and var.shape == norm.shape == ()
+    assert not var.requires_grad and not norm.requires_grad  # a diagnostic: no gradient
+    # a shrunk encoder: both scale down (variance with the square)
+    var_small, norm_small = embedding_stats(0.1 * embed.detach())
+    assert var_small.item() == pytest.approx(0.03125, rel=1e-2) and norm_small.item() == pytest.approx(0.3, rel=1e-2)
+    # one frame: variance 0, not NaN
+    assert embedding_stats(torch.tensor([[1.0, 2.0]]))[0].item() == 0.0
 
 
 def test_mmd_rejects_mismatched_dims():

@@ -104,6 +104,31 @@ def test_stage1_terms_and_diagnostics(wm):
     assert out["loss_plan_kl"] >= 1.0 - 1e-6  # free nats floor
 
 
+def test_encoder_health_diagnostics_in_both_stages_are_detached_and_not_losses(wm):
+    from veorl_torchrl.objectives.functional import embedding_stats
+
+    td = batch()
+    expected = {
+        "stage1": (BehaviorAbstractionLoss(wm), {"embed_var", "embed_norm", "source_embed_var", "source_embed_norm"}),
+        "stage1 (no MMD)": (BehaviorAbstractionLoss(wm, mmd_weight=0.0), {"embed_var", "embed_norm"}),
+        "trunk": (TrunkLoss(wm), {"embed_var", "embed_norm"}),
+        "stage2": (TwoStreamWorldModelLoss(wm), {"embed_var", "embed_norm", "source_embed_var", "source_embed_norm"}),
+        "stage2 (no source)": (TwoStreamWorldModelLoss(wm, use_source=False), {"embed_var", "embed_norm"}),
+    }
+    for name, (loss, keys) in expected.items():
+        out = loss(td)
+        assert keys == {k for k in out.keys() if "embed_" in k}, name
+        for key in keys:
+            assert not out[key].requires_grad and out[key].shape == () and float(out[key]) > 0, (name, key)
+    # they are the statistics of the encoder's target embeddings (the trunk's: wm.encoder on the target frames)
+    with torch.no_grad():
+        var, norm = embedding_stats(wm.encoder(td["target", "pixels"]))
+    out = TrunkLoss(wm)(td)
+    torch.testing.assert_close((out["embed_var"], out["embed_norm"]), (var, norm))
+    stage2 = TwoStreamWorldModelLoss(wm)(td)
+    torch.testing.assert_close((stage2["embed_var"], stage2["embed_norm"]), (var, norm))
+
+
 def test_stage1_straight_through_reaches_ban_but_not_codebook():
     wm = small_world_model(ban_projection="mlp", code_dim=3)
     out = BehaviorAbstractionLoss(wm, mmd_weight=0.0)(batch())

@@ -24,7 +24,7 @@ CHANGES = {
     "veorl_no_source": {"algorithm.ban.mmd_weight", "algorithm.world_model.mmd_weight",
                         "algorithm.world_model.use_source"},
     "veorl_no_mmd": {"algorithm.ban.mmd_weight", "algorithm.world_model.mmd_weight"},
-    "veorl_paper_mmd": {"algorithm.world_model.mmd_form"},
+    "veorl_stage2_mmd": {"algorithm.world_model.mmd_form"},
     "dreamerv2": {"algorithm.name", "algorithm.behavior.plan_stream", "algorithm.behavior.omega",
                   "algorithm.behavior.use_latent", "algorithm.ban.mmd_weight", "algorithm.world_model.mmd_weight",
                   "algorithm.world_model.use_source"},
@@ -114,9 +114,11 @@ def _world_model_batch(run):
     return TensorDict({m: run.buffers[m].sample().exclude("index", "collector") for m in members}, batch_size=[])
 
 
-def test_paper_mmd_drops_the_world_model_mmd_and_keeps_the_ban_one(data):
-    _, ours = _build(data)
-    _, paper = _build(data, "algorithm=veorl_paper_mmd")
+def test_default_has_the_papers_ban_stage_only_mmd_and_stage2_mmd_is_an_option(data):
+    _, paper = _build(data)  # algorithm=veorl: the paper's Algorithm 1
+    _, ours = _build(data, "algorithm=veorl_stage2_mmd")
+    assert paper.stages["world_model"].steps[0].loss.mmd_form == "none"
+    assert ours.stages["world_model"].steps[0].loss.mmd_form == "shortcut"
     assert paper.stages["ban"].members == ("target", "source")  # the BAN stage keeps its MMD (Algorithm 1)
     assert paper.stages["ban"].steps[0].loss.mmd_weight == 5.0
     batch = _world_model_batch(ours)

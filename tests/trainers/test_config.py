@@ -92,7 +92,11 @@ def test_default_config_is_the_paper_form(compose):
     assert cfg.algorithm.behavior.horizon == 14
     # our corrections, each one key away from the paper's form (README table)
     assert cfg.algorithm.behavior.reward_alignment == "next"  # "current" is Eq. 6 as written
-    assert cfg.algorithm.world_model.mmd_form == "shortcut"  # "none" is Algorithm 1's BAN-stage-only MMD
+    assert cfg.algorithm.world_model.mmd_form == "none"  # Algorithm 1's BAN-stage-only MMD
+    # every stage's KL settings are in the config, DreamerV2's values
+    assert (cfg.algorithm.ban.free_nats, cfg.algorithm.ban.kl_balance) == (1.0, 0.8)
+    assert dict(cfg.algorithm.world_model.trunk) == dict(cfg.algorithm.world_model.plan)
+    assert dict(cfg.algorithm.world_model.trunk) == {"free_nats": 1.0, "kl_balance": 0.8}
 
 
 def test_yaml_defaults_match_the_dataclass_defaults(compose):
@@ -157,7 +161,10 @@ def test_reference_preset_turns_on_the_reference_forms(compose):
     assert cfg.model.separate_ban_encoder is True and cfg.model.separate_plan_decoder is True
     assert cfg.algorithm.ban.vq_distance == "squared"
     assert cfg.algorithm.ban.behavior_cloning is False
-    assert dict(cfg.algorithm.world_model.plan) == {"form": "reference", "mask_kl": False, "bc_detach_input": True}
+    plan = {"form": "reference", "mask_kl": False, "bc_detach_input": True}
+    assert dict(cfg.algorithm.world_model.plan) == {**plan, "free_nats": 1.0, "kl_balance": 0.8}  # KL: defaults
+    # a stage-2 MMD, the closest offered form to the code's MMD over zero-padded frames
+    assert cfg.algorithm.world_model.mmd_form == "shortcut"
     assert cfg.data.batch_size == 50
 
 
@@ -181,6 +188,16 @@ def test_paper_preset(compose):
 def test_cpu_bench_keeps_the_horizon_its_committed_results_were_measured_with(compose):
     assert compose("preset=cpu_bench").algorithm.behavior.horizon == 15
     assert compose("preset=cpu_small").algorithm.behavior.horizon == 14
+
+
+def test_cpu_bench_keeps_the_stage2_mmd_its_committed_results_were_measured_with(compose):
+    assert compose("preset=cpu_bench").algorithm.world_model.mmd_form == "shortcut"
+    assert compose("preset=cpu_small").algorithm.world_model.mmd_form == "none"
+    # the ablations still mean what they say under the benchmark preset
+    no_mmd = compose("preset=cpu_bench", "algorithm=veorl_no_mmd").algorithm
+    assert no_mmd.ban.mmd_weight == no_mmd.world_model.mmd_weight == 0.0
+    no_source = compose("preset=cpu_bench", "algorithm=veorl_no_source").algorithm
+    assert no_source.world_model.mmd_weight == 0.0 and not no_source.world_model.use_source
 
 
 def test_minedojo_paper_preset_gives_the_papers_minedojo_column(compose):
@@ -404,6 +421,58 @@ def test_source_dir_null_with_mmd(check):
         check("data.source_dir=null", "algorithm.world_model.use_source=false")
     message = str(info.value)
     assert "data.source_dir" in message and "algorithm.ban.mmd_weight" in message
+
+
+def test_stage2_mmd_without_source_frames_is_refused(check):
+    with pytest.raises(ConfigError) as info:
+        check("algorithm.world_model.mmd_form=shortcut", "algorithm.world_model.use_source=false")
+    message = str(info.value)
+    for part in ("algorithm.world_model.mmd_form='shortcut'", "mmd_weight=5.0", "use_source is false",
+                 "algorithm.world_model.mmd_form=none"):  # fmt: skip
+        assert part in message
+    # the paper's form (the default) needs no source frames in that stage
+    assert not check("algorithm.world_model.use_source=false").algorithm.world_model.use_source
+
+
+@pytest.mark.parametrize(
+    ("override", "parts"),
+    [
+        ("algorithm.ban.free_nats=-0.5", ["algorithm.ban.free_nats=-0.5", ">= 0", "set algorithm.ban.free_nats=1.0"]),
+        ("algorithm.world_model.trunk.free_nats=-1", ["algorithm.world_model.trunk.free_nats=-1", ">= 0"]),
+        ("algorithm.world_model.plan.free_nats=abc", ["algorithm.world_model.plan.free_nats='abc'", "a number"]),
+        ("algorithm.ban.kl_balance=1.5", ["algorithm.ban.kl_balance=1.5", "in [0, 1]", "=0.8"]),
+        ("algorithm.world_model.plan.kl_balance=-0.1", ["algorithm.world_model.plan.kl_balance=-0.1", "in [0, 1]"]),
+    ],
+)
+def test_kl_settings_are_checked(check, override, parts):
+    with pytest.raises(ConfigError) as info:
+        check(override)
+    for part in parts:
+        assert part in str(info.value)
+
+
+def test_kl_settings_of_every_stage_reach_the_built_losses(compose, data):
+    from veorl_torchrl.trainers.build import build_run, check_inputs
+
+    def built(*overrides):
+        cfg = compose("preset=debug", f"data.target_dir={data['target']}", f"data.source_dir={data['source']}",
+                      *overrides)  # fmt: skip
+        return build_run(cfg, check_inputs(cfg, progress=False))
+
+    run = built(
+        "algorithm.ban.free_nats=0.25",
+        "algorithm.ban.kl_balance=0.5",
+        "algorithm.world_model.trunk.free_nats=0.0",
+        "algorithm.world_model.trunk.kl_balance=0.6",
+        "algorithm.world_model.plan.free_nats=3.0",
+    )
+    ban, wm = run.stages["ban"].steps[0].loss, run.stages["world_model"].steps[0].loss
+    assert (ban.free_nats, ban.kl_balance) == (0.25, 0.5)
+    assert (wm.trunk_loss.free_nats, wm.trunk_loss.kl_balance) == (0.0, 0.6)
+    assert (wm.plan_loss.free_nats, wm.plan_loss.kl_balance) == (3.0, 0.8)
+    # the offline DreamerV2 baseline's world model is the trunk loss alone: the same key
+    dreamer = built("algorithm=dreamerv2", "algorithm.world_model.trunk.free_nats=2.0")
+    assert dreamer.stages["world_model"].steps[0].loss.free_nats == 2.0
 
 
 def test_source_dir_null_is_fine_without_source_users(check):

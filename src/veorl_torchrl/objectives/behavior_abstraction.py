@@ -15,6 +15,7 @@ from tensordict.utils import NestedKey
 
 from veorl_torchrl.data import keys
 from veorl_torchrl.modules.world_model import VeoRLWorldModel
+from veorl_torchrl.objectives.functional import embedding_stats
 from veorl_torchrl.objectives.keyed_loss import KeyedLoss
 from veorl_torchrl.objectives.mmd import _KINDS, mmd
 from veorl_torchrl.objectives.sequence_terms import PlanSequence, plan_sequence_terms, shift_left
@@ -49,8 +50,10 @@ class BehaviorAbstractionLoss(KeyedLoss):
     Reads ``target_pixels`` ``[B, T, C, H, W]`` (``("target", "pixels")``) and ``source_pixels``
     (``("source", "pixels")``). Returns ``loss_vq_codebook``, ``loss_vq_commitment``, ``loss_plan_image``,
     ``loss_plan_kl``, ``loss_plan_bc``, ``loss_mmd`` and diagnostics ``perplexity``, ``codes_in_use``,
-    ``plan_kl``, ``plan_bc_accuracy``, ``mmd``. If ``target_is_init`` (optional) marks an episode start after the
-    first frame, it raises: frame pairs across episodes are not transitions.
+    ``plan_kl``, ``plan_bc_accuracy``, ``mmd``, the encoder's health ``embed_var`` and ``embed_norm`` (of the
+    target embeddings; ``source_embed_var`` and ``source_embed_norm`` with MMD; see
+    :func:`~veorl_torchrl.objectives.functional.embedding_stats`). If ``target_is_init`` (optional) marks an
+    episode start after the first frame, it raises: frame pairs across episodes are not transitions.
     """
 
     @dataclass
@@ -129,9 +132,11 @@ class BehaviorAbstractionLoss(KeyedLoss):
             out["loss_plan_bc"] = self.alpha * self.bc_weight * terms.bc
         out["plan_kl"] = terms.kl
         out["plan_bc_accuracy"] = terms.bc_accuracy
+        out["embed_var"], out["embed_norm"] = embedding_stats(embed)
         if self.mmd_weight > 0:
             source = wm.ban_encoder(self._read(tensordict, "source_pixels"))
             value = mmd(source, embed, self.mmd_kind)
             out["loss_mmd"] = self.mmd_weight * value
             out["mmd"] = value.detach()
+            out["source_embed_var"], out["source_embed_norm"] = embedding_stats(source)
         return out

@@ -20,6 +20,7 @@ from veorl_torchrl.modules.functorch_state import functorch_active
 __all__ = [
     "RefinedShortcuts",
     "categorical_kl",
+    "embedding_stats",
     "feature_distance",
     "gaussian_kl",
     "gaussian_nll",
@@ -139,6 +140,22 @@ def _flat_pair(source: Tensor, target: Tensor, name: str) -> tuple[Tensor, Tenso
             "both domains must go through the same encoder."
         )
     return source.reshape(-1, source.shape[-1]), target.reshape(-1, target.shape[-1])
+
+
+def embedding_stats(embed: Tensor) -> tuple[Tensor, Tensor]:
+    """Encoder-health diagnostics of image embeddings: ``(variance, norm)``, detached, in float32.
+
+    ``variance``: the mean over embedding dims of each dim's (population) variance across all ``N`` frames,
+    ``mean_d (1/N) sum_n (e_nd - mean_n e_nd)^2``; ``norm``: the mean L2 norm of an embedding,
+    ``(1/N) sum_n ||e_n||_2``. An encoder that satisfies VQ commitment or MMD by shrinking every embedding shows
+    both falling towards 0. No gradient (computed under ``torch.no_grad``).
+
+    Args:
+        embed: embeddings ``[*, D]`` (leading dims, e.g. batch and time, are flattened into the ``N`` frames).
+    """
+    with torch.no_grad():
+        flat = embed.detach().reshape(-1, embed.shape[-1]).float()
+        return flat.var(0, correction=0).mean(), flat.norm(dim=-1).mean()
 
 
 def gaussian_kl(q_loc: Tensor, q_scale: Tensor, p_loc: Tensor, p_scale: Tensor) -> Tensor:

@@ -11,7 +11,7 @@ from tensordict.utils import NestedKey
 from veorl_torchrl.data import keys
 from veorl_torchrl.modules.rssm import RSSM
 from veorl_torchrl.modules.world_model import VeoRLWorldModel
-from veorl_torchrl.objectives.functional import gaussian_nll, kl_balanced
+from veorl_torchrl.objectives.functional import embedding_stats, gaussian_nll, kl_balanced
 from veorl_torchrl.objectives.keyed_loss import KeyedLoss
 from veorl_torchrl.objectives.sequence_terms import image_nll
 
@@ -34,7 +34,8 @@ class TrunkLoss(KeyedLoss):
     Reads (under ``("target", ...)`` by default) ``pixels`` ``[B, T, C, H, W]``, ``action`` ``[B, T, A]`` (the
     action that led to each frame), ``reward`` ``[B, T]`` and ``is_init`` ``[B, T]``. Returns
     ``loss_trunk_image``, ``loss_trunk_reward``, ``loss_trunk_kl`` (and ``loss_trunk_discount``) plus the
-    unclamped ``trunk_kl``.
+    unclamped ``trunk_kl`` and the encoder's health ``embed_var``, ``embed_norm`` (detached; see
+    :func:`~veorl_torchrl.objectives.functional.embedding_stats`).
     """
 
     @dataclass
@@ -104,6 +105,7 @@ class TrunkLoss(KeyedLoss):
             loss_trunk_kl=self.kl_scale * kl_loss,
             trunk_kl=kl,
         )
+        out["embed_var"], out["embed_norm"] = embedding_stats(embed)
         if wm.discount_head is not None:
             target = self._read(tensordict, "discount").reshape(features.shape[:-1]).float()
             logits = wm.discount_head(features).float()

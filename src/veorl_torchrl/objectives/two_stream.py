@@ -14,6 +14,7 @@ from tensordict.utils import NestedKey
 
 from veorl_torchrl.data import keys
 from veorl_torchrl.modules.world_model import VeoRLWorldModel
+from veorl_torchrl.objectives.functional import embedding_stats
 from veorl_torchrl.objectives.keyed_loss import KeyedLoss
 from veorl_torchrl.objectives.mmd import _KINDS, mmd
 from veorl_torchrl.objectives.plan_net import PlanNetLoss
@@ -27,11 +28,12 @@ _MMD_FORMS = ("shortcut", "none")
 class TwoStreamWorldModelLoss(KeyedLoss):
     """:class:`TrunkLoss` on target sequences + :class:`PlanNetLoss` on refined windows + MMD.
 
-    The MMD term (``mmd_form="shortcut"``, the default) compares the encoder's embeddings of the real
+    The MMD term (``mmd_form="shortcut"``, this class's default) compares the encoder's embeddings of the real
     (unpadded) source shortcut frames with those of the target trunk frames. The paper's Algorithm 1 has MMD
-    only in the BAN stage (``mmd_form="none"``); the reference code has it here too, over the zero-padded
-    shortcut frames of both domains (padding biases the means, so that form is not offered). It needs source
-    data; it is skipped when ``mmd_weight`` is 0, ``mmd_form`` is ``"none"`` or ``use_source`` is False.
+    only in the BAN stage (``mmd_form="none"``, the training config's default); the reference code has it here
+    too, over the zero-padded shortcut frames of both domains (padding biases the means, so that form is not
+    offered). It needs source data; it is skipped when ``mmd_weight`` is 0, ``mmd_form`` is ``"none"`` or
+    ``use_source`` is False.
 
     Args:
         world_model: the :class:`~veorl_torchrl.modules.world_model.VeoRLWorldModel`.
@@ -40,6 +42,10 @@ class TwoStreamWorldModelLoss(KeyedLoss):
         use_source: train the plan net on source clips (True).
         trunk_kwargs: keyword arguments of :class:`TrunkLoss` (KL settings, weights).
         plan_kwargs: keyword arguments of :class:`PlanNetLoss` (form, length caps, KL settings, flags).
+
+    Returns the two losses' outputs (with the trunk's encoder-health ``embed_var`` and ``embed_norm``), plus
+    ``source_embed_var`` and ``source_embed_norm`` of the kept source shortcut frames when the plan net reads
+    source clips, and ``loss_mmd`` / ``mmd`` with the stage-2 MMD.
 
     Keys: the union of :class:`TrunkLoss`'s fields (``pixels``, ``action``, ``reward``, ``is_init``,
     ``discount``) and :class:`PlanNetLoss`'s (``target_pixels``, ``source_pixels``); ``set_keys`` forwards each
@@ -105,6 +111,8 @@ class TwoStreamWorldModelLoss(KeyedLoss):
         out, target_embed, _ = self.trunk_loss.terms(tensordict)
         plan_out, source_embed = self.plan_loss.terms(tensordict)
         out.update(plan_out)
+        if source_embed is not None:  # the trunk's target embed_var / embed_norm are in out already
+            out["source_embed_var"], out["source_embed_norm"] = embedding_stats(source_embed)
         if self.mmd_form != "none" and self.mmd_weight > 0 and source_embed is not None:
             value = mmd(source_embed, target_embed, self.mmd_kind)
             out["loss_mmd"] = self.mmd_weight * value

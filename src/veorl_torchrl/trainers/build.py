@@ -296,6 +296,8 @@ def build_run(cfg: DictConfig, caches: dict[str, DatasetCache], *, load_init: bo
         mmd_weight=ban.mmd_weight,
         mmd_kind=ban.mmd_kind,
         behavior_cloning=ban.behavior_cloning,
+        free_nats=ban.free_nats,
+        kl_balance=ban.kl_balance,
     )
     wml = algo.world_model
     plan_kwargs = dict(wml.plan)
