@@ -286,8 +286,8 @@ MUTATIONS: tuple[Mutation, ...] = (
     _m(
         "trunk_steps_from_plan_root",
         IM,
-        "_, trunk_state = wm.trunk.prior_step(trunk_state, action.to(feature.dtype), sample=self.sample)",
-        "_, trunk_state = wm.trunk.prior_step(source, action.to(feature.dtype), sample=self.sample)",
+        "trunk_stats, trunk_state = wm.trunk.prior_step(trunk_state, action.to(feature.dtype), sample=self.sample)",
+        "trunk_stats, trunk_state = wm.trunk.prior_step(source, action.to(feature.dtype), sample=self.sample)",
         "wrong-state",
     ),
     _m(
@@ -303,6 +303,34 @@ MUTATIONS: tuple[Mutation, ...] = (
         "out = _coded_forward(actor.net, feature.detach(), index, actor_table, feature_weight=actor_weight)",
         "out = _coded_forward(actor.net, feature, index, actor_table, feature_weight=actor_weight)",
         "stop-gradient",
+    ),
+    _m(
+        "mean_intrinsic_plan_sampled",
+        IM,
+        "means[1].append(plan.feature((plan.mean_stoch(plan_stats), plan_state[1])))",
+        "means[1].append(plan.feature(plan_state))",
+        "wrong-state",
+    ),
+    _m(
+        "mean_intrinsic_trunk_previous_state",
+        IM,
+        "means[0].append(wm.trunk.feature((wm.trunk.mean_stoch(trunk_stats), trunk_state[1])))",
+        "means[0].append(wm.trunk.feature((wm.trunk.mean_stoch(trunk_stats), deters[-2])))",
+        "time-shift",
+    ),
+    _m(
+        "mean_keys_ignored_by_the_loss",
+        AC,
+        'means = "plan_feature_mean" in traj.keys()',
+        "means = False",
+        "form",
+    ),
+    _m(
+        "categorical_mean_not_normalised",
+        "modules/rssm.py",
+        "return logits.float().softmax(-1).flatten(-2).to(logits.dtype)",
+        "return logits.float().exp().flatten(-2).to(logits.dtype)",
+        "weight",
     ),
     _m(
         "actor_std_floor_sign",
@@ -509,14 +537,21 @@ def probe() -> dict[str, float]:
         dict(rho=1.0, reward_alignment="next", use_discount_head=True, discrete=True),
         dict(rho=1.0, reward_alignment="current", use_discount_head=True, discrete=True),
         dict(rho=0.4, reward_alignment="next", use_discount_head=True, plan_stream="persistent"),
+        dict(rho=0.0, reward_alignment="next", intrinsic_states="mean"),
+        dict(rho=1.0, reward_alignment="current", discrete=True, intrinsic_states="mean", categorical=True),
     ]
     for i, setting in enumerate(settings):
         setting = dict(setting)
         discrete = setting.pop("discrete", False)
         plan_stream = setting.pop("plan_stream", "rerooted")
+        intrinsic_states = setting.pop("intrinsic_states", "sample")
+        latents = (
+            {"stoch_type": "categorical", "stoch_dim": 3, "num_classes": 4} if setting.pop("categorical", 0) else {}
+        )
         torch.manual_seed(0)
         action_dim = 3
-        wm = perturbed(tiny_world_model(action_dim, discount_head=setting.get("use_discount_head", False)), 1)
+        discount_head = setting.get("use_discount_head", False)
+        wm = perturbed(tiny_world_model(action_dim, discount_head=discount_head, **latents), 1)
         features, code = wm.trunk.feature_dim, wm.ban.code_dim
         actor = LatentActor(
             features, code, action_dim, distribution="onehot" if discrete else "truncated_normal", units=16, layers=2
@@ -524,7 +559,9 @@ def probe() -> dict[str, float]:
         critic = LatentCritic(features, code, units=16, layers=2)
         slow = SlowCopy(critic)
         perturbed(critic, 2)
-        imagination = TwoStreamImagination(wm, actor, horizon=4, plan_stream=plan_stream)
+        imagination = TwoStreamImagination(
+            wm, actor, horizon=4, plan_stream=plan_stream, intrinsic_states=intrinsic_states
+        )
         loss = ImaginationActorLoss(imagination, critic, slow, omega=0.5, entropy_coef=0.3, **setting)
         gen = torch.Generator().manual_seed(3)
         start = TensorDict(

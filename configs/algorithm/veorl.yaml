@@ -30,6 +30,9 @@ behavior:
   # H steps: H + 1 states s_0 .. s_H and H lambda-targets; the paper's L = H + 1 (L = 15, as the reference code)
   horizon: 14
   plan_stream: rerooted
+  # what the intrinsic reward compares: sample (the paper's, the reference code's: the two streams' sampled states)
+  # or mean (the two priors' means cat(E[z], h): depends on the action, not on the draws)
+  intrinsic_states: sample
   # null: the paper's value for env.benchmark (metaworld 0.05, highway 0.1, crafter 1e-5); 0 turns it off
   omega: null
   gamma: 0.99

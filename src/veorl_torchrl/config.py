@@ -139,6 +139,7 @@ class BehaviorConfig:
 
     horizon: int = 14  # H steps: H + 1 states s_0 .. s_H, H targets; the paper's L = H + 1 = 15
     plan_stream: str = "rerooted"  # rerooted (reference code) | persistent | none (trunk only: dreamerv2)
+    intrinsic_states: str = "sample"  # sample (paper, reference code) | mean (the priors' means: action-dependent)
     omega: float | None = None  # None: the paper's value for env.benchmark
     gamma: float = 0.99
     lmbda: float = 0.95
@@ -257,6 +258,7 @@ _CHOICES = {
     "algorithm.world_model.mmd_kind": ("linear", "kernel"),
     "algorithm.world_model.mmd_form": ("shortcut", "none"),
     "algorithm.behavior.plan_stream": ("rerooted", "persistent", "none"),
+    "algorithm.behavior.intrinsic_states": ("sample", "mean"),
     "algorithm.behavior.actor_dist": (None, "truncated_normal", "normal", "onehot"),
     "algorithm.behavior.reward_alignment": ("next", "current"),
     "schedule.kind": ("sequential", "alternating"),
@@ -471,6 +473,11 @@ DREAMER_SETTINGS = {
 
 def _validate_algorithm(cfg: DictConfig) -> None:
     behavior = cfg.algorithm.behavior
+    if behavior.intrinsic_states == "mean" and behavior.plan_stream == "none":
+        raise ConfigError(
+            "algorithm.behavior.intrinsic_states='mean' but plan_stream='none' has no plan net and no intrinsic "
+            "reward; set algorithm.behavior.intrinsic_states=sample."
+        )
     if cfg.algorithm.name == "dreamerv2":
         for path, expected in DREAMER_SETTINGS.items():
             value = _get(cfg, path)

@@ -100,6 +100,27 @@ def test_gaussian_std_is_in_range():
     assert torch.allclose(out["prior_scale"], 2.0 * torch.sigmoid(raw / 2.0) + 0.1, atol=1e-6)
 
 
+def test_mean_stoch_is_the_gaussian_loc_and_the_categorical_probabilities():
+    gaussian = _rssm("gaussian")
+    loc, scale = torch.randn(3, 5), torch.rand(3, 5) + 0.1
+    assert gaussian.mean_stoch((loc, scale)) is loc
+    categorical = RSSM(
+        action_dim=A,
+        embed_dim=E,
+        deter_dim=DETER,
+        hidden_dim=HIDDEN,
+        stoch_dim=4,
+        stoch_type="categorical",
+        num_classes=3,
+    )
+    logits = torch.randn(2, 4, 3, requires_grad=True)
+    mean = categorical.mean_stoch((logits,))
+    assert mean.shape == (2, 12)
+    torch.testing.assert_close(mean.view(2, 4, 3), logits.softmax(-1))
+    torch.testing.assert_close(mean.view(2, 4, 3).sum(-1), torch.ones(2, 4))
+    assert torch.autograd.grad(mean[:, 0].sum(), logits)[0].abs().sum() > 0  # differentiable, not one-hot
+
+
 def test_categorical_sample_is_one_hot_with_straight_through_gradient():
     rssm = _rssm("categorical")
     logits = torch.randn(B, STOCH, CLASSES, requires_grad=True)

@@ -31,7 +31,14 @@ def _perturb(module: torch.nn.Module, seed: int, scale: float = 0.3) -> None:
             p.add_(scale * torch.randn(p.shape, generator=gen))
 
 
-def _setup(action_dim=2, distribution="truncated_normal", discount_head=False, plan_stream="rerooted", **loss_kw):
+def _setup(
+    action_dim=2,
+    distribution="truncated_normal",
+    discount_head=False,
+    plan_stream="rerooted",
+    intrinsic_states="sample",
+    **loss_kw,
+):
     wm = tiny_world_model(action_dim, discount_head=discount_head)
     _perturb(wm, 1)
     features, code = wm.trunk.feature_dim, wm.ban.code_dim
@@ -39,7 +46,9 @@ def _setup(action_dim=2, distribution="truncated_normal", discount_head=False, p
     critic = LatentCritic(features, code, units=16, layers=2)
     slow = SlowCopy(critic, interval=100)
     _perturb(critic, 2)  # the online critic (the REINFORCE baseline) now differs from the slow copy
-    imagination = TwoStreamImagination(wm, actor, horizon=HORIZON, plan_stream=plan_stream)
+    imagination = TwoStreamImagination(
+        wm, actor, horizon=HORIZON, plan_stream=plan_stream, intrinsic_states=intrinsic_states
+    )
     loss = ImaginationActorLoss(imagination, critic, slow, gamma=GAMMA, lmbda=LMBDA, **loss_kw)
     gen = torch.Generator().manual_seed(3)
     start = TensorDict(
@@ -52,20 +61,24 @@ def _setup(action_dim=2, distribution="truncated_normal", discount_head=False, p
     return wm, actor, critic, slow, loss, start
 
 
-def _hand_rollout(wm, actor, start, plan_stream="rerooted"):
+def _hand_rollout(wm, actor, start, plan_stream="rerooted", means=None):
     """Lists of per-step tensors: trunk features F_0..F_H, plan predictions P_1..P_H (None at 0), latents
     L_0..L_H, actions A_0..A_{H-1} and the actor's distributions at s_0..s_{H-1}. Draw order per step, as the
-    rollout: plan prior, actor sample, trunk prior."""
+    rollout: plan prior, actor sample, trunk prior. With a ``means`` dict, it also collects the priors' mean
+    features ``cat(loc, h)`` of both streams at steps 1..H under ``"trunk"`` and ``"plan"`` (None at 0)."""
     trunk_state = (start["stoch"], start["deter"])
     plan_state = trunk_state
     feats, plans, latents, actions, dists = [wm.trunk.feature(trunk_state)], [None], [], [], []
     for _ in range(HORIZON):
         latent, _ = wm.behavior_head.latent_behavior(feats[-1], wm.ban.codebook)
         root = trunk_state if plan_stream == "rerooted" else plan_state
-        _, plan_state = wm.plan.prior_step(root, latent)
+        plan_stats, plan_state = wm.plan.prior_step(root, latent)
         dist = actor(feats[-1], latent)
         action = dist.rsample()
-        _, trunk_state = wm.trunk.prior_step(trunk_state, action)
+        trunk_stats, trunk_state = wm.trunk.prior_step(trunk_state, action)
+        if means is not None:  # Gaussian latents: the mean of z is the prior's loc
+            means.setdefault("trunk", [None]).append(torch.cat([trunk_stats[0], trunk_state[1]], -1))
+            means.setdefault("plan", [None]).append(torch.cat([plan_stats[0], plan_state[1]], -1))
         latents.append(latent)
         actions.append(action)
         dists.append(dist)
@@ -75,18 +88,20 @@ def _hand_rollout(wm, actor, start, plan_stream="rerooted"):
     return feats, plans, latents, actions, dists
 
 
-def _hand_targets(wm, slow, feats, plans, latents, *, omega, alignment, discount_head):
-    """``(targets [N, H], weights [N, H])`` by the paper's recursion, written out step by step."""
+def _hand_targets(wm, slow, feats, plans, latents, *, omega, alignment, discount_head, means=None):
+    """``(targets [N, H], weights [N, H])`` by the paper's recursion, written out step by step. With ``means``, the
+    intrinsic reward compares the priors' mean features instead of the sampled states."""
     h = HORIZON
+    near, far = (feats, plans) if means is None else (means["trunk"], means["plan"])
     rewards = []
     for t in range(h):
         # the transition s_t -> s_{t+1}
         if alignment == "next":  # r_hat(s_{t+1}) + omega * (-||F_{t+1} - P_{t+1}||)
             task = wm.reward_head(feats[t + 1])
-            intrinsic = -(feats[t + 1] - plans[t + 1]).pow(2).sum(-1).sqrt()
+            intrinsic = -(near[t + 1] - far[t + 1]).pow(2).sum(-1).sqrt()
         else:  # Eq. 6 literally: r_hat(s_t) + omega * r_bar_t, with r_bar_0 = 0 (no prediction for s_0)
             task = wm.reward_head(feats[t])
-            intrinsic = torch.zeros_like(task) if t == 0 else -(feats[t] - plans[t]).pow(2).sum(-1).sqrt()
+            intrinsic = torch.zeros_like(task) if t == 0 else -(near[t] - far[t]).pow(2).sum(-1).sqrt()
         rewards.append(task + omega * intrinsic)
     discounts = []
     for t in range(h):  # gamma times the continuation of s_{t+1}
@@ -111,8 +126,9 @@ def _loss_and_hand(loss, wm, actor, critic, slow, start, *, seed=7, plan_stream=
     torch.manual_seed(seed)
     out = loss(start)
     torch.manual_seed(seed)
+    means = {} if loss.imagination.intrinsic_states == "mean" else None
     with frozen(wm), frozen(critic):
-        feats, plans, latents, actions, dists = _hand_rollout(wm, actor, start, plan_stream)
+        feats, plans, latents, actions, dists = _hand_rollout(wm, actor, start, plan_stream, means)
         targets, weights = _hand_targets(
             wm,
             slow,
@@ -122,6 +138,7 @@ def _loss_and_hand(loss, wm, actor, critic, slow, start, *, seed=7, plan_stream=
             omega=loss.omega,
             alignment=loss.reward_alignment,
             discount_head=loss.use_discount_head,
+            means=means,
         )
         entropy = torch.stack([d.entropy() for d in dists], 1)
         objective = (1 - loss.rho) * targets + loss.entropy_coef * entropy
@@ -256,3 +273,58 @@ def test_shifting_the_slow_critic_moves_each_target_by_its_lambda_weight():
     for t in reversed(range(HORIZON - 1)):
         c[t] = GAMMA * ((1 - LMBDA) + LMBDA * c[t + 1])
     torch.testing.assert_close(shifted - base, torch.tensor(c).expand_as(base), rtol=1e-4, atol=1e-5)
+
+
+@pytest.mark.parametrize("alignment", ["next", "current"])
+def test_intrinsic_reward_on_prior_means_equals_the_hand_computation(alignment):
+    """intrinsic_states="mean": r_bar = -||cat(loc_trunk, h_trunk) - cat(loc_plan, h_plan)|| at each step, the
+    rollout still stepping on samples; value and actor gradient, both alignments, rho = 0."""
+    wm, actor, critic, slow, loss, start = _setup(
+        omega=0.5, rho=0.0, entropy_coef=0.3, reward_alignment=alignment, intrinsic_states="mean"
+    )
+    out, expected, hand = _loss_and_hand(loss, wm, actor, critic, slow, start)
+    torch.testing.assert_close(out["imagination", "target"], hand["targets"].detach(), rtol=1e-4, atol=1e-5)
+    torch.testing.assert_close(out["loss_actor"], expected, rtol=1e-4, atol=1e-6)
+    _assert_grads_close(_actor_grads(out["loss_actor"], actor), _actor_grads(expected, actor))
+    # and it is not the sampled form's reward
+    loss.imagination.intrinsic_states = "sample"
+    torch.manual_seed(7)
+    sampled = loss(start)
+    assert (sampled["reward_intrinsic"] - out["reward_intrinsic"]).abs() > 1e-3
+
+
+def test_prior_mean_intrinsic_reward_does_not_move_with_the_draws_of_the_last_step():
+    """With fixed states s_0 .. s_{H-1} and actions, the mean form's r_bar_H depends on no draw of step H; the
+    sampled form's does. Two rollouts share every draw but the last trunk and plan samples."""
+    wm, actor, *_ = _setup()
+    gen = torch.Generator().manual_seed(5)
+    state = (
+        torch.randn(STARTS, wm.trunk.stoch_size, generator=gen),
+        torch.randn(STARTS, wm.trunk.deter_dim, generator=gen),
+    )
+    action = torch.rand(STARTS, 2, generator=gen) * 2 - 1
+    latent, _ = wm.behavior_head.latent_behavior(wm.trunk.feature(state), wm.ban.codebook)
+    rewards = {"mean": [], "sample": []}
+    for seed in (0, 1):
+        torch.manual_seed(seed)
+        plan_stats, plan_state = wm.plan.prior_step(state, latent)
+        trunk_stats, trunk_state = wm.trunk.prior_step(state, action)
+        for form, (a, b) in {
+            "mean": (
+                wm.trunk.feature((wm.trunk.mean_stoch(trunk_stats), trunk_state[1])),
+                wm.plan.feature((wm.plan.mean_stoch(plan_stats), plan_state[1])),
+            ),
+            "sample": (wm.trunk.feature(trunk_state), wm.plan.feature(plan_state)),
+        }.items():
+            rewards[form].append(-(a - b).norm(dim=-1))
+    torch.testing.assert_close(rewards["mean"][0], rewards["mean"][1], rtol=0, atol=0)
+    assert (rewards["sample"][0] - rewards["sample"][1]).abs().max() > 1e-3
+
+
+def test_prior_means_on_a_trunk_only_rollout_are_refused():
+    wm = tiny_world_model(2)
+    actor = LatentActor(wm.trunk.feature_dim, wm.ban.code_dim, 2, units=8, layers=1, use_latent=False)
+    with pytest.raises(ValueError, match="intrinsic_states='mean'.*plan_stream='none'"):
+        TwoStreamImagination(wm, actor, horizon=2, plan_stream="none", intrinsic_states="mean")
+    with pytest.raises(ValueError, match="intrinsic_states='x'"):
+        TwoStreamImagination(wm, actor, horizon=2, intrinsic_states="x")

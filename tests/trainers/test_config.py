@@ -249,6 +249,24 @@ def test_minedojo_paper_sizes_reach_the_built_modules(compose, data):
     assert actor_loss.imagination.horizon == 14
 
 
+def test_intrinsic_states_reach_the_rollout_and_need_a_plan_net(compose, data):
+    from veorl_torchrl.trainers.build import build_run, check_inputs
+
+    assert compose().algorithm.behavior.intrinsic_states == "sample"  # the paper's form stays the default
+    cfg = compose(
+        "preset=debug",
+        "algorithm.behavior.intrinsic_states=mean",
+        f"data.target_dir={data['target']}",
+        f"data.source_dir={data['source']}",
+    )
+    run = build_run(cfg, check_inputs(cfg, progress=False))
+    assert run.stages["policy"].steps[0].loss.imagination.intrinsic_states == "mean"
+    with pytest.raises(ConfigError, match=r"intrinsic_states='mean' but plan_stream='none'"):
+        compose("algorithm=dreamerv2", "algorithm.behavior.intrinsic_states=mean")
+    with pytest.raises(ConfigError, match=r"algorithm.behavior.intrinsic_states='x' is not allowed"):
+        compose("algorithm.behavior.intrinsic_states=x")
+
+
 def test_encoder_kernel_reaches_the_built_encoder(compose, data):
     import torch
 

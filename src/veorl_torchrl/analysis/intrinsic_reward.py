@@ -155,11 +155,9 @@ def _check(world_model: VeoRLWorldModel, starts: TensorDictBase, actions: Tensor
 
 
 def _stoch(rssm: RSSM, stats: tuple[Tensor, ...], sample: bool) -> Tensor:
-    """A sample of ``z`` (``RSSM.sample``; independent where ``stats`` are expanded) or the prior mean: the Gaussian's
-    ``loc`` (``RSSM.sample(sample=False)``), the categorical's probabilities (flattened)."""
-    if sample or rssm.stoch_type == "gaussian":
-        return rssm.sample(stats, sample=sample)
-    return stats[0].float().softmax(-1).flatten(-2).to(stats[0].dtype)
+    """A sample of ``z`` (``RSSM.sample``; independent where ``stats`` are expanded) or the prior mean
+    (``RSSM.mean_stoch``: the Gaussian's ``loc``, the categorical's probabilities, flattened)."""
+    return rssm.sample(stats) if sample else rssm.mean_stoch(stats)
 
 
 @contextlib.contextmanager

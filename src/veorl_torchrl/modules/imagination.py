@@ -43,7 +43,9 @@ from veorl_torchrl.modules.world_model import VeoRLWorldModel
 __all__ = ["TwoStreamImagination"]
 
 PlanStream = Literal["rerooted", "persistent", "none"]
+IntrinsicStates = Literal["sample", "mean"]
 OUT_KEYS = ("stoch", "deter", "feature", "plan_feature", "latent", "latent_index", "action", "reward")
+MEAN_KEYS = ("feature_mean", "plan_feature_mean")
 TRUNK_KEYS = ("stoch", "deter", "feature", "action", "reward")
 
 
@@ -60,6 +62,12 @@ class TwoStreamImagination(TensorDictModuleBase):
             latent behaviour and no plan-net prediction (offline DreamerV2, the paper's baseline; the actor must be
             built with ``use_latent=False``, and the output has no ``plan_feature``, ``latent``, ``latent_index``).
         sample: sample the RSSM priors (True, as the reference code) or take their means.
+        intrinsic_states: what the intrinsic reward compares. ``"sample"`` (the paper's ``-||s_t - s_bar_t||`` on the
+            rollout's states, the reference code): two independently sampled states, whose distance is mostly
+            sampling noise. ``"mean"``: the features of the two priors' means ``cat(E[z_t], h_t)``, deterministic
+            given the previous state and action, so the reward depends on the action and not on the draws; the
+            rollout itself still steps on the sampled states. The output then also has ``feature_mean`` and
+            ``plan_feature_mean`` (row 0: ``feature(s_0)``, no prediction).
 
     A ``TensorDictModuleBase``: ``forward(start)`` takes a TensorDict ``[N]`` with ``stoch`` and ``deter`` (any
     batch shape is flattened) and returns a TensorDict ``[N, H + 1]``:
@@ -79,6 +87,7 @@ class TwoStreamImagination(TensorDictModuleBase):
         horizon: int = 14,
         plan_stream: PlanStream = "rerooted",
         sample: bool = True,
+        intrinsic_states: IntrinsicStates = "sample",
     ) -> None:
         super().__init__()
         if horizon < 1:
@@ -92,6 +101,16 @@ class TwoStreamImagination(TensorDictModuleBase):
                 "TwoStreamImagination: plan_stream='none' computes no latent behaviour, but the actor was built with "
                 "use_latent=True; build it with use_latent=False."
             )
+        if intrinsic_states not in ("sample", "mean"):
+            raise ValueError(
+                f"TwoStreamImagination: intrinsic_states={intrinsic_states!r}; expected 'sample' (the rollout's "
+                "states) or 'mean' (the priors' means)."
+            )
+        if intrinsic_states == "mean" and plan_stream == "none":
+            raise ValueError(
+                "TwoStreamImagination: intrinsic_states='mean' compares the trunk with the plan net, but "
+                "plan_stream='none' has no plan net; use intrinsic_states='sample' (it is unused there)."
+            )
         trunk, plan = world_model.trunk, world_model.plan
         if (trunk.stoch_size, trunk.deter_dim) != (plan.stoch_size, plan.deter_dim):
             raise ValueError(
@@ -101,8 +120,11 @@ class TwoStreamImagination(TensorDictModuleBase):
             )
         self.world_model, self.actor = world_model, actor
         self.horizon, self.plan_stream, self.sample = horizon, plan_stream, sample
+        self.intrinsic_states = intrinsic_states
         self.in_keys = ["stoch", "deter"]
         self.out_keys = [k for k in OUT_KEYS if plan_stream != "none" or k in TRUNK_KEYS]
+        if intrinsic_states == "mean":
+            self.out_keys += list(MEAN_KEYS)
 
     def latent_behavior(self, features: Tensor) -> tuple[Tensor, Tensor]:
         """``a_bar = quantize(F_BC(features))``: ``(vector, index)``."""
@@ -227,14 +249,15 @@ class TwoStreamImagination(TensorDictModuleBase):
             actor_weight = _feature_weight(actor.net, feature.shape[-1])
         stochs, deters, features, plan_features = [stoch], [deter], [feature], [feature]
         latents, indices, actions, all_weights, actor_outs = [], [], [], [], []
+        means: tuple[list[Tensor], list[Tensor]] | None = ([], []) if self.intrinsic_states == "mean" else None
         for _ in range(self.horizon):
             latent, index, weights = self._latent(feature, fused)
             source = trunk_state if self.plan_stream == "rerooted" else plan_state
             if fused:
                 plan_input = _plan_input(weights, index, plan_table, plan)
-                plan_state = _prior_step_projected(plan, source, plan_input, self.sample)
+                plan_stats, plan_state = _prior_step_projected(plan, source, plan_input, self.sample)
             else:
-                _, plan_state = plan.prior_step(source, latent, sample=self.sample)
+                plan_stats, plan_state = plan.prior_step(source, latent, sample=self.sample)
             if keep_actor:
                 if split_actor:  # the actor's input is detached: a plain gather of its latent rows by code index
                     out = _coded_forward(actor.net, feature.detach(), index, actor_table, feature_weight=actor_weight)
@@ -245,7 +268,7 @@ class TwoStreamImagination(TensorDictModuleBase):
             else:
                 dist = actor(feature, latent)
             action = dist.rsample()
-            _, trunk_state = wm.trunk.prior_step(trunk_state, action.to(feature.dtype), sample=self.sample)
+            trunk_stats, trunk_state = wm.trunk.prior_step(trunk_state, action.to(feature.dtype), sample=self.sample)
             feature = wm.trunk.feature(trunk_state)
             latents.append(latent)
             indices.append(index)
@@ -255,6 +278,9 @@ class TwoStreamImagination(TensorDictModuleBase):
             deters.append(trunk_state[1])
             features.append(feature)
             plan_features.append(plan.feature(plan_state))
+            if means is not None:  # the priors' means, cat(E[z], h): what intrinsic_states="mean" compares
+                means[0].append(wm.trunk.feature((wm.trunk.mean_stoch(trunk_stats), trunk_state[1])))
+                means[1].append(plan.feature((plan.mean_stoch(plan_stats), plan_state[1])))
         last_latent, last_index, last_weights = self._latent(feature, fused)
         latents.append(last_latent)
         indices.append(last_index)
@@ -285,6 +311,10 @@ class TwoStreamImagination(TensorDictModuleBase):
             "next_feature": next_feature,
             "next_plan_feature": next_plan_feature,
         }
+        if means is not None:
+            for key, seq in zip(MEAN_KEYS, means, strict=True):
+                extras[f"next_{key}"] = torch.stack(seq, 1)
+                out[key] = torch.cat([features[0].unsqueeze(1), extras[f"next_{key}"]], 1)
         return TensorDict(out, batch_size=[stoch.shape[0], self.horizon + 1]), extras
 
 
@@ -297,8 +327,9 @@ def _plan_input(weights: Tensor, index: Tensor, table: Tensor, plan: RSSM) -> Te
 
 def _prior_step_projected(
     rssm: RSSM, state: tuple[Tensor, Tensor], action_proj: Tensor, sample: bool
-) -> tuple[Tensor, Tensor]:
-    """``rssm.prior_step(state, action)[1]`` given the input layer's action half ``input_action(action)``."""
+) -> tuple[tuple[Tensor, ...], tuple[Tensor, Tensor]]:
+    """``rssm.prior_step(state, action)`` given the input layer's action half ``input_action(action)``."""
     stoch, deter = state
     deter = rssm._recurrent(stoch, deter, action_proj)
-    return rssm.sample(rssm.prior_stats(deter), sample=sample), deter
+    stats = rssm.prior_stats(deter)
+    return stats, (rssm.sample(stats, sample=sample), deter)

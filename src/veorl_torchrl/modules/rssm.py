@@ -138,6 +138,14 @@ class RSSM(nn.Module):
             return loc, 2.0 * torch.sigmoid(raw / 2.0) + self.min_std
         return (x.unflatten(-1, (self.num_vars, self.num_classes)),)
 
+    def mean_stoch(self, stats: tuple[Tensor, ...]) -> Tensor:
+        """The mean of ``z`` under ``stats``, flattened like a sample: the Gaussian's ``loc``, the categoricals'
+        probabilities. Deterministic and differentiable (no straight-through one-hot)."""
+        if self.stoch_type == "gaussian":
+            return stats[0]
+        logits = stats[0]
+        return logits.float().softmax(-1).flatten(-2).to(logits.dtype)
+
     def sample(self, stats: tuple[Tensor, ...], *, sample: bool = True) -> Tensor:
         """Draw (``sample=True``, reparameterised / straight-through) or take the mode of ``z``, flattened."""
         if self.stoch_type == "gaussian":

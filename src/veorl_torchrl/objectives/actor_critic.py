@@ -3,7 +3,8 @@
 ``ImaginationActorLoss`` rolls :class:`~veorl_torchrl.modules.imagination.TwoStreamImagination` from detached
 trunk posteriors, forms the rewards ``r_t = r_hat(s_{t+1}) + omega * r_bar_{t+1}`` (``reward_alignment="next"``,
 our correction of Eq. 6's ``r_hat(s_t) + omega * r_bar_t``, which ``"current"`` gives) with the intrinsic reward
-``r_bar = -|| feature(s) - feature(s_bar) ||_2`` pulling trunk rollouts towards the plan net's predictions, the
+``r_bar = -|| feature(s) - feature(s_bar) ||_2`` pulling trunk rollouts towards the plan net's predictions (on the
+sampled states, or on the priors' means with ``TwoStreamImagination(intrinsic_states="mean")``), the
 lambda-returns ``V_lambda`` from the slow critic, and the actor loss
 
     ``L_actor = -mean_t w_t [ (1 - rho) V_t + rho ln pi(a_t) sg(V_t - v(s_t)) + eta H[pi(. | s_t)] ]``
@@ -165,8 +166,11 @@ class ImaginationActorLoss(KeyedLoss):
         task = traj["reward"][:, rows]
         if "plan_feature" in traj.keys():  # r_bar_t for t >= 1; row 0 holds no prediction, its r_bar is 0
             extras = extras or {}
-            predicted = _next(traj, extras, "plan_feature")
-            intrinsic = -feature_distance(_next(traj, extras, "feature"), predicted)
+            # a rollout with intrinsic_states="mean" gives the priors' means to compare, else the sampled states
+            means = "plan_feature_mean" in traj.keys()
+            trunk_key, plan_key = ("feature_mean", "plan_feature_mean") if means else ("feature", "plan_feature")
+            predicted = _next(traj, extras, plan_key)
+            intrinsic = -feature_distance(_next(traj, extras, trunk_key), predicted)
             if self.reward_alignment == "current":
                 intrinsic = torch.cat([torch.zeros_like(intrinsic[:, :1]), intrinsic[:, :-1]], 1)
         else:  # a trunk-only rollout (plan_stream="none"): no plan-net prediction, no intrinsic reward

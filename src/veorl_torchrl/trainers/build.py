@@ -316,7 +316,13 @@ def build_run(cfg: DictConfig, caches: dict[str, DatasetCache], *, load_init: bo
     baseline = is_baseline(cfg)
     if baseline:  # offline DreamerV2: the trunk net alone
         wm_loss = TrunkLoss(world_model, **dict(wml.trunk))
-    imagination = TwoStreamImagination(world_model, actor, horizon=behavior.horizon, plan_stream=behavior.plan_stream)
+    imagination = TwoStreamImagination(
+        world_model,
+        actor,
+        horizon=behavior.horizon,
+        plan_stream=behavior.plan_stream,
+        intrinsic_states=behavior.intrinsic_states,
+    )
     rho = behavior.rho if behavior.rho is not None else (1.0 if space.discrete else 0.0)
     actor_loss = ImaginationActorLoss(
         imagination,
