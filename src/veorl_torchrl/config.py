@@ -100,6 +100,10 @@ class ModelConfig:
     separate_plan_decoder: bool = False
 
 
+# DreamerV2's (and the reference code's) KL settings, the default of every stage
+_KL_DEFAULTS = {"free_nats": 1.0, "kl_balance": 0.8}
+
+
 @dataclass
 class BanConfig:
     """Stage 1: ``BehaviorAbstractionLoss`` arguments."""
@@ -111,11 +115,8 @@ class BanConfig:
     mmd_kind: str = "linear"  # linear | kernel
     behavior_cloning: bool = True  # the paper's l_plan has BC; the reference code has none in stage 1
     # the one-step plan-net KL (DreamerV2's and the reference code's values): its batch-mean floor, prior share
-    free_nats: float = 1.0
-    kl_balance: float = 0.8
-
-
-_KL_DEFAULTS = {"free_nats": 1.0, "kl_balance": 0.8}
+    free_nats: float = _KL_DEFAULTS["free_nats"]
+    kl_balance: float = _KL_DEFAULTS["kl_balance"]
 
 
 @dataclass

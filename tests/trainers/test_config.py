@@ -57,6 +57,19 @@ def check(compose):
     return _check
 
 
+@pytest.fixture(scope="module")
+def built(compose, data):
+    """``built(*overrides)``: ``build_run`` of the composed config on the tiny real datasets (models, losses,
+    stages; nothing trained)."""
+    from veorl_torchrl.trainers.build import build_run, check_inputs
+
+    def _built(*overrides: str):
+        cfg = compose(*overrides, f"data.target_dir={data['target']}", f"data.source_dir={data['source']}")
+        return build_run(cfg, check_inputs(cfg, progress=False))
+
+    return _built
+
+
 def _preset(name: str) -> dict:
     """The values a preset yaml sets (without its defaults list)."""
     values = OmegaConf.to_container(OmegaConf.load(CONFIG_DIR / "preset" / f"{name}.yaml"))
@@ -214,24 +227,19 @@ def test_minedojo_paper_preset_gives_the_papers_minedojo_column(compose):
     assert compose("env=crafter").model.deter_dim == 200
 
 
-def test_minedojo_paper_sizes_reach_the_built_modules(compose, data):
+def test_minedojo_paper_sizes_reach_the_built_modules(built):
     """The MineDojo sizes build (on the CPU, a few seconds) and reach every module they name."""
     import torch
 
-    from veorl_torchrl.trainers.build import build_run, check_inputs
-
-    cfg = compose(
+    torch.manual_seed(0)
+    run = built(
         "preset=minedojo_paper",
         "device=cpu",
         "env.image_size=32",
-        f"data.target_dir={data['target']}",
-        f"data.source_dir={data['source']}",
         "data.batch_length=8",
         "data.window_length=12",
         "data.source_length=6",
     )
-    torch.manual_seed(0)
-    run = build_run(cfg, check_inputs(cfg, progress=False))
     wm = run.world_model
     assert wm.trunk.deter_dim == wm.plan.deter_dim == 4096
     assert wm.trunk.stoch_size == wm.plan.stoch_size == 32 * 32
@@ -249,17 +257,9 @@ def test_minedojo_paper_sizes_reach_the_built_modules(compose, data):
     assert actor_loss.imagination.horizon == 14
 
 
-def test_intrinsic_states_reach_the_rollout_and_need_a_plan_net(compose, data):
-    from veorl_torchrl.trainers.build import build_run, check_inputs
-
+def test_intrinsic_states_reach_the_rollout_and_need_a_plan_net(compose, built):
     assert compose().algorithm.behavior.intrinsic_states == "sample"  # the paper's form stays the default
-    cfg = compose(
-        "preset=debug",
-        "algorithm.behavior.intrinsic_states=mean",
-        f"data.target_dir={data['target']}",
-        f"data.source_dir={data['source']}",
-    )
-    run = build_run(cfg, check_inputs(cfg, progress=False))
+    run = built("preset=debug", "algorithm.behavior.intrinsic_states=mean")
     assert run.stages["policy"].steps[0].loss.imagination.intrinsic_states == "mean"
     with pytest.raises(ConfigError, match=r"intrinsic_states='mean' but plan_stream='none'"):
         compose("algorithm=dreamerv2", "algorithm.behavior.intrinsic_states=mean")
@@ -267,18 +267,10 @@ def test_intrinsic_states_reach_the_rollout_and_need_a_plan_net(compose, data):
         compose("algorithm.behavior.intrinsic_states=x")
 
 
-def test_encoder_kernel_reaches_the_built_encoder(compose, data):
+def test_encoder_kernel_reaches_the_built_encoder(compose, built):
     import torch
 
-    from veorl_torchrl.trainers.build import build_run, check_inputs
-
-    cfg = compose(
-        "preset=debug",
-        "model.encoder_kernel=3",
-        f"data.target_dir={data['target']}",
-        f"data.source_dir={data['source']}",
-    )
-    run = build_run(cfg, check_inputs(cfg, progress=False))
+    run = built("preset=debug", "model.encoder_kernel=3")
     kernels = {m.kernel_size for m in run.world_model.encoder.modules() if isinstance(m, torch.nn.Conv2d)}
     assert kernels == {(3, 3)}
     with pytest.raises(ConfigError, match=r"model.encoder_kernel=0 must be >= 1"):
@@ -469,15 +461,9 @@ def test_kl_settings_are_checked(check, override, parts):
         assert part in str(info.value)
 
 
-def test_kl_settings_of_every_stage_reach_the_built_losses(compose, data):
-    from veorl_torchrl.trainers.build import build_run, check_inputs
-
-    def built(*overrides):
-        cfg = compose("preset=debug", f"data.target_dir={data['target']}", f"data.source_dir={data['source']}",
-                      *overrides)  # fmt: skip
-        return build_run(cfg, check_inputs(cfg, progress=False))
-
+def test_kl_settings_of_every_stage_reach_the_built_losses(built):
     run = built(
+        "preset=debug",
         "algorithm.ban.free_nats=0.25",
         "algorithm.ban.kl_balance=0.5",
         "algorithm.world_model.trunk.free_nats=0.0",
@@ -489,7 +475,7 @@ def test_kl_settings_of_every_stage_reach_the_built_losses(compose, data):
     assert (wm.trunk_loss.free_nats, wm.trunk_loss.kl_balance) == (0.0, 0.6)
     assert (wm.plan_loss.free_nats, wm.plan_loss.kl_balance) == (3.0, 0.8)
     # the offline DreamerV2 baseline's world model is the trunk loss alone: the same key
-    dreamer = built("algorithm=dreamerv2", "algorithm.world_model.trunk.free_nats=2.0")
+    dreamer = built("preset=debug", "algorithm=dreamerv2", "algorithm.world_model.trunk.free_nats=2.0")
     assert dreamer.stages["world_model"].steps[0].loss.free_nats == 2.0
 
 

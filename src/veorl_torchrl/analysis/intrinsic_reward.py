@@ -44,6 +44,7 @@ import torch
 from tensordict import TensorDictBase
 from torch import Tensor
 
+from veorl_torchrl.modules.imagination import check_plan_steps_from_trunk
 from veorl_torchrl.modules.rssm import RSSM
 from veorl_torchrl.modules.world_model import VeoRLWorldModel
 from veorl_torchrl.objectives.functional import feature_distance
@@ -122,13 +123,8 @@ def _check(world_model: VeoRLWorldModel, starts: TensorDictBase, actions: Tensor
         raise ValueError(
             f"{name}: samples={samples!r}; the sampling noise is a variance across draws, pass samples >= 2."
         )
-    trunk, plan = world_model.trunk, world_model.plan
-    if (trunk.stoch_size, trunk.deter_dim) != (plan.stoch_size, plan.deter_dim):
-        raise ValueError(
-            f"{name}: world_model has a trunk of (stoch {trunk.stoch_size}, deter {trunk.deter_dim}) and a plan net "
-            f"of (stoch {plan.stoch_size}, deter {plan.deter_dim}); the plan net is stepped from trunk states, so "
-            "build both RSSMs with the same state sizes."
-        )
+    check_plan_steps_from_trunk(world_model, name)
+    trunk = world_model.trunk
     if not isinstance(starts, TensorDictBase) or not {"stoch", "deter"} <= set(starts.keys()):
         raise ValueError(
             f"{name}: starts={type(starts).__name__}; expected a TensorDict of trunk states with 'stoch' and 'deter' "

@@ -40,13 +40,24 @@ from veorl_torchrl.modules.heads import BehaviorCloningHead
 from veorl_torchrl.modules.rssm import RSSM
 from veorl_torchrl.modules.world_model import VeoRLWorldModel
 
-__all__ = ["TwoStreamImagination"]
+__all__ = ["TwoStreamImagination", "check_plan_steps_from_trunk"]
 
 PlanStream = Literal["rerooted", "persistent", "none"]
 IntrinsicStates = Literal["sample", "mean"]
 OUT_KEYS = ("stoch", "deter", "feature", "plan_feature", "latent", "latent_index", "action", "reward")
 MEAN_KEYS = ("feature_mean", "plan_feature_mean")
 TRUNK_KEYS = ("stoch", "deter", "feature", "action", "reward")
+
+
+def check_plan_steps_from_trunk(world_model: VeoRLWorldModel, caller: str) -> None:
+    """Raise unless the plan net can be stepped from trunk states: both RSSMs with the same state sizes."""
+    trunk, plan = world_model.trunk, world_model.plan
+    if (trunk.stoch_size, trunk.deter_dim) != (plan.stoch_size, plan.deter_dim):
+        raise ValueError(
+            f"{caller}: the plan net is stepped from trunk states, so both RSSMs need the same state sizes; got "
+            f"trunk (stoch {trunk.stoch_size}, deter {trunk.deter_dim}) and plan (stoch {plan.stoch_size}, deter "
+            f"{plan.deter_dim}): build both with the same stoch_dim and deter_dim."
+        )
 
 
 class TwoStreamImagination(TensorDictModuleBase):
@@ -111,13 +122,7 @@ class TwoStreamImagination(TensorDictModuleBase):
                 "TwoStreamImagination: intrinsic_states='mean' compares the trunk with the plan net, but "
                 "plan_stream='none' has no plan net; use intrinsic_states='sample' (it is unused there)."
             )
-        trunk, plan = world_model.trunk, world_model.plan
-        if (trunk.stoch_size, trunk.deter_dim) != (plan.stoch_size, plan.deter_dim):
-            raise ValueError(
-                "TwoStreamImagination: the plan net is stepped from trunk states, so both RSSMs need the same "
-                f"state sizes; got trunk (stoch {trunk.stoch_size}, deter {trunk.deter_dim}) and plan "
-                f"(stoch {plan.stoch_size}, deter {plan.deter_dim})."
-            )
+        check_plan_steps_from_trunk(world_model, "TwoStreamImagination")
         self.world_model, self.actor = world_model, actor
         self.horizon, self.plan_stream, self.sample = horizon, plan_stream, sample
         self.intrinsic_states = intrinsic_states
