@@ -12,6 +12,7 @@ import numpy as np  # noqa: E402
 import pytest  # noqa: E402
 import torch  # noqa: E402
 from torchrl.envs import ExcludeTransform, TransformedEnv  # noqa: E402
+from torchrl.envs.utils import ExplorationType, set_exploration_type  # noqa: E402
 
 from veorl_torchrl.envs.registry import make_torchrl_env  # noqa: E402
 from veorl_torchrl.modules.acting_policy import VeoRLActingPolicy  # noqa: E402
@@ -123,19 +124,28 @@ def test_imagined_rollout_frames():
 
 def test_predicted_returns_sum_the_model_reward_of_each_episode():
     env, policy = _setup()
-    result = evaluate_policy(env, policy, episodes=2, progress=False, predict_reward=policy.model_reward)
+    seen = []  # the rollouts evaluate_policy hands to predict_reward, one per episode
+
+    def predict(rollout):
+        seen.append(rollout)
+        return policy.model_reward(rollout)
+
+    result = evaluate_policy(env, policy, episodes=2, progress=False, predict_reward=predict)
     assert result.predicted_returns is not None and len(result.predicted_returns) == 2
+    assert [len(r) for r in seen] == result.lengths
+    for rollout, predicted, real in zip(seen, result.predicted_returns, result.returns, strict=True):
+        assert predicted == pytest.approx(float(policy.model_reward(rollout).sum()))  # each episode, summed
+        assert real == pytest.approx(float(rollout["next", "reward"].sum()))
     summary = result.summary()
     assert summary["predicted_returns"] == result.predicted_returns
     assert summary["predicted_return_mean"] == pytest.approx(np.mean(result.predicted_returns))
     assert evaluate_policy(env, policy, episodes=1, progress=False).summary().keys().isdisjoint({"predicted_returns"})
 
     rollout_env, rollout_policy = _setup()
-    with torch.no_grad():
+    with torch.no_grad(), set_exploration_type(ExplorationType.DETERMINISTIC):
         rollout = rollout_env.rollout(STEPS, rollout_policy, break_when_any_done=True)
     reward = rollout_policy.model_reward(rollout)
     assert reward.shape == (STEPS,)
-    assert result.predicted_returns[0] == pytest.approx(float(reward.sum()))  # the same first episode, summed
     wm = rollout_policy.world_model
     chosen_on = rollout["next", "veorl_state"]  # the posterior of o_t that a_t was chosen on
     expected = wm.reward_head(torch.cat([chosen_on["stoch"], chosen_on["deter"]], -1))
