@@ -73,16 +73,21 @@ SUMMARY_KEYS = ("samples", "action_variance", "sample_variance", "signal_to_nois
                 "mean_intrinsic", "intrinsic_action_std", "task_action_std")  # fmt: skip
 
 
-def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+def add_world_model_args(parser: argparse.ArgumentParser, *, stage1: int, stage2: int) -> None:
+    """The options of the synthetic-world world-model training shared by the benchmarks that import it."""
     parser.add_argument("--seed", type=int, default=100, help="seed of the model, the data and the draws (100)")
-    parser.add_argument("--updates-stage1", type=int, default=600, help="BAN-stage updates (600)")
-    parser.add_argument("--updates-stage2", type=int, default=1000, help="world-model-stage updates (1000)")
-    parser.add_argument("--batch", type=int, default=16, help="sequences per batch (16)")
+    parser.add_argument("--updates-stage1", type=int, default=stage1, help=f"BAN-stage updates ({stage1})")
+    parser.add_argument("--updates-stage2", type=int, default=stage2, help=f"world-model-stage updates ({stage2})")
+    parser.add_argument("--batch", type=int, default=16, help="world-model sequences per batch (16)")
     parser.add_argument("--length", type=int, default=32, help="target sequence length (32)")
     parser.add_argument("--window", type=int, default=64, help="stage-2 target window length (64)")
     parser.add_argument("--source-length", type=int, default=32, help="source clip length (32)")
-    parser.add_argument("--lr", type=float, default=3e-4, help="Adam learning rate (3e-4, the paper's)")
+    parser.add_argument("--lr", type=float, default=3e-4, help="world-model Adam learning rate (3e-4, the paper's)")
+
+
+def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    add_world_model_args(parser, stage1=600, stage2=1000)
     parser.add_argument("--starts", type=int, default=32, help="held-out target sequences, one start each (32)")
     parser.add_argument("--draws", type=int, default=8, help="draws per (start, action) for reduce=sample (8)")
     parser.add_argument("--threads", type=int, default=1, help="torch CPU threads (1: see the module docstring)")

@@ -236,8 +236,8 @@ MUTATIONS: tuple[Mutation, ...] = (
     _m(
         "entropy_sign",
         AC,
-        "loss = -(weights * (objective + self.entropy_coef * entropy)).mean()",
-        "loss = -(weights * (objective - self.entropy_coef * entropy)).mean()",
+        "loss = -(weights * (objective + entropy_coef * entropy)).mean()",
+        "loss = -(weights * (objective - entropy_coef * entropy)).mean()",
         "sign",
     ),
     _m(
@@ -357,8 +357,8 @@ MUTATIONS: tuple[Mutation, ...] = (
     _m(
         "ban_pair_order",
         "modules/behavior.py",
-        "return torch.cat([embed[..., :-1, :], embed[..., 1:, :]], -1)",
-        "return torch.cat([embed[..., 1:, :], embed[..., :-1, :]], -1)",
+        "before, after = embed[..., :-1, :], embed[..., 1:, :]",
+        "before, after = embed[..., 1:, :], embed[..., :-1, :]",
         "time-shift",
     ),
     _m("stage1_plan_embed_shift", BA, "embed=embed[:, 1:],", "embed=embed[:, :-1],", "time-shift"),

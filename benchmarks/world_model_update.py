@@ -8,6 +8,9 @@ seeded batch of 64x64 RGB frames at the paper's sizes (``make_world_model(action
   pixels ``[B, T / 2]`` (the reference code's source batch length).
 * ``stage2``: :class:`~veorl_torchrl.objectives.TwoStreamWorldModelLoss` on target ``[B, T]`` (pixels, action,
   reward, is_init), a target window ``[B, W]`` and source pixels ``[B, T / 2]``.
+* ``stage2_cached``: ``stage2`` with the window's and the source clips' BAN labels given in the batch
+  (``ban_label``, as :class:`~veorl_torchrl.trainers.label_cache.BanLabelCache` attaches them with
+  ``algorithm.world_model.cached_labels=true``), so the update runs no labelling pass.
 * ``torchrl``: ``torchrl.objectives.DreamerModelLoss`` on the world model TorchRL's Dreamer example builds
   (``ObsEncoder``, ``RSSMPrior``/``RSSMPosterior`` in an ``RSSMRollout``, ``ObsDecoder``, an MLP reward head,
   wrapped in ``WorldModelWrapper``), state 50, belief 200, hidden 200, same batch. Its frames are stored as
@@ -44,7 +47,7 @@ from flop_counting import flop_counter
 from subprocess_runs import merge, spawn
 from tensordict import TensorDict
 
-CONFIGS = ("stage1", "stage2", "torchrl")
+CONFIGS = ("stage1", "stage2", "stage2_cached", "torchrl")
 ACTION_DIM, STOCH, DETER, HIDDEN, EMBED = 4, 50, 200, 200, 1024
 TARGET_STAGE1, TARGET_STAGE2, TARGET_MEMORY_GB, TARGET_BF16 = 0.7, 1.3, 2.5, 1.6
 HEADER = "config   prec   ms/update   min ms   GFLOP  GFLOP/s  peak MB   all (ms)"
@@ -96,7 +99,20 @@ def build_veorl(args, gen: torch.Generator, stage: str):
 
     world_model = make_world_model(action_dim=ACTION_DIM)
     loss = BehaviorAbstractionLoss(world_model) if stage == "stage1" else TwoStreamWorldModelLoss(world_model)
-    return loss, list(world_model.parameters()), veorl_batch(args, gen, stage)
+    data = veorl_batch(args, gen, "stage1" if stage == "stage1" else "stage2")
+    if stage == "stage2_cached":
+        _cache_labels(world_model, data)
+    return loss, list(world_model.parameters()), data
+
+
+def _cache_labels(world_model, data: TensorDict) -> None:
+    """Label the window and the source clips once, in the layout of the label cache (-1 at each slice start)."""
+    from veorl_torchrl.data import keys
+    from veorl_torchrl.objectives.plan_net import label_window
+
+    for member in (keys.TARGET_WINDOW, keys.SOURCE):
+        labels = label_window(world_model, data[member, keys.PIXELS])
+        data[member, keys.BAN_LABEL] = torch.cat([torch.full_like(labels[:, :1], -1), labels], 1)
 
 
 def build_torchrl(args, gen: torch.Generator):
@@ -236,6 +252,13 @@ def report(args, results: dict) -> None:
                 print(f"{prec} {stage}/torchrl time: {verdict(ours['ms'] / base['ms'], target)}; by min {by_min:.2f}x")
             else:
                 print(f"{prec} {stage}/torchrl time: n/a (a run failed)")
+        cached, labelled = results.get(("stage2_cached", prec), {}), results.get(("stage2", prec), {})
+        if "ms" in cached and "ms" in labelled:
+            by_min = min(cached["ms_all"]) / min(labelled["ms_all"])
+            print(
+                f"{prec} stage2 cached labels / labelling pass: {cached['ms'] / labelled['ms']:.2f}x; "
+                f"by min {by_min:.2f}x"
+            )
     for r in results.values():
         if "peak_mb" in r:
             gb = r["peak_mb"] / 1024

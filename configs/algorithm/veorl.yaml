@@ -23,6 +23,10 @@ world_model:
   # shrinks its embeddings and the trunk KL stays at the free nats.
   mmd_form: none
   use_source: true
+  # true: label the target and source data once with the BAN when this stage starts (checkpointed), instead of
+  # labelling each sampled window on every update (a labelling pass per update; with the shared encoder, labels
+  # that drift as the encoder trains here)
+  cached_labels: false
   # TrunkLoss / PlanNetLoss keyword arguments (objectives/trunk.py, plan_net.py); free nats and KL balance as above
   trunk: {free_nats: 1.0, kl_balance: 0.8}
   plan: {free_nats: 1.0, kl_balance: 0.8}
@@ -50,3 +54,11 @@ behavior:
   reverse_lambda_bug: false
   value_stop_grad: false
   use_discount_head: false
+# the check after the BAN stage: stop before stage 2 when the codebook is degenerate on the target data (its
+# perplexity, or the codes' NMI with k-means clusters of the actions, below a bound); off for tests, on in the
+# benchmark protocols. Running the same run folder again goes on past it.
+ban_gate:
+  enabled: false
+  min_perplexity: 4.0
+  min_action_nmi: 0.05
+  clusters: 8

@@ -3,7 +3,10 @@
 # Or import your own videos instead of simulating (see `import` below).
 
 # metaworld (Franka Kitchen play + other Meta-World tasks, other cameras, tinted) | highway (other road
-# scenarios, zoom, night colours) | crafter (other worlds, another behaviour, other view)
+# scenarios, zoom, night colours) | crafter (other worlds, another behaviour, other view) | synthetic (the
+# synthetic world's source look with a goal-seeking expert; scenes=control: the same look, random actions)
+# Every simulated clip also gets a hidden side file, hidden/ep_{i:06d}.hidden.npz (its actions and positions, for
+# diagnosis only; training never reads it).
 benchmark: metaworld
 clips: 500
 clip_length: 100
@@ -13,7 +16,7 @@ out_dir: data/source/${benchmark}
 seed: 0
 workers: 1
 image_size: 64
-# null: all of the benchmark's scenes; or a list of scene names
+# null: the benchmark's default scene set; a scene-set name (e.g. control); or a list of scene names
 scenes: null
 progress: true
 

@@ -54,7 +54,7 @@ class EnvConfig:
     """The target environment (evaluation) and what its frames look like."""
 
     name: str = "metaworld/button-press"  # metaworld/<task>, highway, crafter/<task>
-    benchmark: str = "metaworld"  # metaworld | highway | crafter: picks the paper's omega and eta defaults
+    benchmark: str = "metaworld"  # metaworld | highway | crafter | synthetic: picks the paper's omega and eta defaults
     image_size: int = 64
     kwargs: dict[str, Any] = field(default_factory=dict)  # extra arguments of the env factory
 
@@ -89,10 +89,17 @@ class ModelConfig:
     ban_projection: str = "identity"  # identity (paper) | mlp (reference code)
     code_dim: int = 8
     ban_hidden: int = 128
-    dead_code_steps: int = 0
+    dead_code_steps: int = 0  # code_restart=steps: restart a code unused this many updates (0: no restarts)
+    ban_input: str = "pair"  # pair [e_{t-1}, e_t] (paper, reference code) | difference [e_{t-1}, e_t - e_{t-1}]
+    code_restart: str = "steps"  # steps (dead_code_steps) | ema (usage average, at most every interval updates)
+    code_usage_decay: float = 0.99  # code_restart=ema: decay of the usage average per update, in [0, 1)
+    code_usage_threshold: float = 0.05  # code_restart=ema: dead below this share of the uniform usage 1/K
+    code_restart_interval: int = 50  # code_restart=ema: restart at most every this many updates
+    codebook_kmeans_init: bool = False  # codebook = k-means centres of the first BAN batch's inputs
     behavior_head_mode: str = "categorical"  # categorical (paper) | regression (reference code)
     units: int = 400
     reward_layers: int = 2
+    reward_ensemble: int = 1  # reward heads N (1: the paper's one head); N >= 2 for algorithm.behavior.pessimism
     discount_head: bool = False
     actor_layers: int = 4
     critic_layers: int = 3
@@ -114,6 +121,8 @@ class BanConfig:
     mmd_weight: float = 5.0
     mmd_kind: str = "linear"  # linear | kernel
     behavior_cloning: bool = True  # the paper's l_plan has BC; the reference code has none in stage 1
+    # ours: also decode the plan prior reached with the code before its frame is seen (0: the paper's l_plan)
+    prior_image_weight: float = 0.0
     # the one-step plan-net KL (DreamerV2's and the reference code's values): its batch-mean floor, prior share
     free_nats: float = _KL_DEFAULTS["free_nats"]
     kl_balance: float = _KL_DEFAULTS["kl_balance"]
@@ -129,6 +138,10 @@ class WorldModelLossConfig:
     # frames vs target trunk frames (ours; the reference code has a padded-frame MMD here)
     mmd_form: str = "none"
     use_source: bool = True
+    # label the data once with the BAN when this stage starts (labels cached, checkpointed) instead of labelling
+    # each sampled window with the BAN on every update: no labelling pass, and no label drift with a shared
+    # encoder that keeps training here
+    cached_labels: bool = False
     # TrunkLoss / PlanNetLoss keyword arguments; the KL settings are spelled out (DreamerV2's values)
     trunk: dict[str, Any] = field(default_factory=lambda: dict(_KL_DEFAULTS))
     plan: dict[str, Any] = field(default_factory=lambda: dict(_KL_DEFAULTS))
@@ -155,6 +168,23 @@ class BehaviorConfig:
     reverse_lambda_bug: bool = False
     value_stop_grad: bool = False
     use_discount_head: bool = False
+    # against model exploitation (ours; the defaults are the paper's): none | percentile (DreamerV3: the actor's
+    # returns over max(1, S), S the EMA of their P95 - P5)
+    return_norm: str = "none"
+    entropy_scale: str = "none"  # none | return_scale (eta * max(1, S) instead; not with return_norm=percentile)
+    pessimism: float = 0.0  # kappa: reward mean - kappa * std over model.reward_ensemble heads (MOPO-style)
+
+
+@dataclass
+class BanGateConfig:
+    """The check after the BAN stage (``analysis.ban_gate``): stop before stage 2 when, on the target data's
+    labels, the codebook's perplexity or the codes' NMI with k-means clusters of the actions is below a bound.
+    Running the same run folder again goes on past the gate."""
+
+    enabled: bool = False
+    min_perplexity: float = 4.0
+    min_action_nmi: float = 0.05
+    clusters: int = 8  # k of the k-means over continuous actions (discrete actions are their own clusters)
 
 
 @dataclass
@@ -167,6 +197,7 @@ class AlgorithmConfig:
     ban: BanConfig = field(default_factory=BanConfig)
     world_model: WorldModelLossConfig = field(default_factory=WorldModelLossConfig)
     behavior: BehaviorConfig = field(default_factory=BehaviorConfig)
+    ban_gate: BanGateConfig = field(default_factory=BanGateConfig)
 
 
 @dataclass
@@ -247,11 +278,13 @@ class TrainConfig:
     stop_after: int | None = None  # stop (checkpointed, resumable) after this many updates in all; for tests
 
 
-BENCHMARKS = ("metaworld", "highway", "crafter")
+BENCHMARKS = ("metaworld", "highway", "crafter", "synthetic")
 _CHOICES = {
     "env.benchmark": BENCHMARKS,
     "model.stoch_type": ("gaussian", "categorical"),
     "model.ban_projection": ("identity", "mlp"),
+    "model.ban_input": ("pair", "difference"),
+    "model.code_restart": ("steps", "ema"),
     "model.behavior_head_mode": ("categorical", "regression"),
     "algorithm.name": ("veorl", "dreamerv2"),
     "algorithm.ban.vq_distance": ("l2", "squared"),
@@ -262,6 +295,8 @@ _CHOICES = {
     "algorithm.behavior.intrinsic_states": ("sample", "mean"),
     "algorithm.behavior.actor_dist": (None, "truncated_normal", "normal", "onehot"),
     "algorithm.behavior.reward_alignment": ("next", "current"),
+    "algorithm.behavior.return_norm": ("none", "percentile"),
+    "algorithm.behavior.entropy_scale": ("none", "return_scale"),
     "schedule.kind": ("sequential", "alternating"),
     "logger.backend": ("csv", "tensorboard", "wandb", "none"),
 }
@@ -281,7 +316,9 @@ _POSITIVE = (
     "model.units",
     "model.num_classes",
     "model.ban_hidden",
+    "model.code_restart_interval",
     "model.reward_layers",
+    "model.reward_ensemble",
     "model.actor_layers",
     "model.critic_layers",
     "algorithm.behavior.horizon",
@@ -304,6 +341,7 @@ _WEIGHTS = (
     "algorithm.ban.alpha",
     "algorithm.ban.beta",
     "algorithm.ban.mmd_weight",
+    "algorithm.ban.prior_image_weight",
     "algorithm.world_model.mmd_weight",
     "algorithm.behavior.entropy_coef",
 )
@@ -380,6 +418,16 @@ def validate(cfg: DictConfig) -> None:
         if value < 0:
             raise ConfigError(f"{path}={value} must be >= 0.")
     _validate_kl_settings(cfg)
+    if not 0.0 <= cfg.model.code_usage_decay < 1.0:
+        raise ConfigError(
+            f"model.code_usage_decay={cfg.model.code_usage_decay} must be in [0, 1) (the usage average's decay per "
+            "update; e.g. 0.99)."
+        )
+    if not 0.0 < cfg.model.code_usage_threshold < 1.0:
+        raise ConfigError(
+            f"model.code_usage_threshold={cfg.model.code_usage_threshold} must be in (0, 1) (a share of the uniform "
+            "code usage 1/K; e.g. 0.05)."
+        )
     if cfg.data.source_batch_size is not None and cfg.data.source_batch_size < 1:
         raise ConfigError(f"data.source_batch_size={cfg.data.source_batch_size} must be >= 1 or null (batch_size).")
     if cfg.eval.record > cfg.eval.episodes:
@@ -417,6 +465,7 @@ def validate(cfg: DictConfig) -> None:
     if not 0.0 < cfg.data.source_fraction <= 1.0:
         raise ConfigError(f"data.source_fraction={cfg.data.source_fraction} must be in (0, 1].")
     _validate_algorithm(cfg)
+    _validate_exploitation_guards(cfg)
     if cfg.eval.max_steps is not None and cfg.eval.max_steps < 1:
         raise ConfigError(f"eval.max_steps={cfg.eval.max_steps} must be >= 1 or null (the env's own limit).")
     if cfg.threads is not None and cfg.threads < 1:
@@ -493,6 +542,25 @@ def _validate_algorithm(cfg: DictConfig) -> None:
         raise ConfigError(
             "algorithm.behavior.plan_stream='none' (trunk only) is the dreamerv2 baseline; with algorithm.name=veorl "
             "use 'rerooted' or 'persistent'."
+        )
+
+
+def _validate_exploitation_guards(cfg: DictConfig) -> None:
+    """The return normalisation, the entropy scale and the reward ensemble's pessimism fit together."""
+    behavior = cfg.algorithm.behavior
+    if behavior.return_norm == "percentile" and behavior.entropy_scale == "return_scale":
+        raise ConfigError(
+            "algorithm.behavior.return_norm=percentile with algorithm.behavior.entropy_scale=return_scale counts the "
+            "return scale S twice (returns divided by max(1, S), eta multiplied by it); set one of them to none."
+        )
+    kappa = behavior.pessimism
+    if not kappa >= 0:
+        raise ConfigError(f"algorithm.behavior.pessimism={kappa} must be >= 0 (0 turns the penalty off).")
+    if kappa > 0 and cfg.model.reward_ensemble < 2:
+        raise ConfigError(
+            f"algorithm.behavior.pessimism={kappa} penalises the disagreement of reward heads, but "
+            f"model.reward_ensemble={cfg.model.reward_ensemble}; set model.reward_ensemble=5 (any N >= 2) or "
+            "algorithm.behavior.pessimism=0."
         )
 
 

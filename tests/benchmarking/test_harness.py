@@ -150,6 +150,11 @@ def test_unknown_protocol_name_lists_the_known_ones():
         ({"tasks": {"t": {"env": "no_such_env"}}}, "'tasks.t.env'.*no env option 'no_such_env'"),
         ({"tasks": {"t": {"env": "metaworld_drawer_open", "target": ["out_dir=x"]}}}, "'tasks.t.target' sets"),
         ({"tasks": {"t": {"env": "metaworld_drawer_open", "other": 1}}}, "'tasks.t' has unknown key.*other"),
+        ({"tasks": {"t": {"env": "metaworld_drawer_open", "algorithms": ["nope"]}}}, "'tasks.t.algorithms' names"),
+        (
+            {"tasks": {"t": {"env": "metaworld_drawer_open", "algorithms": []}}},
+            "'tasks.t.algorithms' must be a non-empty",
+        ),
         ({"data_root": 3}, "'data_root'"),
         ({"eval_seeds_note": ["x"]}, "'eval_seeds_note'"),
     ],
@@ -205,6 +210,21 @@ def test_expand_gives_every_run_with_its_overrides(tmp_path):
     )
     # without a data_root the datasets live in the output folder
     assert datasets(_protocol(), out)[0].out_dir == out / "data" / "target" / "drawer"
+
+
+def test_a_task_may_run_a_subset_of_the_algorithms(tmp_path):
+    tasks = {
+        "t1": {"env": "metaworld_drawer_open", "target": ["episodes=3"], "source": ["benchmark=metaworld"]},
+        "control": {"env": "metaworld_drawer_open", "target": ["episodes=3"], "source": ["benchmark=metaworld",
+                    "scenes=control"], "algorithms": ["bad"]},
+    }  # fmt: skip
+    protocol = _protocol(tasks=tasks, seeds=[0, 1])
+    runs = expand(protocol, tmp_path)
+    assert [(r.seed, r.task, r.algorithm) for r in runs] == [
+        (s, t, a) for s in (0, 1) for t, a in (("t1", "good"), ("t1", "bad"), ("control", "bad"))
+    ]
+    assert Protocol.from_dict(protocol.to_dict()) == protocol
+    assert "algorithms" not in protocol.to_dict()["tasks"]["t1"]
 
 
 def test_quoted_values_read_back_unchanged_by_hydra():

@@ -29,6 +29,8 @@ ENVS = {
     "metaworld_plate_slide": ("metaworld/plate-slide", "metaworld"),
     "highway": ("highway", "highway"),
     "crafter": ("crafter/harvest_log", "crafter"),
+    "synthetic_reach": ("synthetic/reach", "synthetic"),
+    "synthetic_reach_sparse": ("synthetic/reach-sparse", "synthetic"),
 }
 PRESETS = ("debug", "cpu_small", "cpu_bench", "paper", "reference", "minedojo_paper")
 
@@ -132,7 +134,7 @@ def test_every_env_and_preset_composes_and_validates(compose, env, preset):
     assert cfg.env.benchmark == benchmark
     assert cfg.run_dir == f"runs/{name}/seed0"
     assert cfg.data.source_dir == f"data/source/{benchmark}"
-    if benchmark in ("highway", "crafter"):  # no long shortcut windows there, whatever the preset says
+    if benchmark in ("highway", "crafter", "synthetic"):  # no long shortcut windows there, whatever the preset says
         assert cfg.data.window_length is None
     if benchmark == "crafter":
         assert cfg.model.stoch_type == "categorical"
@@ -296,7 +298,7 @@ def test_alternating_debug_schedule_validates(compose):
         ("model.stoch_type=fancy", ["model.stoch_type", "'fancy'", "['gaussian', 'categorical']"]),
         ("schedule.kind=random", ["schedule.kind", "'random'", "['sequential', 'alternating']"]),
         ("logger.backend=mlflow", ["logger.backend", "'mlflow'", "['csv', 'tensorboard', 'wandb', 'none']"]),
-        ("env.benchmark=dmc", ["env.benchmark", "'dmc'", "['metaworld', 'highway', 'crafter']"]),
+        ("env.benchmark=dmc", ["env.benchmark", "'dmc'", "['metaworld', 'highway', 'crafter', 'synthetic']"]),
         (
             "algorithm.world_model.mmd_form=padded",
             ["algorithm.world_model.mmd_form", "'padded'", "['shortcut', 'none']"],

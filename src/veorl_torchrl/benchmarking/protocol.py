@@ -10,6 +10,7 @@ A protocol is a yaml file (``configs/protocol/<name>.yaml`` in the package's con
         env: metaworld_drawer_open   # an option of the train config's env group (configs/env/<env>.yaml)
         target: [env=metaworld/drawer-open, recipe=medium, episodes=100]   # `veorl collect` overrides
         source: [benchmark=metaworld, clips=300]                           # `veorl make-source` overrides
+        algorithms: [veorl]          # optional: run only these algorithms on this task (default: all)
     seeds: [0, 1, 2]
     common: [preset=cpu_small]       # overrides of every train run
     data_root: data/protocol/cpu_small   # optional; default <out_dir>/data
@@ -54,7 +55,7 @@ __all__ = [
 
 FIELDS = ("name", "algorithms", "tasks", "seeds", "common", "data_root", "eval_seeds_note")
 REQUIRED = ("name", "algorithms", "tasks", "seeds")
-TASK_FIELDS = ("env", "target", "source")
+TASK_FIELDS = ("env", "target", "source", "algorithms")
 # Set by the harness for each train run / dataset build; a protocol must not set them itself.
 TRAIN_KEYS = ("seed", "run_dir", "env", "data.target_dir", "data.source_dir", "threads")
 DATA_KEYS = ("out_dir",)
@@ -74,6 +75,7 @@ class Task:
     env: str
     target: list[str] = field(default_factory=list)
     source: list[str] = field(default_factory=list)
+    algorithms: list[str] | None = None  # the algorithms run on this task; None: all of the protocol's
 
 
 @dataclass
@@ -111,6 +113,13 @@ class Protocol:
             for k, v in algorithms.items()
         }
         tasks = {k: _task(v, f"tasks.{k}", where) for k, v in _mapping(data["tasks"], "tasks", where).items()}
+        for task_name, task in tasks.items():
+            unknown = [a for a in task.algorithms or () if a not in algorithms]
+            if unknown:
+                raise ProtocolError(
+                    f"{where}: field 'tasks.{task_name}.algorithms' names {unknown}, which are not among the "
+                    f"protocol's algorithms ({', '.join(algorithms)})."
+                )
         seeds = data["seeds"]
         if (
             not isinstance(seeds, list)
@@ -134,9 +143,7 @@ class Protocol:
         return {
             "name": self.name,
             "algorithms": {k: list(v) for k, v in self.algorithms.items()},
-            "tasks": {
-                k: {"env": t.env, "target": list(t.target), "source": list(t.source)} for k, t in self.tasks.items()
-            },
+            "tasks": {k: _task_dict(t) for k, t in self.tasks.items()},
             "seeds": list(self.seeds),
             "common": list(self.common),
             "data_root": self.data_root,
@@ -219,7 +226,22 @@ def _task(value: Any, name: str, where: str) -> Task:
         raise ProtocolError(f"{where}: field '{name}.env': no env option {env!r} (known: {known}).")
     target = _overrides(value.get("target"), f"{name}.target", where, reserved=DATA_KEYS, owner="the harness")
     source = _overrides(value.get("source"), f"{name}.source", where, reserved=DATA_KEYS, owner="the harness")
-    return Task(env, target, source)
+    chosen = value.get("algorithms")
+    if chosen is not None and (
+        not isinstance(chosen, list) or not chosen or any(not isinstance(a, str) for a in chosen)
+    ):
+        raise ProtocolError(
+            f"{where}: field '{name}.algorithms' must be a non-empty list of algorithm names (or absent: all); "
+            f"got {chosen!r}."
+        )
+    return Task(env, target, source, None if chosen is None else list(chosen))
+
+
+def _task_dict(task: Task) -> dict[str, Any]:
+    out: dict[str, Any] = {"env": task.env, "target": list(task.target), "source": list(task.source)}
+    if task.algorithms is not None:
+        out["algorithms"] = list(task.algorithms)
+    return out
 
 
 def protocol_dir() -> Path:
@@ -313,6 +335,8 @@ def expand(protocol: Protocol, out_dir: str | os.PathLike) -> list[RunSpec]:
             target = quote(str(target_dir(protocol, task_name, out_dir)))
             source = quote(str(source_dir(protocol, task_name, out_dir)))
             for algorithm, algorithm_overrides in protocol.algorithms.items():
+                if task.algorithms is not None and algorithm not in task.algorithms:
+                    continue
                 run_dir = Path(out_dir) / "runs" / algorithm / task_name / f"seed{seed}"
                 overrides = (
                     *protocol.common,

@@ -12,6 +12,7 @@ from __future__ import annotations
 
 __all__ = [
     "ACTION",
+    "BAN_LABEL",
     "DISCOUNT",
     "IS_INIT",
     "PIXELS",
@@ -26,6 +27,8 @@ ACTION = "action"
 REWARD = "reward"
 DISCOUNT = "discount"
 IS_INIT = "is_init"
+# the BAN code of the transition o_{t-1} -> o_t, when cached with the data (-1 at episode starts)
+BAN_LABEL = "ban_label"
 
 TARGET = "target"
 SOURCE = "source"

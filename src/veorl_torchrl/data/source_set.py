@@ -5,6 +5,10 @@ files hold ``image`` and ``is_first`` only: no actions, no rewards. ``build_sour
 :class:`~veorl_torchrl.envs.behaviour.SourceScene` s (another embodiment, camera, layout, colouring; never the
 target task), cycling through them clip by clip; it resumes like dataset collection. ``import_videos`` converts
 anything a :mod:`veorl_torchrl.data.video` loader reads (video folders, BridgeData, NuScenes, npz, LeRobot).
+
+A simulated set also gets one hidden side file per clip, ``hidden/ep_{i:06d}.hidden.npz``: the actions that made
+the clip (and, where the simulator has it cheaply, the position of what moves), for diagnosis only; training and
+the loaders never open them (layout: :mod:`veorl_torchrl.data.hidden_side_files`).
 """
 
 from __future__ import annotations
@@ -27,6 +31,14 @@ from veorl_torchrl.data.dataset_dir import (
     write_metadata,
 )
 from veorl_torchrl.data.episodes import write_episode
+from veorl_torchrl.data.hidden_side_files import (
+    HIDDEN_DIR,
+    HIDDEN_KEYS,
+    HIDDEN_SUFFIX,
+    HiddenStateRecorder,
+    hidden_path,
+    write_hidden,
+)
 from veorl_torchrl.data.job_pool import run_jobs
 from veorl_torchrl.data.load_report import LoadReport
 from veorl_torchrl.data.preview import write_preview
@@ -52,7 +64,9 @@ class SourceSetConfig:
         seed: base seed; clip ``i`` uses seeds derived from ``(seed, i)``.
         workers: processes (1 runs in-process).
         image_size: frame side in pixels.
-        scenes: names of the scenes to use (None: all of the benchmark's scenes).
+        scenes: which scenes to use: None (the benchmark's ``default`` scene set: all of its scenes except
+            opt-in sets such as controls), the name of a scene set (``"control"``: the scenes whose
+            ``info["scene_set"]`` is that), or a list of scene names (any set).
     """
 
     benchmark: str
@@ -63,7 +77,7 @@ class SourceSetConfig:
     seed: int = 0
     workers: int = 1
     image_size: int = 64
-    scenes: list[str] | None = None
+    scenes: list[str] | str | None = None
 
     def validate(self) -> None:
         if self.benchmark not in BENCHMARKS:
@@ -78,15 +92,30 @@ class SourceSetConfig:
             )
 
 
+_DEFAULT_SET = "default"
+
+
+def _scene_set(scene) -> str:
+    return str(scene.info.get("scene_set", _DEFAULT_SET))
+
+
 def _select_scenes(cfg: dict[str, Any]):
     scenes = source_scenes(cfg["benchmark"], image_size=cfg["image_size"])
-    if cfg["scenes"] is None:
-        return scenes
+    wanted = _DEFAULT_SET if cfg["scenes"] is None else cfg["scenes"]
     by_name = {scene.name: scene for scene in scenes}
-    unknown = [name for name in cfg["scenes"] if name not in by_name]
+    if isinstance(wanted, str):
+        chosen = [scene for scene in scenes if _scene_set(scene) == wanted]
+        if not chosen:
+            sets = sorted({_scene_set(scene) for scene in scenes})
+            raise ValueError(
+                f"scenes={wanted!r} is not a {cfg['benchmark']} scene set (sets: {sets}); pass a set name or a list "
+                f"of scene names from {sorted(by_name)}."
+            )
+        return chosen
+    unknown = [name for name in wanted if name not in by_name]
     if unknown:
         raise ValueError(f"scenes={unknown} are not {cfg['benchmark']} source scenes; available: {sorted(by_name)}.")
-    return [by_name[name] for name in cfg["scenes"]]
+    return [by_name[name] for name in wanted]
 
 
 _WORKER: dict[str, Any] = {}
@@ -104,15 +133,17 @@ def _clip_one(index: int) -> dict[str, Any]:
     scene = scenes[order[index % len(scenes)]]
     env_seed, rng = episode_seeds(cfg["seed"], index)
     if scene.name not in envs:
-        envs[scene.name] = scene.make_env(env_seed)
+        envs[scene.name] = HiddenStateRecorder(scene.make_env(env_seed))
+    env = envs[scene.name]
+    # Labels are recorded for the hidden side file only; the clip keeps image and is_first.
     episode, stats = run_episode(
-        envs[scene.name],
+        env,
         scene.make_policy(),
         env_seed=env_seed,
         rng=rng,
         max_steps=cfg["clip_length"],
         frame_transform=scene.frame_transform,
-        labels=False,
+        labels=True,
         origin=f"source scene {scene.name} clip {index}",
     )
     path = episode_path(cfg["out_dir"], index)
@@ -121,8 +152,11 @@ def _clip_one(index: int) -> dict[str, Any]:
     if frames < cfg["min_length"]:
         stats["skipped"] = f"too short (<{cfg['min_length']} frames)"
     else:
+        hidden = hidden_path(cfg["out_dir"], index)
+        write_hidden(hidden, episode, scene=scene.name, positions=env.positions, position_name=env.position_name)
+        stats["hidden"] = f"{HIDDEN_DIR}/{hidden.name}"
         write_json_atomic(path.with_suffix(".json"), stats)
-        write_episode(path, episode, source=True)
+        write_episode(path, {"image": episode["image"], "is_first": episode["is_first"]}, source=True)
     return stats
 
 
@@ -132,10 +166,20 @@ def _close_worker_envs() -> None:
     _WORKER.clear()
 
 
+_HIDDEN_NOTE = {
+    "files": f"{HIDDEN_DIR}/ep_{{index:06d}}{HIDDEN_SUFFIX}",
+    "keys": [*HIDDEN_KEYS, "position", "scene", "position_name"],
+    "note": "diagnosis only: the hidden actions (and positions) of each clip, row t = frame t; training and the "
+    "clip loaders never open these files (veorl_torchrl.data.hidden_side_files)",
+}
+
+
 def build_source_set(cfg: SourceSetConfig, *, progress: bool = True) -> dict[str, Any]:
     """Simulate (or resume) a source clip set; returns the metadata written to ``metadata.json``.
 
-    Clips whose episode ends before ``min_length`` frames are not written; they are counted in the metadata
+    Each written clip gets its hidden side file first (``hidden/ep_{i:06d}.hidden.npz``, see
+    :mod:`veorl_torchrl.data.hidden_side_files`). Clips whose episode ends before ``min_length`` frames are not
+    written; they are counted in the metadata
     (``skipped``) and collection continues with further indices until ``clips`` clips exist, within a budget of
     ``4 * clips`` attempts (then it stops and says so).
     """
@@ -147,7 +191,7 @@ def build_source_set(cfg: SourceSetConfig, *, progress: bool = True) -> dict[str
     config["scenes"] = scene_names
     existing = read_metadata(out_dir) if out_dir.is_dir() else None
     check_same_settings(existing, config, _IDENTITY, out_dir)
-    base = {"kind": "source", "config": config, "packages": package_versions()}
+    base = {"kind": "source", "config": config, "packages": package_versions(), "hidden": _HIDDEN_NOTE}
     write_metadata(out_dir, {**base, "status": "incomplete"})
     skipped: dict[str, str] = dict((existing or {}).get("skipped", {}))
     attempts = 0

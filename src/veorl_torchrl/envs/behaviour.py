@@ -24,7 +24,7 @@ from typing import Any, Protocol, runtime_checkable
 import gymnasium as gym
 import numpy as np
 
-__all__ = ["RECIPES", "BehaviourPolicy", "RandomPolicy", "SourceScene"]
+__all__ = ["RECIPES", "BehaviourPolicy", "RandomPolicy", "SourceScene", "run_episodes"]
 
 RECIPES = ("expert", "medium", "random")
 """The behaviour recipes every benchmark offers: the scripted expert, a noisy ~40%-success version, uniform."""
@@ -76,3 +76,28 @@ class SourceScene:
     make_policy: Callable[[], BehaviourPolicy]
     frame_transform: Callable[[np.ndarray, np.random.Generator], np.ndarray] | None = None
     info: dict[str, Any] = field(default_factory=dict)
+
+
+def run_episodes(env, policy: BehaviourPolicy, episodes: int, seed: int, *, progress: Any = None):
+    """Roll ``policy`` for ``episodes`` episodes of a gymnasium ``env`` (closed afterwards) and return
+    ``(success, returns)``, float arrays ``(episodes,)``; success is 1 where any step had ``info["success"]``.
+
+    Episode ``i``'s policy RNG is ``np.random.default_rng([seed, i])``, so two calls with the same seed and an
+    env seeded alike use the same noise draws. ``progress`` (a tqdm bar or None) advances once per episode.
+    """
+    success = np.zeros(episodes)
+    returns = np.zeros(episodes)
+    try:
+        for episode in range(episodes):
+            obs, info = env.reset()
+            policy.reset(env, np.random.default_rng([seed, episode]))
+            truncated = False
+            while not truncated:
+                obs, reward, _, truncated, info = env.step(policy(obs, info))
+                returns[episode] += reward
+                success[episode] = max(success[episode], info["success"])
+            if progress is not None:
+                progress.update(1)
+    finally:
+        env.close()
+    return success, returns

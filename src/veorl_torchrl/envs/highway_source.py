@@ -6,7 +6,8 @@ colours (``dusk``: hue rotation plus a colour cast; ``night``: gamma darkening, 
 covers the paper's day-to-night transfer).
 They are driven by the scenario's own cruise controller through its default meta-actions (``MetaActionDriver``:
 mostly ``IDLE``, sometimes another available meta-action) or, on the racetrack, by the IDM/MOBIL shadow expert
-with a continuous action.
+with a continuous action. The ego vehicle's position (metres, road frame) goes to the hidden side files of the
+source set with the actions (:mod:`veorl_torchrl.envs.hidden_position`); the clips keep only the pixels.
 """
 
 from __future__ import annotations
@@ -21,10 +22,11 @@ import numpy as np
 
 from veorl_torchrl.envs.behaviour import SourceScene
 from veorl_torchrl.envs.frame_transforms import dusk, hue_rotation, night
+from veorl_torchrl.envs.hidden_position import with_hidden_position
 from veorl_torchrl.envs.highway import HighwayRenderPixels, pixel_render_config
 from veorl_torchrl.envs.highway_policies import HighwayShadowExpert
 
-__all__ = ["MetaActionDriver", "dusk", "highway_source_scenes", "hue_rotation", "night"]
+__all__ = ["MetaActionDriver", "dusk", "ego_position", "highway_source_scenes", "hue_rotation", "night"]
 
 
 class MetaActionDriver:
@@ -58,6 +60,11 @@ class MetaActionDriver:
             return idle
         available = self._highway.get_available_actions()
         return int(available[int(self._rng.integers(len(available)))])
+
+
+def ego_position(env: gym.Env) -> np.ndarray:
+    """The ego vehicle's position ``(x, y)`` in metres of an unwrapped highway-env env."""
+    return np.asarray(env.vehicle.position, dtype=np.float32)
 
 
 def _night_hue(frame: np.ndarray, rng: np.random.Generator) -> np.ndarray:
@@ -126,7 +133,7 @@ def highway_source_scenes(*, image_size: int = 64) -> list[SourceScene]:
     Returns:
         One ``SourceScene`` per layout; ``info`` names the scenario, the zoom and the driver.
     """
-    return [
+    scenes = [
         SourceScene(
             name=f"highway_{scene.name}",
             make_env=partial(
@@ -148,3 +155,4 @@ def highway_source_scenes(*, image_size: int = 64) -> list[SourceScene]:
         )
         for scene in _SCENES
     ]
+    return [with_hidden_position(scene, ego_position, "ego vehicle (x, y) (m)") for scene in scenes]

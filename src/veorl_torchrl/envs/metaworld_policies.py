@@ -22,7 +22,7 @@ import gymnasium as gym  # noqa: E402
 import numpy as np  # noqa: E402
 from metaworld.policies import ENV_POLICY_MAP  # noqa: E402
 
-from veorl_torchrl.envs.behaviour import RECIPES, BehaviourPolicy, RandomPolicy  # noqa: E402
+from veorl_torchrl.envs.behaviour import RECIPES, BehaviourPolicy, RandomPolicy, run_episodes  # noqa: E402
 from veorl_torchrl.envs.metaworld import MetaWorldPixels, resolve_task  # noqa: E402
 
 __all__ = [
@@ -191,22 +191,7 @@ def evaluate_state_only(
         ``(success, returns)``: float arrays of shape ``(episodes,)``; success is 1 where any step succeeded.
     """
     env = MetaWorldPixels(task, seed=seed, render_pixels=False, max_episode_steps=max_episode_steps)
-    success = np.zeros(episodes)
-    returns = np.zeros(episodes)
-    try:
-        for episode in range(episodes):
-            obs, info = env.reset()
-            policy.reset(env, np.random.default_rng([seed, episode]))
-            truncated = False
-            while not truncated:
-                obs, reward, _, truncated, info = env.step(policy(obs, info))
-                returns[episode] += reward
-                success[episode] = max(success[episode], info["success"])
-            if progress is not None:
-                progress.update(1)
-    finally:
-        env.close()
-    return success, returns
+    return run_episodes(env, policy, episodes, seed, progress=progress)
 
 
 @dataclass

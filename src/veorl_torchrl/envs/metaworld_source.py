@@ -15,17 +15,41 @@ os.environ.setdefault("MUJOCO_GL", "egl")
 from collections.abc import Sequence  # noqa: E402
 from functools import partial  # noqa: E402
 
+import gymnasium as gym  # noqa: E402
+import numpy as np  # noqa: E402
+
 from veorl_torchrl.envs.behaviour import SourceScene  # noqa: E402
+from veorl_torchrl.envs.hidden_position import with_hidden_position  # noqa: E402
 from veorl_torchrl.envs.metaworld import CAMERAS, PAPER_TASKS, MetaWorldPixels, resolve_task  # noqa: E402
 from veorl_torchrl.envs.metaworld_policies import MetaWorldScriptedPolicy  # noqa: E402
 
-__all__ = ["SOURCE_CAMERAS", "SOURCE_TASKS", "metaworld_source_scenes"]
+__all__ = [
+    "END_EFFECTOR",
+    "SOURCE_CAMERAS",
+    "SOURCE_TASKS",
+    "kitchen_end_effector",
+    "metaworld_end_effector",
+    "metaworld_source_scenes",
+]
 
 SOURCE_TASKS = ("reach", "push", "pick-place", "door-open", "window-open", "drawer-close", "faucet-open", "sweep-into")
 """Default source tasks: none of :data:`~veorl_torchrl.envs.metaworld.PAPER_TASKS`, all with scripted experts."""
 
 SOURCE_CAMERAS = ("corner2", "corner3")
 """Default source viewpoints (the targets use ``corner``)."""
+
+
+END_EFFECTOR = "end effector xyz (m)"
+
+
+def metaworld_end_effector(env: gym.Env) -> np.ndarray:
+    """The Sawyer's end-effector (TCP) position of a :class:`~veorl_torchrl.envs.metaworld.MetaWorldPixels` env."""
+    return np.asarray(env.unwrapped_metaworld.tcp_center, dtype=np.float32)
+
+
+def kitchen_end_effector(env: gym.Env) -> np.ndarray:
+    """The Franka's ``end_effector`` site position of a Franka Kitchen pixel env."""
+    return np.asarray(env._env.unwrapped.robot_env.data.site("end_effector").xpos, dtype=np.float32)
 
 
 def _make_env(
@@ -122,11 +146,13 @@ def metaworld_source_scenes(
                 "policy": f"scripted expert, obs offset std {obs_offset_std}, action noise std {action_noise_std}",
                 "image_size": image_size,
             }
-            scenes.append(
-                SourceScene(name=f"metaworld/{short}/{camera}", make_env=make_env, make_policy=make_policy, info=info)
+            scene = SourceScene(
+                name=f"metaworld/{short}/{camera}", make_env=make_env, make_policy=make_policy, info=info
             )
+            scenes.append(with_hidden_position(scene, metaworld_end_effector, END_EFFECTOR))
     if kitchen:
         from veorl_torchrl.envs.franka_kitchen import franka_kitchen_scene
 
-        scenes.insert(0, franka_kitchen_scene(image_size=image_size))
+        kitchen_scene = franka_kitchen_scene(image_size=image_size)
+        scenes.insert(0, with_hidden_position(kitchen_scene, kitchen_end_effector, END_EFFECTOR))
     return scenes

@@ -1,4 +1,5 @@
-"""Env names, one entry point per benchmark: ``metaworld/<task>``, ``highway``, ``crafter/<task>``.
+"""Env names, one entry point per benchmark: ``metaworld/<task>``, ``highway``, ``crafter/<task>``,
+``synthetic/reach`` (the procedural video world of :mod:`veorl_torchrl.testing.synthetic`, no simulator).
 
 Each benchmark module is imported only when its env is asked for, so a missing optional dependency is an
 error naming the extra to install, not an import failure of the whole package.
@@ -75,6 +76,17 @@ BENCHMARKS: dict[str, _Benchmark] = {
         "veorl_torchrl.envs.crafter_source",
         True,
     ),
+    "synthetic": _Benchmark(
+        "veorl_torchrl.envs.synthetic",
+        "",
+        "make_synthetic_gym",
+        "make_synthetic_env",
+        "make_synthetic_policy",
+        "veorl_torchrl.envs.synthetic_policies",
+        "synthetic_source_scenes",
+        "veorl_torchrl.envs.synthetic_source",
+        True,
+    ),
 }
 
 
@@ -104,9 +116,8 @@ def _load(module: str, attr: str, extra: str) -> Any:
     except ModuleNotFoundError as err:
         if err.name and err.name.startswith("veorl_torchrl"):
             raise
-        raise ModuleNotFoundError(
-            f"{module} needs the optional dependency {err.name!r}: pip install 'veorl-torchrl[{extra}]'."
-        ) from err
+        install = f"pip install 'veorl-torchrl[{extra}]'" if extra else "reinstall veorl-torchrl (pip install -e .)"
+        raise ModuleNotFoundError(f"{module} needs the dependency {err.name!r}: {install}.") from err
 
 
 def make_gym_env(name: str, *, seed: int, image_size: int = 64, **kwargs: Any) -> gym.Env:
@@ -155,7 +166,8 @@ def make_behaviour_policy(name: str, recipe: str, **kwargs: Any) -> BehaviourPol
 
 
 def source_scenes(benchmark: str, *, image_size: int = 64, **kwargs: Any) -> list[SourceScene]:
-    """The out-of-domain, action-free source scenes of a benchmark (``metaworld``, ``highway``, ``crafter``)."""
+    """The out-of-domain, action-free source scenes of a benchmark (``metaworld``, ``highway``, ``crafter``,
+    ``synthetic``); a scene's ``info["scene_set"]`` (default ``"default"``) groups opt-in sets such as controls."""
     if benchmark not in BENCHMARKS:
         raise ValueError(f"benchmark={benchmark!r}; expected one of {list(BENCHMARKS)}.")
     spec = BENCHMARKS[benchmark]

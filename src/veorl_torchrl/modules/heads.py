@@ -1,6 +1,8 @@
-"""Prediction heads on model features: reward, discount, and the behaviour-cloning head F_BC.
+"""Prediction heads on model features: reward (one head or an ensemble), discount, and the behaviour-cloning head
+F_BC.
 
-Reference: VeoRL paper Section 3.2, Eq. 2 (reward head of the trunk net, F_BC of the plan net).
+Reference: VeoRL paper Section 3.2, Eq. 2 (reward head of the trunk net, F_BC of the plan net). The reward
+ensemble is ours (the uncertainty penalty of MOPO, Yu et al. 2020, and MOReL, Kidambi et al. 2020).
 """
 
 from __future__ import annotations
@@ -12,7 +14,7 @@ from torch import Tensor, nn
 
 from veorl_torchrl.modules.encoders import MLP
 
-__all__ = ["BehaviorCloningHead", "DiscountHead", "RewardHead"]
+__all__ = ["BehaviorCloningHead", "DiscountHead", "RewardEnsemble", "RewardHead", "reward_members"]
 
 
 class RewardHead(MLP):
@@ -23,6 +25,52 @@ class RewardHead(MLP):
 
     def forward(self, features: Tensor) -> Tensor:
         return super().forward(features).squeeze(-1)
+
+    def members(self, features: Tensor) -> Tensor:
+        """The one member's prediction, ``[1, *]`` (the form of :meth:`RewardEnsemble.members`)."""
+        return self(features).unsqueeze(0)
+
+
+class RewardEnsemble(nn.Module):
+    """``num_heads`` independently initialised :class:`RewardHead` s on the same features: ``[*, F] -> [*]``.
+
+    Each member is trained on the same reward targets (the trunk loss averages their likelihoods); they differ only
+    by their random initialisation, so where the data pins the reward down they agree, and away from it (the
+    states an actor exploiting the model drives imagination into) they disagree. ``forward`` returns the members'
+    mean, so every caller of ``world_model.reward_head(features)`` (acting, evaluation, analysis) keeps working;
+    :meth:`members` gives the per-member predictions, from which the rollout forms the pessimistic reward
+    ``mean - kappa * std`` (:class:`~veorl_torchrl.modules.imagination.TwoStreamImagination`'s ``pessimism``).
+
+    Args:
+        in_features: size of the model features.
+        num_heads: ensemble size ``N >= 2`` (one head is a plain :class:`RewardHead`).
+        hidden, num_layers: each member's MLP (as :class:`RewardHead`).
+    """
+
+    def __init__(self, in_features: int, *, num_heads: int, hidden: int = 400, num_layers: int = 2) -> None:
+        super().__init__()
+        if isinstance(num_heads, bool) or not isinstance(num_heads, int) or num_heads < 2:
+            raise ValueError(
+                f"RewardEnsemble: num_heads={num_heads!r}; expected an int >= 2 (use RewardHead for one head)."
+            )
+        self.heads = nn.ModuleList(
+            RewardHead(in_features, hidden=hidden, num_layers=num_layers) for _ in range(num_heads)
+        )
+        self.num_heads, self.in_features = num_heads, in_features
+
+    def members(self, features: Tensor) -> Tensor:
+        """Every member's predicted reward mean, stacked: ``[N, *]``."""
+        return torch.stack([head(features) for head in self.heads], 0)
+
+    def forward(self, features: Tensor) -> Tensor:
+        """The ensemble's mean prediction ``[*]``."""
+        return self.members(features).mean(0)
+
+
+def reward_members(head: nn.Module, features: Tensor) -> Tensor:
+    """``head.members(features)`` (``[N, *]``), or ``head(features)`` as one member for a head without it."""
+    members = getattr(head, "members", None)
+    return members(features) if callable(members) else head(features).unsqueeze(0)
 
 
 class DiscountHead(MLP):

@@ -10,6 +10,11 @@ From start states ``s_0`` (detached trunk posteriors of a target batch), for ``t
 3. the actor samples ``a_t ~ pi(s_t, a_bar_t)`` (reparameterised / straight-through);
 4. the trunk net steps ``s_{t+1} = Trunk(s_t, a_t)``.
 
+The task reward of every state is the reward head's prediction ``r_hat(s_t)``; with a reward ensemble
+(:class:`~veorl_torchrl.modules.heads.RewardEnsemble`) and ``pessimism=kappa > 0`` it is the members' mean less
+``kappa`` times their standard deviation, the uncertainty penalty of MOPO (Yu et al. 2020; MOReL, Kidambi et al.
+2020, halts the rollout on the same disagreement instead).
+
 Horizon ``H`` steps: ``H + 1`` states ``s_0 .. s_H``, ``H`` targets; the paper's ``L = H + 1`` (the default
 ``H = 14`` gives the paper's and the reference code's ``L = 15`` states).
 
@@ -36,7 +41,7 @@ from veorl_torchrl.modules.actor_critic import (
     _splittable,
 )
 from veorl_torchrl.modules.code_rows import code_rows
-from veorl_torchrl.modules.heads import BehaviorCloningHead
+from veorl_torchrl.modules.heads import BehaviorCloningHead, reward_members
 from veorl_torchrl.modules.rssm import RSSM
 from veorl_torchrl.modules.world_model import VeoRLWorldModel
 
@@ -87,7 +92,15 @@ class TwoStreamImagination(TensorDictModuleBase):
     * ``plan_feature``: ``feature(s_bar_t)`` for ``t >= 1``; row 0 holds ``feature(s_0)`` (no prediction);
     * ``latent`` (``[N, H + 1, code_dim]``), ``latent_index``: ``a_bar_t`` for every state;
     * ``action``: ``a_t`` taken at ``s_t`` (row ``H`` is zero: no action is taken at the last state);
-    * ``reward``: ``r_hat(s_t)`` from the reward head (row 0 is not a reward of this rollout).
+    * ``reward``: ``r_hat(s_t)`` from the reward head (row 0 is not a reward of this rollout); with
+      ``pessimism``, ``mean_i r_i(s_t) - kappa * std_i r_i(s_t)`` over the ensemble's members;
+    * ``reward_std`` (a reward ensemble only): ``std_i r_i(s_t)``, the members' disagreement (``correction=1``,
+      the unbiased variance's root).
+
+    ``pessimism``: ``kappa >= 0`` (0, the default: the ensemble's mean, or the one head's prediction). The
+    penalty is part of the reward, so the actor's dynamics gradient also pushes it away from states where the
+    heads disagree. Needs a world model with a :class:`~veorl_torchrl.modules.heads.RewardEnsemble` of ``N >= 2``
+    heads (``make_world_model(reward_ensemble=N)``).
     """
 
     def __init__(
@@ -99,6 +112,7 @@ class TwoStreamImagination(TensorDictModuleBase):
         plan_stream: PlanStream = "rerooted",
         sample: bool = True,
         intrinsic_states: IntrinsicStates = "sample",
+        pessimism: float = 0.0,
     ) -> None:
         super().__init__()
         if horizon < 1:
@@ -122,14 +136,28 @@ class TwoStreamImagination(TensorDictModuleBase):
                 "TwoStreamImagination: intrinsic_states='mean' compares the trunk with the plan net, but "
                 "plan_stream='none' has no plan net; use intrinsic_states='sample' (it is unused there)."
             )
+        members = getattr(world_model.reward_head, "num_heads", 1)
+        if not pessimism >= 0.0:
+            raise ValueError(
+                f"TwoStreamImagination: pessimism={pessimism}; expected kappa >= 0 (0 turns the penalty off)."
+            )
+        if pessimism > 0.0 and members < 2:
+            raise ValueError(
+                f"TwoStreamImagination: pessimism={pessimism} penalises the reward heads' disagreement, but the world "
+                f"model has {members} reward head; build it with make_world_model(reward_ensemble=N) with N >= 2 "
+                "(model.reward_ensemble) or set pessimism=0."
+            )
         check_plan_steps_from_trunk(world_model, "TwoStreamImagination")
         self.world_model, self.actor = world_model, actor
+        self.pessimism, self.ensemble = float(pessimism), members >= 2
         self.horizon, self.plan_stream, self.sample = horizon, plan_stream, sample
         self.intrinsic_states = intrinsic_states
         self.in_keys = ["stoch", "deter"]
         self.out_keys = [k for k in OUT_KEYS if plan_stream != "none" or k in TRUNK_KEYS]
         if intrinsic_states == "mean":
             self.out_keys += list(MEAN_KEYS)
+        if self.ensemble:
+            self.out_keys.append("reward_std")
 
     def latent_behavior(self, features: Tensor) -> tuple[Tensor, Tensor]:
         """``a_bar = quantize(F_BC(features))``: ``(vector, index)``."""
@@ -138,6 +166,16 @@ class TwoStreamImagination(TensorDictModuleBase):
 
     def forward(self, start: TensorDictBase) -> TensorDict:
         return self._rollout(start)[0]
+
+    def rewards(self, features: Tensor) -> dict[str, Tensor]:
+        """The rollout's task reward of ``features`` ``[*, F]``: ``{"reward": [*]}``, plus ``"reward_std"`` (the
+        members' std) for a reward ensemble, whose ``"reward"`` is ``mean - pessimism * std``."""
+        head = self.world_model.reward_head
+        if not self.ensemble:
+            return {"reward": head(features)}
+        members = reward_members(head, features)
+        mean, std = members.mean(0), members.std(0)
+        return {"reward": mean - self.pessimism * std if self.pessimism else mean, "reward_std": std}
 
     def latent_vectors(self, weights: Tensor, dtype: torch.dtype) -> Tensor:
         """The latent behaviours ``w @ C`` of the straight-through weights :meth:`_rollout` returns in
@@ -206,7 +244,7 @@ class TwoStreamImagination(TensorDictModuleBase):
             "deter": torch.stack(deters, 1),
             "feature": feature_seq,
             "action": torch.stack(actions, 1),
-            "reward": wm.reward_head(feature_seq),
+            **self.rewards(feature_seq),
         }
         extras = {"actor_out": torch.stack(actor_outs, 1) if keep_actor else None, "weights": None}
         return TensorDict(out, batch_size=[feature.shape[0], self.horizon + 1]), extras
@@ -304,7 +342,7 @@ class TwoStreamImagination(TensorDictModuleBase):
             "plan_feature": torch.cat([features[0].unsqueeze(1), next_plan_feature], 1),
             "latent_index": torch.stack(indices, 1),
             "action": torch.stack(actions, 1),
-            "reward": wm.reward_head(feature_seq),
+            **self.rewards(feature_seq),
         }
         if not fused:
             out["latent"] = torch.stack(latents, 1)

@@ -17,7 +17,7 @@ from torch import nn
 
 from veorl_torchrl.modules.behavior import BehaviorAbstractionNet
 from veorl_torchrl.modules.encoders import ConvDecoder, ConvEncoder, MLPDecoder, MLPEncoder
-from veorl_torchrl.modules.heads import BehaviorCloningHead, DiscountHead, RewardHead
+from veorl_torchrl.modules.heads import BehaviorCloningHead, DiscountHead, RewardEnsemble, RewardHead
 from veorl_torchrl.modules.rssm import RSSM
 
 __all__ = ["VeoRLWorldModel", "make_rssm", "make_world_model"]
@@ -58,7 +58,8 @@ class VeoRLWorldModel(nn.Module):
         trunk: the action-driven RSSM.
         plan: the latent-behaviour-driven RSSM (same class as ``trunk``).
         decoder: trunk image decoder; ``plan_decoder`` is the same object unless a separate one was requested.
-        reward_head, discount_head (or None), behavior_head (F_BC).
+        reward_head (a :class:`RewardHead`, or a :class:`RewardEnsemble` whose call gives the members' mean),
+        discount_head (or None), behavior_head (F_BC).
     """
 
     def __init__(
@@ -71,7 +72,7 @@ class VeoRLWorldModel(nn.Module):
         plan: RSSM,
         decoder: nn.Module,
         plan_decoder: nn.Module,
-        reward_head: RewardHead,
+        reward_head: RewardHead | RewardEnsemble,
         behavior_head: BehaviorCloningHead,
         discount_head: DiscountHead | None = None,
     ) -> None:
@@ -117,9 +118,16 @@ def make_world_model(
     code_dim: int = 8,
     ban_hidden: int = 128,
     dead_code_steps: int = 0,
+    ban_input: Literal["pair", "difference"] = "pair",
+    code_restart: Literal["steps", "ema"] = "steps",
+    code_usage_decay: float = 0.99,
+    code_usage_threshold: float = 0.05,
+    code_restart_interval: int = 50,
+    codebook_kmeans_init: bool = False,
     behavior_head_mode: Literal["categorical", "regression"] = "categorical",
     units: int = 400,
     reward_layers: int = 2,
+    reward_ensemble: int = 1,
     discount_head: bool = False,
     discount_layers: int = 3,
     separate_ban_encoder: bool = False,
@@ -137,8 +145,15 @@ def make_world_model(
         deter_dim, hidden_dim, stoch_dim, stoch_type, num_classes: RSSM settings, shared by both streams.
         num_codes, ban_projection, code_dim, ban_hidden, dead_code_steps: BAN settings (see
             :class:`BehaviorAbstractionNet`).
+        ban_input: the BAN's frame-pair input, ``"pair"`` ``[e_{t-1}, e_t]`` (paper) or ``"difference"``
+            ``[e_{t-1}, e_t - e_{t-1}]`` (ours).
+        code_restart, code_usage_decay, code_usage_threshold, code_restart_interval, codebook_kmeans_init: the
+            codebook's restart rule and initialisation (:class:`VectorQuantizer`'s ``restart``,
+            ``usage_decay``, ``usage_threshold``, ``restart_interval``, ``kmeans_init``).
         behavior_head_mode: F_BC form, ``"categorical"`` (paper) or ``"regression"`` (reference code).
         units, reward_layers: reward head width and depth (400, 2).
+        reward_ensemble: number of reward heads ``N`` (1: one :class:`RewardHead`, the paper's; ``N >= 2``: a
+            :class:`RewardEnsemble` of differently initialised heads, for the rollout's uncertainty penalty).
         discount_head, discount_layers: add a discount head (MineDojo) and its depth.
         separate_ban_encoder: give the BAN its own encoder (the reference code's ``encoder_lam``; the trainer
             copies it into ``encoder`` at the stage hand-over). False shares one encoder (paper).
@@ -174,7 +189,13 @@ def make_world_model(
         projection=ban_projection,
         code_dim=code_dim,
         hidden_dim=ban_hidden,
+        inputs=ban_input,
         dead_code_steps=dead_code_steps,
+        restart=code_restart,
+        usage_decay=code_usage_decay,
+        usage_threshold=code_usage_threshold,
+        restart_interval=code_restart_interval,
+        kmeans_init=codebook_kmeans_init,
     )
     trunk = make_rssm(action_dim=action_dim, **rssm_kwargs)
     plan = make_rssm(action_dim=ban.code_dim, **rssm_kwargs)
@@ -197,9 +218,18 @@ def make_world_model(
         plan=plan,
         decoder=decoder,
         plan_decoder=copy.deepcopy(decoder) if separate_plan_decoder else decoder,
-        reward_head=RewardHead(feature_dim, hidden=units, num_layers=reward_layers),
+        reward_head=_reward_head(feature_dim, reward_ensemble, hidden=units, num_layers=reward_layers),
         behavior_head=BehaviorCloningHead(
             feature_dim, num_codes=num_codes, code_dim=ban.code_dim, mode=behavior_head_mode
         ),
         discount_head=DiscountHead(feature_dim, hidden=units, num_layers=discount_layers) if discount_head else None,
     )
+
+
+def _reward_head(in_features: int, heads: int, *, hidden: int, num_layers: int) -> RewardHead | RewardEnsemble:
+    """One :class:`RewardHead` (``heads=1``: the state-dict keys of a model without an ensemble) or an ensemble."""
+    if isinstance(heads, bool) or not isinstance(heads, int) or heads < 1:
+        raise ValueError(f"make_world_model: reward_ensemble={heads!r}; expected an int >= 1 (1: one reward head).")
+    if heads == 1:
+        return RewardHead(in_features, hidden=hidden, num_layers=num_layers)
+    return RewardEnsemble(in_features, num_heads=heads, hidden=hidden, num_layers=num_layers)

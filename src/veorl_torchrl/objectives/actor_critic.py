@@ -14,6 +14,11 @@ with cumulative discount weights ``w_t``. ``rho = 0`` (continuous control) backp
 for the duration of the loss (its activations still carry gradients). ``ImaginationValueLoss`` regresses the
 critic onto ``sg(V_t)``: ``1/2 mean_t w_t (v(s_t) - V_t)^2``. The actor loss returns the detached imagined
 trajectory under ``"imagination"`` so that the value loss reuses it.
+
+Two options against the actor exploiting the model (ours, off by default): ``return_norm="percentile"`` divides
+the returns of the actor's objective by DreamerV3's return scale ``max(1, S)`` (:class:`ReturnScale`), and
+``entropy_scale="return_scale"`` multiplies ``eta`` by it instead. The third, the reward ensemble's uncertainty
+penalty, is in the rollout (:class:`~veorl_torchrl.modules.imagination.TwoStreamImagination`'s ``pessimism``).
 """
 
 from __future__ import annotations
@@ -46,13 +51,88 @@ __all__ = [
     "ImaginationActorLoss",
     "ImaginationValueLoss",
     "OMEGA_DEFAULTS",
+    "ReturnScale",
     "frozen",
     "imagination_latents",
     "start_states",
 ]
 
-# The paper's intrinsic-reward weights per benchmark (the reference code has no omega: weight 1).
-OMEGA_DEFAULTS = {"metaworld": 0.05, "carla": 0.1, "highway": 0.1, "minedojo": 1e-5, "crafter": 1e-5}
+# The paper's intrinsic-reward weights per benchmark (the reference code has no omega: weight 1); the synthetic
+# world pays a dense distance reward of Meta-World's scale per step, so it takes Meta-World's value.
+OMEGA_DEFAULTS = {
+    "metaworld": 0.05,
+    "carla": 0.1,
+    "highway": 0.1,
+    "minedojo": 1e-5,
+    "crafter": 1e-5,
+    "synthetic": 0.05,
+}
+RETURN_NORMS = ("none", "percentile")
+ENTROPY_SCALES = ("none", "return_scale")
+
+
+def percentile_spread(returns: Tensor, low: float = 0.05, high: float = 0.95) -> Tensor:
+    """``Per(R, 95) - Per(R, 5)`` of all the (detached) entries of ``returns``, in float32: a 0-d tensor.
+
+    Linear interpolation between order statistics (numpy's default ``percentile``), from one sort, so without
+    ``torch.quantile``'s 16M-element limit.
+    """
+    flat = returns.detach().float().reshape(-1)
+    if flat.numel() == 0:
+        raise ValueError("percentile_spread: no returns (an empty tensor).")
+    ordered = flat.sort().values
+
+    def at(q: float) -> Tensor:
+        pos = q * (ordered.numel() - 1)
+        below = int(pos)
+        above = min(below + 1, ordered.numel() - 1)
+        return ordered[below] + (pos - below) * (ordered[above] - ordered[below])
+
+    return at(high) - at(low)
+
+
+class ReturnScale(nn.Module):
+    """DreamerV3's return scale (Hafner et al. 2023, Sec. "Robust predictions", the actor's return normalisation):
+    ``S = EMA(Per(R, 95) - Per(R, 5), decay)`` of the imagined lambda-returns, and the divisor ``max(1, S)``.
+
+    The divisor is at least 1, so returns that are already small (sparse or rare rewards) are not blown up: only
+    large return ranges are scaled down. The first update sets ``S`` to that batch's spread (DreamerV3's code starts
+    its averages at 0, which leaves the returns nearly unscaled for the first ~100 updates, the very window in which
+    our actors collapse; the later updates are the same EMA). ``S`` and the update count are buffers, so they are in
+    the state dict and a checkpoint restores them; :meth:`update` is called by the loss in training mode only.
+
+    Args:
+        decay: the EMA's decay per update (0.99, DreamerV3's).
+    """
+
+    scale: Tensor
+    count: Tensor
+
+    def __init__(self, decay: float = 0.99) -> None:
+        super().__init__()
+        if not 0.0 <= decay < 1.0:
+            raise ValueError(f"ReturnScale: decay={decay}; expected a value in [0, 1) (0.99 is DreamerV3's).")
+        self.decay = float(decay)
+        self.register_buffer("scale", torch.zeros(()))
+        self.register_buffer("count", torch.zeros((), dtype=torch.long))
+
+    @torch.no_grad()
+    def update(self, spread: Tensor) -> None:
+        """Fold one batch's ``Per(R, 95) - Per(R, 5)`` (:func:`percentile_spread`) into ``S``."""
+        spread = spread.detach().to(self.scale.device, self.scale.dtype)
+        if int(self.count) == 0:
+            self.scale.copy_(spread)
+        else:
+            self.scale.mul_(self.decay).add_((1.0 - self.decay) * spread)
+        self.count.add_(1)
+
+    def divisor(self, device: torch.device | None = None) -> Tensor:
+        """``max(1, S)``, a detached 0-d tensor (on ``device`` if given)."""
+        value = self.scale.detach().clamp_min(1.0)
+        return value if device is None else value.to(device)
+
+    def extra_repr(self) -> str:
+        return f"decay={self.decay}"
 
 
 @contextlib.contextmanager
@@ -101,15 +181,33 @@ class ImaginationActorLoss(KeyedLoss):
         value_stop_grad: detach the imagined states before the slow critic values them (the reference code's
             ``behavior_stop_grad`` also covers the critic input), so the dynamics gradient reaches the actor only
             through the rewards. Off (the paper's DreamerV2-style objective differentiates ``V_lambda`` whole).
+        return_norm: ``"none"`` (the paper, DreamerV2) or ``"percentile"`` (DreamerV3's normalisation, ours here):
+            the actor's objective uses ``V_t / max(1, S)`` in its dynamics part and ``sg((V_t - v(s_t)) / max(1,
+            S))`` as the REINFORCE advantage, with ``S`` the :class:`ReturnScale` (the EMA of the returns'
+            ``P95 - P5``, updated in training mode only); the entropy term keeps ``eta``, as in DreamerV3, and the
+            critic still regresses the unscaled ``V_t``.
+        entropy_scale: ``"none"`` or ``"return_scale"``: the entropy coefficient is ``eta * max(1, S)`` with the same
+            ``S``, the returns left unscaled. Why this form: ``eta = 1e-4`` is DreamerV2's value for rewards in
+            ``[0, 1]``; the entropy bonus competes with the return term, whose size grows with the reward scale
+            (Meta-World pays up to 10 per step) and with the model's over-estimation, and ``S`` measures that size
+            on the very returns the actor maximises, without knowing the benchmark's reward range. It is the
+            return normalisation's balance of return against entropy, reached by raising ``eta`` instead of
+            shrinking the returns (the same gradient direction; its size, and so the gradient clipping and Adam's
+            first steps, differ). For the same reason it does not combine with ``return_norm="percentile"``,
+            which would count ``S`` twice.
+        return_decay: decay of ``S``'s EMA (0.99, DreamerV3's).
 
     Keys: ``stoch`` and ``deter`` of the start states (``set_keys`` to read them elsewhere).
 
-    Output: ``loss_actor``, diagnostics (``return_mean``, ``reward_task``, ``reward_intrinsic``, ``entropy``, ...)
-    and ``imagination`` ``[N, H]`` (``feature``, ``action``, ``target``, ``weight``, ``latent_index``) for
-    :class:`ImaginationValueLoss`. The latent behaviours are there either as ``("imagination", "latent")`` or, when
-    they are codebook rows (the default rollout), as ``latent_codebook`` ``[K, code_dim]`` at the root, with
-    ``latent = latent_codebook[latent_index]``: with the paper's 2048-wide codes that saves two ``[N, H, 2048]``
-    tensors per update.
+    Output: ``loss_actor``, diagnostics (``return_mean``: the mean imagined lambda-return, unscaled;
+    ``return_spread``: this batch's ``P95 - P5`` of it; ``return_scale``: ``S``, when kept; ``entropy_coef``: the
+    effective ``eta``, when scaled; ``reward_task``, ``reward_intrinsic``, ``entropy``; ``reward_disagreement``: the
+    mean std of a reward ensemble's members over the rewarded states, when there is one; ...) and ``imagination``
+    ``[N, H]`` (``feature``, ``action``, ``target``, ``weight``, ``latent_index``) for :class:`ImaginationValueLoss`.
+    The latent behaviours are there either as ``("imagination", "latent")`` or, when they are codebook rows (the
+    default rollout), as ``latent_codebook`` ``[K, code_dim]`` at the root, with ``latent =
+    latent_codebook[latent_index]``: with the paper's 2048-wide codes that saves two ``[N, H, 2048]`` tensors per
+    update.
     """
 
     @dataclass
@@ -134,8 +232,25 @@ class ImaginationActorLoss(KeyedLoss):
         reward_alignment: Literal["next", "current"] = "next",
         reverse_lambda_bug: bool = False,
         value_stop_grad: bool = False,
+        return_norm: Literal["none", "percentile"] = "none",
+        entropy_scale: Literal["none", "return_scale"] = "none",
+        return_decay: float = 0.99,
     ) -> None:
         super().__init__()
+        if return_norm not in RETURN_NORMS:
+            raise ValueError(
+                f"ImaginationActorLoss: return_norm={return_norm!r}; expected one of {list(RETURN_NORMS)}."
+            )
+        if entropy_scale not in ENTROPY_SCALES:
+            raise ValueError(
+                f"ImaginationActorLoss: entropy_scale={entropy_scale!r}; expected one of {list(ENTROPY_SCALES)}."
+            )
+        if return_norm == "percentile" and entropy_scale == "return_scale":
+            raise ValueError(
+                "ImaginationActorLoss: return_norm='percentile' with entropy_scale='return_scale' counts the return "
+                "scale twice (the returns divided by max(1, S) and eta multiplied by it); use one of them and set "
+                "the other to 'none'."
+            )
         if not 0.0 <= rho <= 1.0:
             raise ValueError(f"ImaginationActorLoss: rho={rho}; expected a value in [0, 1].")
         if omega < 0:
@@ -155,6 +270,9 @@ class ImaginationActorLoss(KeyedLoss):
         self.omega, self.gamma, self.lmbda, self.rho, self.entropy_coef = omega, gamma, lmbda, rho, entropy_coef
         self.use_discount_head, self.reward_alignment = use_discount_head, reward_alignment
         self.reverse_lambda_bug, self.value_stop_grad = reverse_lambda_bug, value_stop_grad
+        self.return_norm, self.entropy_scale = return_norm, entropy_scale
+        kept = return_norm != "none" or entropy_scale != "none"
+        self.return_scale = ReturnScale(return_decay) if kept else None
 
     @property
     def world_model(self) -> VeoRLWorldModel:
@@ -226,6 +344,14 @@ class ImaginationActorLoss(KeyedLoss):
         latent = self._latents(traj, weights)
         return self.critic(traj["feature"][:, rows], None if latent is None else latent[:, rows])
 
+    def _divisor(self, spread: Tensor, device: torch.device) -> Tensor | None:
+        """``max(1, S)`` after folding this batch's spread into ``S`` (in training mode); None without ``S``."""
+        if self.return_scale is None:
+            return None
+        if self.training:
+            self.return_scale.update(spread)
+        return self.return_scale.divisor(device)
+
     def forward(self, tensordict: TensorDictBase) -> TensorDict:
         start = TensorDict(
             stoch=self._read(tensordict, "stoch").detach(),
@@ -241,6 +367,13 @@ class ImaginationActorLoss(KeyedLoss):
             if self.reverse_lambda_bug:
                 targets = targets.flip(-1)
             weights = torch.cumprod(torch.cat([torch.ones_like(discount[:, :1]), discount[:, :-1]], 1), 1).detach()
+            returns, spread = targets, percentile_spread(targets)  # unscaled: the critic's targets
+            divisor = self._divisor(spread, targets.device)
+            if self.return_norm == "percentile":
+                targets = targets / divisor
+            entropy_coef = self.entropy_coef
+            if self.entropy_scale == "return_scale":
+                entropy_coef = self.entropy_coef * divisor
             actor = self.imagination.actor
             if extras.get("actor_out") is not None:  # the rollout's own distributions at s_0 .. s_{H-1}
                 dist = actor._distribution(extras["actor_out"])
@@ -254,13 +387,15 @@ class ImaginationActorLoss(KeyedLoss):
             log_prob = None
             if self.rho > 0.0:
                 baseline = self._online_values(traj, extras.get("weights"))
+                if self.return_norm == "percentile":
+                    baseline = baseline / divisor
                 log_prob = dist.log_prob(traj["action"][:, :-1].detach())
                 objective = objective + self.rho * log_prob * (targets - baseline).detach()
-            loss = -(weights * (objective + self.entropy_coef * entropy)).mean()
+            loss = -(weights * (objective + entropy_coef * entropy)).mean()
         imagination = TensorDict(
             feature=traj["feature"][:, :-1].detach(),
             action=traj["action"][:, :-1].detach(),
-            target=targets.detach(),
+            target=returns.detach(),
             weight=weights,
             batch_size=[traj.shape[0], self.imagination.horizon],
         )
@@ -270,7 +405,8 @@ class ImaginationActorLoss(KeyedLoss):
         out = {
             "loss_actor": loss,
             "imagination": imagination,
-            "return_mean": targets.detach().mean(),
+            "return_mean": returns.detach().mean(),
+            "return_spread": spread,
             "reward_task": task.detach().mean(),
             "reward_intrinsic": intrinsic.detach().mean(),
             "entropy": entropy.detach().mean(),
@@ -278,6 +414,13 @@ class ImaginationActorLoss(KeyedLoss):
         }
         if log_prob is not None:
             out["log_prob"] = log_prob.detach().mean()
+        if self.return_scale is not None:
+            out["return_scale"] = self.return_scale.scale.detach().clone()
+        if self.entropy_scale != "none":
+            out["entropy_coef"] = torch.as_tensor(entropy_coef).detach().clone()
+        if "reward_std" in traj.keys():  # the rewarded states' (as _rewards: s_1 .. s_H, or s_0 .. s_{H-1})
+            std = traj["reward_std"].detach()
+            out["reward_disagreement"] = (std[:, 1:] if self.reward_alignment == "next" else std[:, :-1]).mean()
         if "latent_index" in imagination.keys() and "latent" not in imagination.keys():
             out["latent_codebook"] = self.world_model.ban.codebook.detach()  # latent = latent_codebook[latent_index]
         return TensorDict(out, batch_size=[])

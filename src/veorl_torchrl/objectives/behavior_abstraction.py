@@ -45,15 +45,24 @@ class BehaviorAbstractionLoss(KeyedLoss):
             reference code, which has no behaviour cloning in this stage.
         bc_weight: behaviour-cloning weight inside ``l_plan`` (1.0).
         bc_detach_input: stop the behaviour-cloning gradient at F_BC's input.
+        prior_image_weight: ours (0.0: the paper's and the reference code's ``l_plan``): add ``alpha`` x this x
+            the image NLL of each frame decoded from the plan prior that the previous posterior and the latent
+            behaviour reach before the frame is seen (``loss_plan_prior_image``; see
+            :func:`~veorl_torchrl.objectives.sequence_terms.plan_sequence_terms`). The posterior terms see the
+            frame the code should explain, so nothing in them needs the code; this term does.
         kl_balance, free_nats, kl_scale: plan-net KL settings (0.8, 1.0, 1.0).
 
     Reads ``target_pixels`` ``[B, T, C, H, W]`` (``("target", "pixels")``) and ``source_pixels``
     (``("source", "pixels")``). Returns ``loss_vq_codebook``, ``loss_vq_commitment``, ``loss_plan_image``,
-    ``loss_plan_kl``, ``loss_plan_bc``, ``loss_mmd`` and diagnostics ``perplexity``, ``codes_in_use``,
-    ``plan_kl``, ``plan_bc_accuracy``, ``mmd``, the encoder's health ``embed_var`` and ``embed_norm`` (of the
-    target embeddings; ``source_embed_var`` and ``source_embed_norm`` with MMD; see
-    :func:`~veorl_torchrl.objectives.functional.embedding_stats`). If ``target_is_init`` (optional) marks an
-    episode start after the first frame, it raises: frame pairs across episodes are not transitions.
+    ``loss_plan_kl``, ``loss_plan_bc``, ``loss_mmd`` (``loss_plan_prior_image`` when ``prior_image_weight >
+    0``) and diagnostics ``perplexity``, ``codes_in_use``, ``plan_kl``, ``plan_bc_accuracy``, ``mmd``, the
+    encoder's health ``embed_var`` and ``embed_norm`` (of the target embeddings; ``source_embed_var`` and
+    ``source_embed_norm`` with MMD; see :func:`~veorl_torchrl.objectives.functional.embedding_stats`), and the
+    codebook's health: ``restarts`` (the quantizer's restarts so far) and, when the batch has source pixels
+    (with or without MMD), ``source_codes_in_use`` (distinct codes the BAN gives the source transitions,
+    labelled without gradient) and ``codes_shared`` (codes used by both the target and the source batch). If
+    ``target_is_init`` (optional) marks an episode start after the first frame, it raises: frame pairs across
+    episodes are not transitions.
     """
 
     @dataclass
@@ -76,6 +85,7 @@ class BehaviorAbstractionLoss(KeyedLoss):
         behavior_cloning: bool = True,
         bc_weight: float = 1.0,
         bc_detach_input: bool = False,
+        prior_image_weight: float = 0.0,
         kl_balance: float = 0.8,
         free_nats: float = 1.0,
         kl_scale: float = 1.0,
@@ -86,6 +96,11 @@ class BehaviorAbstractionLoss(KeyedLoss):
             )
         if mmd_kind not in _KINDS:
             raise ValueError(f"BehaviorAbstractionLoss: mmd_kind={mmd_kind!r}; expected one of {sorted(_KINDS)}.")
+        if prior_image_weight < 0:
+            raise ValueError(
+                f"BehaviorAbstractionLoss: prior_image_weight={prior_image_weight}; expected >= 0 (0 is the "
+                "paper's plan loss)."
+            )
         self._optional_keys = frozenset({"target_is_init"} if mmd_weight > 0 else {"source_pixels", "target_is_init"})
         super().__init__()
         self.world_model = world_model
@@ -97,6 +112,7 @@ class BehaviorAbstractionLoss(KeyedLoss):
             bc_detach_input,
         )
         self.kl_balance, self.free_nats, self.kl_scale = kl_balance, free_nats, kl_scale
+        self.prior_image_weight = prior_image_weight
 
     def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
         wm = self.world_model
@@ -125,18 +141,40 @@ class BehaviorAbstractionLoss(KeyedLoss):
             kl_balance=self.kl_balance,
             free_nats=self.free_nats,
             bc_detach_input=self.bc_detach_input,
+            prior_image=self.prior_image_weight > 0,
         )
         out["loss_plan_image"] = self.alpha * terms.image
         out["loss_plan_kl"] = self.alpha * self.kl_scale * terms.kl_loss
         if self.behavior_cloning:
             out["loss_plan_bc"] = self.alpha * self.bc_weight * terms.bc
+        if terms.prior_image is not None:
+            out["loss_plan_prior_image"] = self.alpha * self.prior_image_weight * terms.prior_image
         out["plan_kl"] = terms.kl
         out["plan_bc_accuracy"] = terms.bc_accuracy
         out["embed_var"], out["embed_norm"] = embedding_stats(embed)
+        out["restarts"] = wm.ban.quantizer.restarts.detach().float()
+        source = None
         if self.mmd_weight > 0:
             source = wm.ban_encoder(self._read(tensordict, "source_pixels"))
             value = mmd(source, embed, self.mmd_kind)
             out["loss_mmd"] = self.mmd_weight * value
             out["mmd"] = value.detach()
             out["source_embed_var"], out["source_embed_norm"] = embedding_stats(source)
+        elif tensordict.get(self.tensor_keys.source_pixels, None) is not None:
+            with torch.no_grad():
+                source = wm.ban_encoder(self._read(tensordict, "source_pixels"))
+        if source is not None:
+            out.update(_shared_codes(wm, index, source))
         return out
+
+
+@torch.no_grad()
+def _shared_codes(wm: VeoRLWorldModel, target_index: torch.Tensor, source_embed: torch.Tensor) -> dict:
+    """``source_codes_in_use`` and ``codes_shared`` (used by both batches) as float scalars, no gradient."""
+    num_codes = wm.ban.num_codes
+    source_used = torch.bincount(wm.ban.label(source_embed).reshape(-1), minlength=num_codes) > 0
+    target_used = torch.bincount(target_index.reshape(-1), minlength=num_codes) > 0
+    return {
+        "source_codes_in_use": source_used.sum().float(),
+        "codes_shared": (source_used & target_used).sum().float(),
+    }

@@ -65,6 +65,7 @@ def build_shortcut_sequence(
     *,
     form: Literal["paper", "reference"] = "paper",
     max_length: int | None = None,
+    labels: Tensor | None = None,
 ) -> tuple[PlanSequence, RefinedShortcuts, Tensor]:
     """Label a frame window with the (frozen) BAN, refine it into shortcuts and gather the plan net's inputs.
 
@@ -76,6 +77,9 @@ def build_shortcut_sequence(
 
     Args:
         pixels: ``[B, N + 1, C, H, W]`` frame windows.
+        labels: the window's transitions already labelled, ``[B, N]`` code indices (e.g. the ``ban_label``
+            entries of :class:`~veorl_torchrl.trainers.label_cache.BanLabelCache` without the slice's first
+            row); None labels them here with the BAN.
 
     Returns:
         ``(sequence, refined, valid_embed)``: the :class:`PlanSequence`, the index plan, and the embeddings of
@@ -86,7 +90,13 @@ def build_shortcut_sequence(
         raise ValueError(
             f"build_shortcut_sequence: pixels must be [batch, time >= 2, ...] frame windows, got {tuple(pixels.shape)}."
         )
-    labels = label_window(wm, pixels, max_length=max_length)
+    if labels is None:
+        labels = label_window(wm, pixels, max_length=max_length)
+    elif labels.shape != pixels.shape[:1] + (pixels.shape[1] - 1,):
+        raise ValueError(
+            f"build_shortcut_sequence: labels have shape {tuple(labels.shape)}; expected one code per transition "
+            f"of the {tuple(pixels.shape[:2])} window, i.e. {(pixels.shape[0], pixels.shape[1] - 1)}."
+        )
     refined = refine_shortcuts(labels, form=form, max_length=max_length)
     rows = torch.arange(pixels.shape[0], device=pixels.device)[:, None]
     frames = pixels[rows, refined.frame_index]
@@ -130,8 +140,11 @@ class PlanNetLoss(KeyedLoss):
         bc_detach_input: stop the behaviour-cloning gradient at F_BC's input (reference code).
 
     Reads ``target_pixels`` (``("target_window", "pixels")``, ``[B, N + 1, C, H, W]``) and ``source_pixels``
-    (``("source", "pixels")``). Returns ``loss_plan_{target,source}_{image,kl,bc}`` and diagnostics
-    ``plan_{domain}_kl``, ``plan_{domain}_bc_accuracy``, ``plan_{domain}_length`` (mean kept positions) and
+    (``("source", "pixels")``), and, when present, their cached transition codes ``target_labels`` /
+    ``source_labels`` (``ban_label`` ``[B, N + 1]`` next to the pixels, written by
+    :class:`~veorl_torchrl.trainers.label_cache.BanLabelCache`), which replace the BAN's labelling pass.
+    Returns ``loss_plan_{target,source}_{image,kl,bc}`` and diagnostics ``plan_{domain}_kl``,
+    ``plan_{domain}_bc_accuracy``, ``plan_{domain}_length`` (mean kept positions) and
     ``plan_{domain}_dropped`` (mean positions cut by the length cap).
     """
 
@@ -141,6 +154,8 @@ class PlanNetLoss(KeyedLoss):
         source_pixels: NestedKey = (keys.SOURCE, keys.PIXELS)
         target_is_init: NestedKey = (keys.TARGET_WINDOW, keys.IS_INIT)
         source_is_init: NestedKey = (keys.SOURCE, keys.IS_INIT)
+        target_labels: NestedKey = (keys.TARGET_WINDOW, keys.BAN_LABEL)
+        source_labels: NestedKey = (keys.SOURCE, keys.BAN_LABEL)
 
     default_keys = _AcceptedKeys
 
@@ -162,7 +177,7 @@ class PlanNetLoss(KeyedLoss):
     ) -> None:
         if form not in _FORMS:
             raise ValueError(f"PlanNetLoss: form={form!r}; expected one of {sorted(_FORMS)}.")
-        optional = {"target_is_init", "source_is_init"}
+        optional = {"target_is_init", "source_is_init", "target_labels", "source_labels"}
         self._optional_keys = frozenset(optional if use_source else optional | {"source_pixels"})
         super().__init__()
         self.world_model = world_model
@@ -172,11 +187,12 @@ class PlanNetLoss(KeyedLoss):
         self.image_weight, self.bc_weight = image_weight, bc_weight
         self.mask_kl, self.bc_detach_input = mask_kl, bc_detach_input
 
-    def domain_terms(self, pixels: Tensor, domain: str) -> tuple[TensorDict, Tensor]:
-        """Loss terms of one domain and the embeddings of its real positions (for MMD)."""
+    def domain_terms(self, pixels: Tensor, domain: str, labels: Tensor | None = None) -> tuple[TensorDict, Tensor]:
+        """Loss terms of one domain and the embeddings of its real positions (for MMD); ``labels`` ``[B, N]``
+        are the window's transition codes when cached (None: the BAN labels the window)."""
         wm = self.world_model
         seq, refined, valid_embed = build_shortcut_sequence(
-            wm, pixels, form=self.form, max_length=self.max_length[domain]
+            wm, pixels, form=self.form, max_length=self.max_length[domain], labels=labels
         )
         terms = plan_sequence_terms(
             wm.plan,
@@ -205,13 +221,30 @@ class PlanNetLoss(KeyedLoss):
     def terms(self, tensordict: TensorDictBase) -> tuple[TensorDict, Tensor | None]:
         """All loss terms and the source embeddings of the real positions (None without source data)."""
         self._check_one_episode(tensordict, "target_is_init")
-        out, _ = self.domain_terms(self._read(tensordict, "target_pixels"), "target")
+        target = self._read(tensordict, "target_pixels")
+        out, _ = self.domain_terms(target, "target", self._cached_labels(tensordict, "target_labels"))
         source_embed = None
         if self.use_source:
             self._check_one_episode(tensordict, "source_is_init")
-            source_out, source_embed = self.domain_terms(self._read(tensordict, "source_pixels"), "source")
+            source = self._read(tensordict, "source_pixels")
+            labels = self._cached_labels(tensordict, "source_labels")
+            source_out, source_embed = self.domain_terms(source, "source", labels)
             out.update(source_out)
         return out, source_embed
+
+    def _cached_labels(self, tensordict: TensorDictBase, field: str) -> Tensor | None:
+        """The window's transition codes ``[B, N]`` from a cached ``ban_label`` entry ``[B, N + 1]``, or None."""
+        key = getattr(self.tensor_keys, field)
+        labels = tensordict.get(key, None)
+        if labels is None:
+            return None
+        labels = labels[:, 1:]  # row 0 is the transition into the slice's first frame, outside the window
+        if bool((labels < 0).any()):
+            raise ValueError(
+                f"PlanNetLoss: {key!r} holds {int((labels < 0).sum())} missing labels (-1) inside the windows; "
+                "a window must lie inside one episode, and the label cache must cover the data the buffer samples."
+            )
+        return labels
 
     def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
         return self.terms(tensordict)[0]

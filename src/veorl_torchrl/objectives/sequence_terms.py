@@ -68,11 +68,14 @@ class PlanSequence(NamedTuple):
 
 
 class PlanTerms(NamedTuple):
+    """The plan net's terms on one batch (scalars); ``prior_image`` is None unless it was asked for."""
+
     image: Tensor
     kl_loss: Tensor
     kl: Tensor
     bc: Tensor
     bc_accuracy: Tensor
+    prior_image: Tensor | None = None
 
 
 def plan_sequence_terms(
@@ -86,6 +89,7 @@ def plan_sequence_terms(
     free_nats: float,
     mask_kl: bool = True,
     bc_detach_input: bool = False,
+    prior_image: bool = False,
 ) -> PlanTerms:
     """Image NLL, balanced KL and behaviour cloning of the plan net on ``seq`` (paper Eq. 4).
 
@@ -98,6 +102,12 @@ def plan_sequence_terms(
             reference code).
         bc_detach_input: stop F_BC's gradient at its input (the reference code), so behaviour cloning does not
             shape the plan net or the BAN.
+        prior_image: also return the image NLL of each frame decoded from the plan *prior* that reaches it:
+            features ``cat(z, h_i)`` with ``h_i`` from the posterior at ``i - 1`` and the behaviour of position
+            ``i``, and ``z`` a reparameterised (Gaussian) or straight-through (categorical) sample of
+            ``p(z_i | h_i)``. Only the behaviour tells this state what the frame will be, so its gradient asks the
+            behaviour to carry the change. Positions ``1..`` only (real ones): position 0 starts from the zero
+            state, where a prior would have to draw the whole frame from the behaviour alone.
     """
     batch, length = seq.mask.shape
     is_init = torch.zeros(batch, length, dtype=torch.bool, device=seq.mask.device)
@@ -105,6 +115,11 @@ def plan_sequence_terms(
     post = plan.observe(seq.embed, seq.behavior, is_init)
     features = RSSM.feature(post)
     image = image_nll(decoder, features, seq.pixels, seq.mask)
+    prior_term = None
+    if prior_image:
+        prior_stoch = plan.sample(RSSM.stats_from(post, "prior", plan.stat_keys))
+        prior_features = RSSM.feature((prior_stoch, post["deter"]))
+        prior_term = image_nll(decoder, prior_features, seq.pixels, seq.mask & ~is_init)
     kl_loss, kl = kl_balanced(
         RSSM.stats_from(post, "post", plan.stat_keys),
         RSSM.stats_from(post, "prior", plan.stat_keys),
@@ -123,4 +138,4 @@ def plan_sequence_terms(
         bc = masked_mean(err, seq.next_mask)
         nearest = torch.cdist(pred.detach().flatten(0, -2).float(), codebook.detach().float()).argmin(-1)
         correct = (nearest.view(batch, length) == seq.next_index).float()
-    return PlanTerms(image, kl_loss, kl, bc, masked_mean(correct.detach(), seq.next_mask))
+    return PlanTerms(image, kl_loss, kl, bc, masked_mean(correct.detach(), seq.next_mask), prior_term)

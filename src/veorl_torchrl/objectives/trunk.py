@@ -9,6 +9,7 @@ from tensordict import TensorDict, TensorDictBase
 from tensordict.utils import NestedKey
 
 from veorl_torchrl.data import keys
+from veorl_torchrl.modules.heads import reward_members
 from veorl_torchrl.modules.rssm import RSSM
 from veorl_torchrl.modules.world_model import VeoRLWorldModel
 from veorl_torchrl.objectives.functional import embedding_stats, gaussian_nll, kl_balanced
@@ -22,8 +23,11 @@ class TrunkLoss(KeyedLoss):
     """``-ln p(o_t | s_t) - ln p(r_t | s_t) + KL[q(z_t | h_t, e_t) || p(z_t | h_t)]`` on target sequences.
 
     The KL uses DreamerV2 balancing (``balance`` weights the prior-learning gradient) with free nats on the
-    batch mean. The reward head is a unit-variance Gaussian. With a discount head on the world model, its
-    Bernoulli NLL on the ``discount`` key is added.
+    batch mean. The reward head is a unit-variance Gaussian; a reward ensemble
+    (:class:`~veorl_torchrl.modules.heads.RewardEnsemble`) has each member regress the same targets, and the reward
+    term is the members' mean NLL (so the term, and its gradient into the shared features, keeps the size of one
+    head's; Adam's per-parameter step makes each member's ``1 / N`` share of it immaterial). With a discount head
+    on the world model, its Bernoulli NLL on the ``discount`` key is added.
 
     Args:
         world_model: a :class:`~veorl_torchrl.modules.world_model.VeoRLWorldModel`; uses its ``encoder``,
@@ -99,9 +103,10 @@ class TrunkLoss(KeyedLoss):
             balance=self.kl_balance,
             free_nats=self.free_nats,
         )
+        reward_nll = gaussian_nll(reward_members(wm.reward_head, features), reward, event_dims=0)  # [N, B, T]
         out = TensorDict(
             loss_trunk_image=self.image_weight * image_nll(wm.decoder, features, pixels),
-            loss_trunk_reward=self.reward_weight * gaussian_nll(wm.reward_head(features), reward, event_dims=0).mean(),
+            loss_trunk_reward=self.reward_weight * reward_nll.mean(),
             loss_trunk_kl=self.kl_scale * kl_loss,
             trunk_kl=kl,
         )

@@ -48,7 +48,8 @@ class TwoStreamWorldModelLoss(KeyedLoss):
     source clips, and ``loss_mmd`` / ``mmd`` with the stage-2 MMD.
 
     Keys: the union of :class:`TrunkLoss`'s fields (``pixels``, ``action``, ``reward``, ``is_init``,
-    ``discount``) and :class:`PlanNetLoss`'s (``target_pixels``, ``source_pixels``); ``set_keys`` forwards each
+    ``discount``) and :class:`PlanNetLoss`'s (``target_pixels``, ``source_pixels``, the optional cached
+    ``target_labels`` / ``source_labels``); ``set_keys`` forwards each
     to the loss that reads it.
     """
 
@@ -63,6 +64,8 @@ class TwoStreamWorldModelLoss(KeyedLoss):
         source_pixels: NestedKey = (keys.SOURCE, keys.PIXELS)
         target_is_init: NestedKey = (keys.TARGET_WINDOW, keys.IS_INIT)
         source_is_init: NestedKey = (keys.SOURCE, keys.IS_INIT)
+        target_labels: NestedKey = (keys.TARGET_WINDOW, keys.BAN_LABEL)
+        source_labels: NestedKey = (keys.SOURCE, keys.BAN_LABEL)
 
     default_keys = _AcceptedKeys
 

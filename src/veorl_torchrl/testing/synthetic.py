@@ -42,6 +42,7 @@ from torch import Tensor
 from veorl_torchrl.data import keys
 
 __all__ = [
+    "POSITION",
     "SOURCE_STYLE",
     "TARGET_STYLE",
     "WorldStyle",
@@ -55,6 +56,8 @@ __all__ = [
 ]
 
 Seed = int | torch.Generator | None
+POSITION = "position"
+"""Key of the object centres ``[B, T, 2]`` that ``return_positions=True`` adds (pixel units, ``(x, y)``)."""
 Policy = Literal["smooth", "random"] | Tensor
 
 
@@ -255,8 +258,9 @@ def _actions(policy: Policy, batch: int, length: int, generator: torch.Generator
 
 def _episodes(
     batch: int, length: int, image_size: int, style: WorldStyle, generator: torch.Generator, policy: Policy
-) -> tuple[Tensor, Tensor, Tensor]:
-    """``(pixels [B, T, 3, S, S] uint8, actions [B, T, 2], reward [B, T])`` of fresh episodes."""
+) -> tuple[Tensor, Tensor, Tensor, Tensor]:
+    """``(pixels [B, T, 3, S, S] uint8, actions [B, T, 2], reward [B, T], positions [B, T, 2])`` of fresh
+    episodes."""
     half = style.half_extent(image_size)
     span = image_size - 2.0 * half
     start = half + span * torch.rand(batch, 2, generator=generator)
@@ -265,7 +269,7 @@ def _episodes(
     positions = rollout(actions, start, image_size=image_size, style=style)
     reward = -(positions - goal[:, None]).norm(dim=-1) / image_size
     reward[:, 0] = 0.0
-    return render_frames(positions, goal, image_size=image_size, style=style), actions, reward
+    return render_frames(positions, goal, image_size=image_size, style=style), actions, reward, positions
 
 
 def _is_init(batch: int, length: int) -> Tensor:
@@ -282,6 +286,7 @@ def target_batch(
     seed: Seed = None,
     policy: Policy = "smooth",
     device: torch.device | str | None = None,
+    return_positions: bool = False,
 ) -> TensorDict:
     """Target-domain episodes with actions and rewards.
 
@@ -293,18 +298,24 @@ def target_batch(
         policy: ``"smooth"`` (:func:`smooth_actions`), ``"random"`` (:func:`random_actions`) or a ``[B, T, 2]``
             action tensor (clipped to ``[-1, 1]``; its row 0 is replaced by 0).
         device: where the result is put (generated on CPU).
+        return_positions: also return the object's centre of every frame under ``"position"`` (the same
+            draws: a seed gives the same frames with or without it).
 
     Returns:
         TensorDict ``[B, T]`` with ``pixels`` uint8 ``[B, T, 3, S, S]``, ``action`` float32 ``[B, T, 2]``
         (``action[:, t]`` produced frame ``t``; ``action[:, 0] = 0``), ``reward`` float32 ``[B, T]`` (reward
-        on arriving at frame ``t``; ``reward[:, 0] = 0``) and ``is_init`` bool ``[B, T]`` (true at ``t = 0``).
+        on arriving at frame ``t``; ``reward[:, 0] = 0``) and ``is_init`` bool ``[B, T]`` (true at ``t = 0``);
+        with ``return_positions``, ``position`` float32 ``[B, T, 2]`` (pixel units, ``(x, y)``, as
+        :func:`rollout`).
     """
     _check_sizes(batch, length, image_size)
-    pixels, actions, reward = _episodes(batch, length, image_size, TARGET_STYLE, _generator(seed), policy)
+    pixels, actions, reward, positions = _episodes(batch, length, image_size, TARGET_STYLE, _generator(seed), policy)
     td = TensorDict(
         {keys.PIXELS: pixels, keys.ACTION: actions, keys.REWARD: reward, keys.IS_INIT: _is_init(batch, length)},
         batch_size=[batch, length],
     )
+    if return_positions:
+        td[POSITION] = positions
     return td.to(device) if device is not None else td
 
 
@@ -316,15 +327,19 @@ def source_batch(
     seed: Seed = None,
     policy: Literal["smooth", "random"] = "smooth",
     device: torch.device | str | None = None,
+    return_positions: bool = False,
 ) -> TensorDict:
     """Action-free source-domain clips (another look, the same kind of motion).
 
     Arguments as :func:`target_batch`. Returns a TensorDict ``[B, T]`` with only ``pixels`` uint8
-    ``[B, T, 3, S, S]`` and ``is_init`` bool ``[B, T]`` (true at ``t = 0``): no ``action``, no ``reward``.
+    ``[B, T, 3, S, S]`` and ``is_init`` bool ``[B, T]`` (true at ``t = 0``): no ``action``, no ``reward``;
+    with ``return_positions``, also ``position`` (for analysis: the ground truth a learner never sees).
     """
     _check_sizes(batch, length, image_size)
-    pixels, _, _ = _episodes(batch, length, image_size, SOURCE_STYLE, _generator(seed), policy)
+    pixels, _, _, positions = _episodes(batch, length, image_size, SOURCE_STYLE, _generator(seed), policy)
     td = TensorDict({keys.PIXELS: pixels, keys.IS_INIT: _is_init(batch, length)}, batch_size=[batch, length])
+    if return_positions:
+        td[POSITION] = positions
     return td.to(device) if device is not None else td
 
 

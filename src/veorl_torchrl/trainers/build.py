@@ -9,6 +9,7 @@ the schedule, the named hand-over steps, the replay buffers (one seeded generato
 from __future__ import annotations
 
 import inspect
+import json
 import math
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -18,6 +19,7 @@ import torch
 from omegaconf import DictConfig
 from torch import nn
 
+from veorl_torchrl.atomic_files import write_text_atomic
 from veorl_torchrl.config import ConfigError
 from veorl_torchrl.data import keys
 from veorl_torchrl.data.cache import DatasetCache, load_cache
@@ -35,8 +37,9 @@ from veorl_torchrl.objectives import (
     start_states,
 )
 from veorl_torchrl.trainers.checkpoint import load_checkpoint
+from veorl_torchrl.trainers.label_cache import BanLabelCache, frame_labels
 from veorl_torchrl.trainers.optimizers import adam
-from veorl_torchrl.trainers.stages import HandOver, LossStep, Phase, Stage, first_phase_of, make_schedule
+from veorl_torchrl.trainers.stages import HandOver, LossStep, Phase, Stage, StopTraining, first_phase_of, make_schedule
 
 __all__ = ["ActionSpace", "Run", "build_run", "check_inputs", "entropy_default", "omega_default"]
 
@@ -81,9 +84,16 @@ class Run:
     action_space: ActionSpace
     caches: dict[str, DatasetCache] = field(default_factory=dict)
     notes: list[str] = field(default_factory=list)
+    # other state a checkpoint holds: the actor loss's return scale S (algorithm.behavior.return_norm /
+    # entropy_scale), when it keeps one
+    stateful: dict[str, nn.Module] = field(default_factory=dict)
+    # the BAN labels of the data, computed once when the world-model stage starts (algorithm.world_model.
+    # cached_labels); also in ``stateful`` so that checkpoints hold them
+    label_cache: BanLabelCache | None = None
 
     def modules(self) -> dict[str, nn.Module]:
-        return {"world_model": self.world_model, "actor": self.actor, "critic": self.critic, "slow": self.slow_critic}
+        parts = {"world_model": self.world_model, "actor": self.actor, "critic": self.critic, "slow": self.slow_critic}
+        return {**parts, **self.stateful}
 
 
 def is_baseline(cfg: DictConfig) -> bool:
@@ -296,6 +306,7 @@ def build_run(cfg: DictConfig, caches: dict[str, DatasetCache], *, load_init: bo
         mmd_weight=ban.mmd_weight,
         mmd_kind=ban.mmd_kind,
         behavior_cloning=ban.behavior_cloning,
+        prior_image_weight=ban.prior_image_weight,
         free_nats=ban.free_nats,
         kl_balance=ban.kl_balance,
     )
@@ -312,7 +323,11 @@ def build_run(cfg: DictConfig, caches: dict[str, DatasetCache], *, load_init: bo
         plan_kwargs=plan_kwargs,
     )
     if data.window_length is None:  # refine the shortcut sequences from the batch sequences themselves
-        wm_loss.set_keys(target_pixels=(keys.TARGET, keys.PIXELS), target_is_init=(keys.TARGET, keys.IS_INIT))
+        wm_loss.set_keys(
+            target_pixels=(keys.TARGET, keys.PIXELS),
+            target_is_init=(keys.TARGET, keys.IS_INIT),
+            target_labels=(keys.TARGET, keys.BAN_LABEL),
+        )
     baseline = is_baseline(cfg)
     if baseline:  # offline DreamerV2: the trunk net alone
         wm_loss = TrunkLoss(world_model, **dict(wml.trunk))
@@ -322,6 +337,7 @@ def build_run(cfg: DictConfig, caches: dict[str, DatasetCache], *, load_init: bo
         horizon=behavior.horizon,
         plan_stream=behavior.plan_stream,
         intrinsic_states=behavior.intrinsic_states,
+        pessimism=behavior.pessimism,
     )
     rho = behavior.rho if behavior.rho is not None else (1.0 if space.discrete else 0.0)
     actor_loss = ImaginationActorLoss(
@@ -337,7 +353,11 @@ def build_run(cfg: DictConfig, caches: dict[str, DatasetCache], *, load_init: bo
         reward_alignment=behavior.reward_alignment,
         reverse_lambda_bug=behavior.reverse_lambda_bug,
         value_stop_grad=behavior.value_stop_grad,
+        return_norm=behavior.return_norm,
+        entropy_scale=behavior.entropy_scale,
     )
+    if actor_loss.return_scale is not None:  # the return scale's buffers, with the models
+        actor_loss.return_scale.to(device)
     value_loss = ImaginationValueLoss(critic)
 
     # ---- stages as data
@@ -388,13 +408,19 @@ def build_run(cfg: DictConfig, caches: dict[str, DatasetCache], *, load_init: bo
             ),
         }
         handovers = [HandOver(name, first_wm, steps[name]) for name in sched.handover]
+    label_cache = None
+    if wml.cached_labels and not baseline:
+        label_cache, label_handovers = _label_cache(world_model, caches, schedule, cfg)
+        handovers += label_handovers
+    if algo.ban_gate.enabled and not baseline and first_wm is not None and (first_wm or 0) > 0:
+        handovers.append(HandOver("ban_gate", first_wm, lambda: _ban_gate(world_model, caches, label_cache, cfg)))
 
     optimizers = {
         "model": adam(world_model.parameters(), optim.model_lr, optim.model_eps),
         "actor": adam(actor.parameters(), optim.actor_lr, optim.eps),
         "value": adam(critic.parameters(), optim.value_lr, optim.eps),
     }
-    return Run(
+    run = Run(
         world_model=world_model,
         actor=actor,
         critic=critic,
@@ -408,4 +434,57 @@ def build_run(cfg: DictConfig, caches: dict[str, DatasetCache], *, load_init: bo
         action_space=space,
         caches=caches,
         notes=notes,
+        stateful={} if actor_loss.return_scale is None else {"return_scale": actor_loss.return_scale},
     )
+    if label_cache is not None:
+        run.label_cache = label_cache
+        run.stateful["ban_labels"] = label_cache
+    return run
+
+
+def _ban_gate(
+    world_model: VeoRLWorldModel, caches: dict[str, DatasetCache], label_cache: BanLabelCache | None, cfg: DictConfig
+) -> str:
+    """The BAN gate's verdict on the target data's labels; raises :class:`StopTraining` when it fails."""
+    # imported here: the analysis package imports this module (analyze_run rebuilds a run)
+    from veorl_torchrl.analysis.ban_gate import ban_health, gate_verdict
+
+    gate = cfg.algorithm.ban_gate
+    data = caches["target"].data
+    if label_cache is not None and label_cache.ready:
+        labels = label_cache.labels["target"]
+    else:
+        labels = frame_labels(world_model, data, progress=bool(cfg.logger.progress), desc="BAN gate: labelling")
+    actions = data[keys.ACTION] if keys.ACTION in data.keys() else None
+    health = ban_health(labels, world_model.ban.num_codes, actions, clusters=int(gate.clusters), seed=int(cfg.seed))
+    passed, line = gate_verdict(
+        health, min_perplexity=float(gate.min_perplexity), min_action_nmi=float(gate.min_action_nmi)
+    )
+    report = {"passed": passed, "verdict": line, **health.summary(), "bounds": dict(gate)}
+    write_text_atomic(Path(cfg.run_dir) / "ban_gate.json", json.dumps(report, indent=2) + "\n")
+    if not passed:
+        raise StopTraining(
+            f"{line}. The run stops before the world-model stage; look at the codebook (veorl analyze run_dir=...), "
+            "or run the same command again to go on past the gate."
+        )
+    return line
+
+
+def _label_cache(
+    world_model: VeoRLWorldModel, caches: dict[str, DatasetCache], schedule: list[Phase], cfg: DictConfig
+) -> tuple[BanLabelCache, list[HandOver]]:
+    """The label cache of ``algorithm.world_model.cached_labels`` and its hand-overs: the data is labelled when
+    each world-model phase that follows BAN training starts (once in the sequential schedule; every round in
+    the alternating one), so the labels are always those of the BAN as it was last trained."""
+    datasets = {name: cache.data for name, cache in caches.items()}
+    members = {keys.TARGET: "target", keys.TARGET_WINDOW: "target"}
+    if "source" in caches:
+        members[keys.SOURCE] = "source"
+    cache = BanLabelCache(world_model, datasets, members)
+    progress = bool(cfg.logger.progress)
+    handovers = []
+    for index, phase in enumerate(schedule):
+        trained_before = any(p.stage == "ban" and p.updates > 0 for p in schedule[:index])
+        if phase.stage == "world_model" and (trained_before or cfg.init.ban_from is not None):
+            handovers.append(HandOver("cache_labels", index, lambda: cache.compute(progress=progress)))
+    return cache, handovers

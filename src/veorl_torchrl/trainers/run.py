@@ -178,6 +178,7 @@ def train(cfg: DictConfig | dict, *, progress: bool | None = None) -> dict[str, 
         stop_after=cfg.stop_after,
         progress=progress,
         device=cfg.device,
+        annotate=run.label_cache.attach if run.label_cache is not None else None,
     )
     for name, module in run.modules().items():
         trainer.register_module(name, module)

@@ -71,9 +71,17 @@ class Phase:
     updates: int
 
 
+class StopTraining(Exception):
+    """Raised by a hand-over to stop the run before its phase starts (with a checkpoint; e.g. the BAN gate).
+
+    The hand-over counts as done: running the same run folder again goes on with the phase.
+    """
+
+
 @dataclass
 class HandOver:
-    """A named step the trainer runs when phase ``phase_index`` starts (never again on resume)."""
+    """A named step the trainer runs when phase ``phase_index`` starts (never again on resume); it may raise
+    :class:`StopTraining` to stop the run there."""
 
     name: str
     phase_index: int

@@ -40,7 +40,7 @@ from tqdm import tqdm
 
 from veorl_torchrl.modules.world_model import VeoRLWorldModel
 from veorl_torchrl.trainers.checkpoint import load_checkpoint, rng_state, save_checkpoint, set_rng_state
-from veorl_torchrl.trainers.stages import HandOver, Phase, Stage
+from veorl_torchrl.trainers.stages import HandOver, Phase, Stage, StopTraining
 
 __all__ = ["HOOK_POINTS", "TORCHRL_ALIASES", "VeoRLTrainer"]
 
@@ -112,6 +112,9 @@ class VeoRLTrainer:
         stop_after: stop after this many updates in all (a checkpoint is written; ``train`` returns False).
         progress: show a progress bar per phase.
         device: where the sampled batches go (the modules must be there already).
+        annotate: ``(member, sample) -> sample`` applied to each member's replay-buffer sample while it still
+            holds the buffer's ``index`` (e.g. :meth:`~veorl_torchrl.trainers.label_cache.BanLabelCache.attach`,
+            which adds the cached BAN labels), or None.
     """
 
     def __init__(
@@ -133,6 +136,7 @@ class VeoRLTrainer:
         stop_after: int | None = None,
         progress: bool = True,
         device: str | torch.device = "cpu",
+        annotate: Callable[[str, TensorDictBase], TensorDictBase] | None = None,
     ) -> None:
         for phase in schedule:
             if phase.stage not in stages:
@@ -157,7 +161,7 @@ class VeoRLTrainer:
         self.logger, self.log_interval = logger, log_interval
         self.checkpoint_path = Path(checkpoint_path) if checkpoint_path is not None else None
         self.checkpoint_interval, self.config, self.stop_after = checkpoint_interval, config, stop_after
-        self.progress, self.device = progress, torch.device(device)
+        self.progress, self.device, self.annotate = progress, torch.device(device), annotate
         self.modules: dict[str, nn.Module] = {}
         self._ops: dict[str, list[tuple[Callable, dict]]] = {name: [] for name in HOOK_POINTS}
         # position and history (checkpointed)
@@ -304,7 +308,11 @@ class VeoRLTrainer:
             if self.phase_update == 0:
                 for index, handover in enumerate(self.handovers):
                     if handover.phase_index == self.phase_index and index not in self.handovers_done:
-                        done = handover.run()
+                        try:
+                            done = handover.run()
+                        except StopTraining as stop:
+                            done = str(stop)
+                            self.request_stop(f"{handover.name}: {stop}")
                         self.handovers_done.append(index)
                         self.handover_log.append(f"{handover.name} (before phase {self.phase_index}): {done}")
                 self._call("pre_stage", phase)
@@ -342,7 +350,10 @@ class VeoRLTrainer:
         return True
 
     def _sample(self, stage: Stage) -> TensorDict:
-        members = {m: self.buffers[m].sample().exclude(*_BOOKKEEPING) for m in stage.members}
+        members = {m: self.buffers[m].sample() for m in stage.members}
+        if self.annotate is not None:
+            members = {m: self.annotate(m, sample) for m, sample in members.items()}
+        members = {m: sample.exclude(*_BOOKKEEPING) for m, sample in members.items()}
         return TensorDict(members, batch_size=[]).to(self.device)
 
     def _update(self, stage: Stage) -> dict[str, float]:

@@ -10,6 +10,7 @@ from pathlib import Path
 
 import numpy as np
 
+from veorl_torchrl.data.hidden_side_files import is_hidden_side_file
 from veorl_torchrl.data.natural_sort import natural_sort_key
 from veorl_torchrl.data.video.clip import VideoClip
 from veorl_torchrl.data.video.frames import resize_frames, validate_frames
@@ -42,6 +43,9 @@ def _is_image_like(array: np.ndarray) -> bool:
 
 class NpzClipLoader(ClipLoader):
     """Clips from every ``*.npz`` file under ``root`` (recursively, natural order); one file is one clip.
+
+    Hidden side files of simulated source sets (``*.hidden.npz``, :mod:`veorl_torchrl.data.hidden_side_files`) are
+    not clips: they are neither read nor counted.
 
     The frames are the first of ``image``, ``pixels``, ``observation`` that holds a ``uint8`` array of
     shape ``(T, H, W, 3)`` (``(T, 3, H, W)`` is transposed), or the key named by ``image_key``. A file
@@ -82,8 +86,9 @@ class NpzClipLoader(ClipLoader):
         )
         self.image_keys: Sequence[str] = IMAGE_KEYS if image_key is None else (image_key,)
         self.fps = fps
+        # A simulated source set's hidden side files (hidden/*.hidden.npz) are not clips: never listed or counted.
         self.files = sorted(
-            (p for p in self.root.rglob("*.npz") if p.is_file()),
+            (p for p in self.root.rglob("*.npz") if p.is_file() and not is_hidden_side_file(p)),
             key=lambda p: natural_sort_key(p.relative_to(self.root)),
         )
         if not self.files:
