@@ -358,10 +358,22 @@ def test_analyze_run_rebuilds_the_run_and_loads_the_world_model(tmp_path):
     weights = build_run(cfg, caches).world_model.state_dict()
     weights["ban.quantizer.codebook"][:4] = 1e3  # every transition is nearest to code 4 with these weights
     weights["ban.quantizer.codebook"][4] = 0.0
-    save_checkpoint(tmp_path / "run" / "checkpoint.pt", {"modules": {"world_model": weights}}, as_dict(cfg))
+    # labels cached at the stage hand-over (BanLabelCache): code 2 on every target transition, 3 on the source's
+    stage1 = {
+        "target": torch.where(caches["target"].data[keys.IS_INIT], -1, 2).to(torch.int16),
+        "source": torch.where(caches["source"].data[keys.IS_INIT], -1, 3).to(torch.int16),
+    }
+    modules = {"world_model": weights, "ban_labels": stage1}
+    save_checkpoint(tmp_path / "run" / "checkpoint.pt", {"modules": modules}, as_dict(cfg))
 
     summary = analyze_run(tmp_path / "run", seed=1, chunk_length=2, max_points=30, progress=False)
     assert (tmp_path / "run" / FIGURE_FILE).is_file() and (tmp_path / "run" / SUMMARY_FILE).is_file()
     assert summary["target"]["counts"] == [0, 0, 0, 0, 31]  # 11 + 9 + 11 transitions, labelled by the saved weights
     assert summary["source"]["counts"] == [0, 0, 0, 0, 18]
     assert summary["num_chunks"] == 5 + 4 + 5 and summary["k"] == 1 and summary["seed"] == 1
+    truth = summary["truth"]
+    assert truth["target"]["final"]["codes_in_use"] == 1 and truth["target"]["final"]["transitions"] == 31
+    assert truth["target"]["stage1"]["transitions"] == 31 and truth["target"]["stage1"]["action_nmi"] == 0.0
+    assert truth["source"]["missing_side_files"] == 2  # these clips were written without hidden side files
+    assert truth["source"]["stage1"]["action_nmi"] is None and truth["source"]["stage1"]["perplexity"] == 1.0
+    assert json.loads((tmp_path / "run" / SUMMARY_FILE).read_text())["truth"] == truth

@@ -41,6 +41,7 @@ from veorl_torchrl.analysis.action_clusters import (
     normalized_mutual_information,
     tsne_2d,
 )
+from veorl_torchrl.analysis.hidden_truth import hidden_source_truth, label_truth_report
 from veorl_torchrl.analysis.latent_figure import _code_colors, _examples, _mosaic, _plot, _shown_codes
 from veorl_torchrl.analysis.latent_labels import (
     LatentLabels,
@@ -55,6 +56,7 @@ from veorl_torchrl.data.dataset_dir import write_json_atomic
 from veorl_torchrl.modules.world_model import VeoRLWorldModel
 from veorl_torchrl.trainers.build import build_run, check_inputs
 from veorl_torchrl.trainers.checkpoint import load_checkpoint
+from veorl_torchrl.trainers.label_cache import frame_labels
 
 __all__ = [
     "FIGURE_FILE",
@@ -259,7 +261,7 @@ def analyze_run(
     run = build_run(cfg, caches)
     run.world_model.load_state_dict(state["modules"]["world_model"])
     source = caches["source"].data if "source" in caches else None
-    return analyze(
+    summary = analyze(
         run.world_model,
         caches["target"].data,
         source,
@@ -268,3 +270,38 @@ def analyze_run(
         progress=progress,
         **kwargs,
     )
+    stage1 = state["modules"].get("ban_labels")
+    summary["truth"] = truth_reports(run.world_model, caches, cfg.data.source_dir, stage1, seed, progress)
+    write_json_atomic(summary["files"]["summary"], summary)
+    return summary
+
+
+def truth_reports(
+    world_model: VeoRLWorldModel,
+    caches: dict,
+    source_dir: str | None,
+    stage1_labels: dict | None,
+    seed: int,
+    progress: bool,
+) -> dict[str, Any]:
+    """:func:`~veorl_torchrl.analysis.hidden_truth.label_truth_report` of the target and source data with the
+    final BAN (``"final"``) and, when the checkpoint holds the labels cached at the stage hand-over
+    (``algorithm.world_model.cached_labels``), with the BAN as stage 1 left it (``"stage1"``). Source truth comes
+    from the hidden side files (a source set without them gets NaN-free reports of perplexity only)."""
+    truth: dict[str, Any] = {}
+    for name, cache in caches.items():
+        if name == "target":
+            actions = cache.data[keys.ACTION] if keys.ACTION in cache.data.keys() else None
+            positions, missing = None, 0
+        else:
+            actions, positions, missing = hidden_source_truth(
+                source_dir, cache.files, cache.episode_starts, len(cache.data)
+            )
+        rows = {"missing_side_files": missing} if name != "target" else {}
+        final = frame_labels(world_model, cache.data, progress=progress, desc=f"labelling {name} (final BAN)")
+        args = dict(num_codes=int(world_model.ban.num_codes), actions=actions, positions=positions, seed=seed)
+        rows["final"] = label_truth_report(final, **args)
+        if stage1_labels is not None and name in stage1_labels:
+            rows["stage1"] = label_truth_report(stage1_labels[name].long(), **args)
+        truth[name] = rows
+    return truth

@@ -1,0 +1,38 @@
+# @package _global_
+# The synthetic-world mechanism benchmark's size (configs/protocol/mechanism_small.yaml): the tiny `mechanism`
+# model at 32 px, batch 16 x 32, 300 BAN / 600 world-model / 300 policy updates, 20 evaluation episodes before the
+# first policy update and every 100 after. BAN labels cached once at the stage hand-over (no drift, no labelling
+# pass), the BAN's plan-prior image term on (variant (e) of benchmarks/results/ban_variants.txt). Sizes chosen on
+# the tuning seed only (configs/protocol/mechanism_small_tuning.yaml, seed 100).
+defaults:
+  - override /model: mechanism
+env:
+  image_size: 32
+data:
+  batch_size: 16
+  batch_length: 32
+  source_length: 32
+schedule:
+  ban_updates: 300
+  world_model_updates: 600
+  policy_updates: 300
+algorithm:
+  ban:
+    prior_image_weight: 1.0
+  world_model:
+    cached_labels: true
+  behavior:
+    slow_interval: 50
+optim:
+  model_lr: 6.0e-4
+  actor_lr: 1.0e-4
+  value_lr: 1.0e-4
+eval:
+  episodes: 20
+  interval: 100
+  at_start: true
+  record: 2
+logger:
+  interval: 25
+checkpoint:
+  interval: 300
