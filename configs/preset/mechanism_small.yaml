@@ -2,7 +2,7 @@
 # The synthetic-world mechanism benchmark's size (configs/protocol/mechanism_small.yaml): the tiny `mechanism`
 # model at 32 px, batch 16 x 32, 300 BAN / 600 world-model / 300 policy updates, 20 evaluation episodes before the
 # first policy update and every 100 after. BAN labels cached once at the stage hand-over (no drift, no labelling
-# pass), the BAN's plan-prior image term on (variant (e) of benchmarks/results/ban_variants.txt). Sizes chosen on
+# pass), the BAN's plan-prior image term on, no stage-1 MMD (variant (e) of benchmarks/results/ban_variants.txt). Sizes chosen on
 # the tuning seed only (configs/protocol/mechanism_small_tuning.yaml, seed 100).
 defaults:
   - override /model: mechanism
@@ -19,6 +19,10 @@ schedule:
 algorithm:
   ban:
     prior_image_weight: 1.0
+    # no stage-1 MMD: on the tuning seed the linear MMD collapsed the shared encoder at every weight tried
+    # (5: 2 codes in use, perplexity 1.04; 0.5: 2 codes, 1.04; 0.1: 6 codes, 1.94; 0: 7 codes, 3.80, NMI with the
+    # action clusters 0.040; benchmarks/results/mechanism_small_tuning/tuning_notes.md)
+    mmd_weight: 0.0
   world_model:
     cached_labels: true
   behavior:
