@@ -34,3 +34,15 @@ def data(tmp_path_factory) -> dict[str, Path]:
         progress=False,
     )
     return {"target": target, "source": source, "root": root}
+
+
+@pytest.fixture
+def train_debug(data):
+    """``train_debug(run_dir, *overrides)``: ``veorl train preset=debug`` on the `data` fixture's sets; exit code."""
+    from veorl_torchrl.cli import main
+
+    def run(run_dir: Path, *extra: str) -> int:
+        args = [f"data.target_dir={data['target']}", f"data.source_dir={data['source']}", f"run_dir={run_dir}"]
+        return main(["train", "preset=debug", *args, *extra])
+
+    return run

@@ -6,23 +6,13 @@ import json
 
 import torch
 
-from veorl_torchrl.cli import main
-
-# the `data` fixture (real tiny Meta-World target data and source clips) is in conftest.py
+# the `train_debug` fixture (a debug run on real tiny Meta-World data) is in conftest.py
 
 
-def test_a_failing_gate_stops_after_the_ban_stage_and_a_second_run_goes_on(data, tmp_path, capsys):
+def test_a_failing_gate_stops_after_the_ban_stage_and_a_second_run_goes_on(train_debug, tmp_path, capsys):
     run_dir = tmp_path / "gated"
-    args = [
-        "train",
-        "preset=debug",
-        f"data.target_dir={data['target']}",
-        f"data.source_dir={data['source']}",
-        f"run_dir={run_dir}",
-        "algorithm.ban_gate.enabled=true",
-        "algorithm.ban_gate.min_perplexity=1000",
-    ]
-    assert main(args) == 0
+    gate = ("algorithm.ban_gate.enabled=true", "algorithm.ban_gate.min_perplexity=1000")
+    assert train_debug(run_dir, *gate) == 0
     out = capsys.readouterr()
     assert "BAN gate failed (perplexity" in out.out + out.err
     state = torch.load(run_dir / "checkpoint.pt", weights_only=True)
@@ -32,7 +22,7 @@ def test_a_failing_gate_stops_after_the_ban_stage_and_a_second_run_goes_on(data,
     assert report["passed"] is False and report["bounds"]["min_perplexity"] == 1000
     assert report["transitions"] > 0 and 0.0 <= report["action_nmi"] <= 1.0
 
-    assert main(args) == 0  # the same command again: past the gate, to the end
+    assert train_debug(run_dir, *gate) == 0  # the same command again: past the gate, to the end
     metrics = json.loads((run_dir / "metrics.json").read_text())
     assert metrics["status"] == "finished" and metrics["stage_updates"] == {"ban": 4, "world_model": 4, "policy": 4}
     assert any(line.startswith("ban_gate") and "failed" in line for line in metrics["handovers"])

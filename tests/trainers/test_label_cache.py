@@ -3,14 +3,12 @@
 from __future__ import annotations
 
 import json
-from pathlib import Path
 
 import pytest
 import torch
 from tensordict import TensorDict
 
 from veorl_torchrl.analysis.latent_labels import label_dataset
-from veorl_torchrl.cli import main
 from veorl_torchrl.data import keys
 from veorl_torchrl.data.replay import make_sequence_buffer
 from veorl_torchrl.objectives.plan_net import PlanNetLoss, label_window
@@ -105,23 +103,12 @@ def test_plan_loss_on_cached_labels_equals_the_labelling_pass(form):
         loss(shifted)
 
 
-def _train(data, run_dir: Path, *extra: str) -> int:
-    return main(
-        [
-            "train",
-            "preset=debug",
-            f"data.target_dir={data['target']}",
-            f"data.source_dir={data['source']}",
-            f"run_dir={run_dir}",
-            "algorithm.world_model.cached_labels=true",
-            *extra,
-        ]
-    )
+CACHED = "algorithm.world_model.cached_labels=true"
 
 
-def test_training_with_cached_labels_labels_once_and_resumes_exactly(data, tmp_path):
+def test_training_with_cached_labels_labels_once_and_resumes_exactly(train_debug, tmp_path):
     straight = tmp_path / "straight"
-    assert _train(data, straight) == 0
+    assert train_debug(straight, CACHED) == 0
     metrics = json.loads((straight / "metrics.json").read_text())
     assert metrics["status"] == "finished"
     assert sum("cache_labels" in line for line in metrics["handovers"]) == 1
@@ -131,8 +118,8 @@ def test_training_with_cached_labels_labels_once_and_resumes_exactly(data, tmp_p
     assert all(int((v != NO_LABEL).sum()) > 0 for v in labels.values())
 
     resumed = tmp_path / "resumed"
-    assert _train(data, resumed, "stop_after=6") == 0  # mid world-model stage, after the labelling
-    assert _train(data, resumed) == 0
+    assert train_debug(resumed, CACHED, "stop_after=6") == 0  # mid world-model stage, after the labelling
+    assert train_debug(resumed, CACHED) == 0
     again = torch.load(resumed / "checkpoint.pt", weights_only=True)
     assert all(torch.equal(again["modules"]["ban_labels"][k], labels[k]) for k in labels)
     for name in ("world_model", "actor", "critic"):

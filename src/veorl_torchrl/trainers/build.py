@@ -85,11 +85,13 @@ class Run:
     caches: dict[str, DatasetCache] = field(default_factory=dict)
     notes: list[str] = field(default_factory=list)
     # other state a checkpoint holds: the actor loss's return scale S (algorithm.behavior.return_norm /
-    # entropy_scale), when it keeps one
+    # entropy_scale) and the BAN labels of the data ("ban_labels", algorithm.world_model.cached_labels), when kept
     stateful: dict[str, nn.Module] = field(default_factory=dict)
-    # the BAN labels of the data, computed once when the world-model stage starts (algorithm.world_model.
-    # cached_labels); also in ``stateful`` so that checkpoints hold them
-    label_cache: BanLabelCache | None = None
+
+    @property
+    def label_cache(self) -> BanLabelCache | None:
+        """The BAN labels computed once when the world-model stage starts (``cached_labels``), or None."""
+        return self.stateful.get("ban_labels")
 
     def modules(self) -> dict[str, nn.Module]:
         parts = {"world_model": self.world_model, "actor": self.actor, "critic": self.critic, "slow": self.slow_critic}
@@ -412,7 +414,7 @@ def build_run(cfg: DictConfig, caches: dict[str, DatasetCache], *, load_init: bo
     if wml.cached_labels and not baseline:
         label_cache, label_handovers = _label_cache(world_model, caches, schedule, cfg)
         handovers += label_handovers
-    if algo.ban_gate.enabled and not baseline and first_wm is not None and (first_wm or 0) > 0:
+    if algo.ban_gate.enabled and not baseline and (first_wm or 0) > 0:
         handovers.append(HandOver("ban_gate", first_wm, lambda: _ban_gate(world_model, caches, label_cache, cfg)))
 
     optimizers = {
@@ -437,7 +439,6 @@ def build_run(cfg: DictConfig, caches: dict[str, DatasetCache], *, load_init: bo
         stateful={} if actor_loss.return_scale is None else {"return_scale": actor_loss.return_scale},
     )
     if label_cache is not None:
-        run.label_cache = label_cache
         run.stateful["ban_labels"] = label_cache
     return run
 
@@ -477,7 +478,10 @@ def _label_cache(
     each world-model phase that follows BAN training starts (once in the sequential schedule; every round in
     the alternating one), so the labels are always those of the BAN as it was last trained."""
     datasets = {name: cache.data for name, cache in caches.items()}
-    members = {keys.TARGET: "target", keys.TARGET_WINDOW: "target"}
+    # only the member the plan net refines its target sequences from (no labels on the trunk's or the policy's
+    # target batches when a separate window is sampled)
+    window = keys.TARGET_WINDOW if cfg.data.window_length is not None else keys.TARGET
+    members = {window: "target"}
     if "source" in caches:
         members[keys.SOURCE] = "source"
     cache = BanLabelCache(world_model, datasets, members)
