@@ -180,8 +180,8 @@ MUTATIONS: tuple[Mutation, ...] = (
     _m(
         "intrinsic_weight_sign",
         AC,
-        "reward = task + self.omega * intrinsic if self.omega else task",
-        "reward = task - self.omega * intrinsic if self.omega else task",
+        "reward = task + self.omega * scaled if self.omega else task",
+        "reward = task - self.omega * scaled if self.omega else task",
         "sign",
     ),
     _m(

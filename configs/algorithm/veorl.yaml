@@ -37,6 +37,9 @@ behavior:
   # what the intrinsic reward compares: sample (the paper's, the reference code's: the two streams' sampled states)
   # or mean (the two priors' means cat(E[z], h): depends on the action, not on the draws)
   intrinsic_states: sample
+  # none (the paper's omega * r_bar) | task (ours: r_bar moved to zero mean and the task reward's std over the
+  # batch's imagined steps, the statistics detached)
+  intrinsic_norm: none
   # null: the paper's value for env.benchmark (metaworld 0.05, highway 0.1, crafter 1e-5); 0 turns it off
   omega: null
   gamma: 0.99

@@ -56,6 +56,11 @@ def make_source(cfg: DictConfig) -> dict:
 
 def summarize_metrics(metrics: dict[str, Any], run_dir: str | Path) -> str:
     """A few lines on a finished (or stopped) run for the terminal."""
+    if metrics.get("status") == "gated":
+        return (
+            f"stopped at the BAN gate after {metrics['update']} updates: {metrics['gate']['verdict']}. "
+            f"The gate's report: {run_dir}/ban_gate.json; run the same command again to go on past the gate."
+        )
     if metrics.get("status") != "finished":
         again = "again"
         if str(metrics.get("reason")).startswith("stop_after"):

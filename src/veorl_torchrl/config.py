@@ -107,6 +107,9 @@ class ModelConfig:
     separate_plan_decoder: bool = False
 
 
+# linear (paper) | kernel, each also on pooled-scale-normalised embeddings (ours: shrinking cannot satisfy it)
+_MMD_KINDS = ("linear", "kernel", "linear_normalized", "kernel_normalized")
+
 # DreamerV2's (and the reference code's) KL settings, the default of every stage
 _KL_DEFAULTS = {"free_nats": 1.0, "kl_balance": 0.8}
 
@@ -119,7 +122,7 @@ class BanConfig:
     beta: float = 1.0
     vq_distance: str = "l2"  # l2 (paper) | squared (reference code)
     mmd_weight: float = 5.0
-    mmd_kind: str = "linear"  # linear | kernel
+    mmd_kind: str = "linear"  # linear (paper) | kernel | linear_normalized | kernel_normalized
     behavior_cloning: bool = True  # the paper's l_plan has BC; the reference code has none in stage 1
     # ours: also decode the plan prior reached with the code before its frame is seen (0: the paper's l_plan)
     prior_image_weight: float = 0.0
@@ -154,6 +157,7 @@ class BehaviorConfig:
     horizon: int = 14  # H steps: H + 1 states s_0 .. s_H, H targets; the paper's L = H + 1 = 15
     plan_stream: str = "rerooted"  # rerooted (reference code) | persistent | none (trunk only: dreamerv2)
     intrinsic_states: str = "sample"  # sample (paper, reference code) | mean (the priors' means: action-dependent)
+    intrinsic_norm: str = "none"  # none (paper) | task (ours: r_bar to zero mean and the task reward's std)
     omega: float | None = None  # None: the paper's value for env.benchmark
     gamma: float = 0.99
     lmbda: float = 0.95
@@ -288,11 +292,12 @@ _CHOICES = {
     "model.behavior_head_mode": ("categorical", "regression"),
     "algorithm.name": ("veorl", "dreamerv2"),
     "algorithm.ban.vq_distance": ("l2", "squared"),
-    "algorithm.ban.mmd_kind": ("linear", "kernel"),
-    "algorithm.world_model.mmd_kind": ("linear", "kernel"),
+    "algorithm.ban.mmd_kind": _MMD_KINDS,
+    "algorithm.world_model.mmd_kind": _MMD_KINDS,
     "algorithm.world_model.mmd_form": ("shortcut", "none"),
     "algorithm.behavior.plan_stream": ("rerooted", "persistent", "none"),
     "algorithm.behavior.intrinsic_states": ("sample", "mean"),
+    "algorithm.behavior.intrinsic_norm": ("none", "task"),
     "algorithm.behavior.actor_dist": (None, "truncated_normal", "normal", "onehot"),
     "algorithm.behavior.reward_alignment": ("next", "current"),
     "algorithm.behavior.return_norm": ("none", "percentile"),
@@ -527,6 +532,11 @@ def _validate_algorithm(cfg: DictConfig) -> None:
         raise ConfigError(
             "algorithm.behavior.intrinsic_states='mean' but plan_stream='none' has no plan net and no intrinsic "
             "reward; set algorithm.behavior.intrinsic_states=sample."
+        )
+    if behavior.intrinsic_norm == "task" and behavior.plan_stream == "none":
+        raise ConfigError(
+            "algorithm.behavior.intrinsic_norm='task' but plan_stream='none' has no plan net and no intrinsic "
+            "reward to normalise; set algorithm.behavior.intrinsic_norm=none."
         )
     if cfg.algorithm.name == "dreamerv2":
         for path, expected in DREAMER_SETTINGS.items():

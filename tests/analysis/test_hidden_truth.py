@@ -1,4 +1,7 @@
-"""Tests of the movement / position NMI against the hidden truth (analysis/hidden_truth.py), on hand-made data."""
+"""Tests of the movement / position NMI against the hidden truth (analysis/hidden_truth.py), on hand-made data.
+
+Both domains: the source clips' side files (actions and positions) and the target episodes' (positions).
+"""
 
 from __future__ import annotations
 
@@ -6,8 +9,13 @@ import numpy as np
 import pytest
 import torch
 
-from veorl_torchrl.analysis.hidden_truth import hidden_source_truth, label_truth_report, position_cells
-from veorl_torchrl.data.hidden_side_files import hidden_path, write_hidden
+from veorl_torchrl.analysis.hidden_truth import (
+    hidden_source_truth,
+    hidden_target_positions,
+    label_truth_report,
+    position_cells,
+)
+from veorl_torchrl.data.hidden_side_files import TARGET_HIDDEN_KEYS, hidden_path, read_hidden, write_hidden
 
 
 def test_position_cells_split_each_dim_over_its_range():
@@ -58,3 +66,48 @@ def test_hidden_source_truth_reads_the_side_files_in_cache_order(tmp_path):
     assert torch.isnan(actions[5:]).all() and torch.equal(positions[:5, 0], actions[:5, 0] * 2)
     with pytest.raises(ValueError, match="has 3 rows but its clip ep_000001.npz has 4 frames"):
         hidden_source_truth(tmp_path, files[:2], [0, 3], 7)
+
+
+def test_hidden_target_positions_give_the_target_a_position_nmi(tmp_path):
+    # a target set of three episodes (5, 4, 3 frames in the cache); episode 2 was collected before side files existed
+    lengths, starts = (5, 4, 3), [0, 5, 9]
+    walks = [
+        np.stack([np.arange(n, dtype=np.float32) * 3 + 10 * i, np.zeros(n, np.float32)], -1)
+        for i, n in enumerate(lengths)
+    ]
+    for index in (0, 1):
+        episode = {"image": np.zeros((lengths[index], 1)), "action": np.ones((lengths[index], 2), np.float32)}
+        write_hidden(
+            hidden_path(tmp_path, index),
+            episode,
+            scene="synthetic/reach",
+            positions=walks[index],
+            keys=TARGET_HIDDEN_KEYS,
+        )
+        assert "action" not in read_hidden(hidden_path(tmp_path, index))  # the episode file holds the actions
+    files = [f"ep_{i:06d}.npz" for i in range(3)]
+    positions, missing = hidden_target_positions(tmp_path, files, starts, 12)
+    assert missing == 1 and positions.shape == (12, 2)
+    assert torch.equal(positions[:9], torch.from_numpy(np.concatenate(walks[:2]))) and torch.isnan(positions[9:]).all()
+
+    # codes that are the position cell before each transition: NMI 1 over the rows with a position
+    before = torch.cat([positions[:1], positions[:-1]])
+    rows = ~torch.isnan(before).any(-1)
+    rows[starts] = False  # episode starts have no transition
+    codes = torch.full((12,), -1)
+    codes[rows] = position_cells(before[rows], grid=4)
+    report = label_truth_report(codes, 16, torch.ones(12, 2), positions, clusters=1, grid=4)
+    assert report["position_nmi"] == pytest.approx(1.0)
+    assert report["position_cells"] == int(codes[rows].unique().numel()) > 1
+
+
+def test_hidden_target_positions_of_an_old_set_are_none_and_all_missing(tmp_path):
+    positions, missing = hidden_target_positions(tmp_path, ["ep_000000.npz", "ep_000001.npz"], [0, 4], 7)
+    assert positions is None and missing == 2
+    report = label_truth_report(torch.tensor([-1, 0, 1, 0, -1, 1, 0]), 2, torch.ones(7, 1), positions)
+    assert report["position_nmi"] is None and "position_cells" not in report
+    # a side file shorter than its episode in the cache belongs to another episode
+    episode = {"image": np.zeros((3, 1)), "success": np.zeros(3, np.float32)}
+    write_hidden(hidden_path(tmp_path, 0), episode, scene="s", positions=np.zeros((3, 2)), keys=TARGET_HIDDEN_KEYS)
+    with pytest.raises(ValueError, match=r"has 3 rows but its episode ep_000000\.npz has 4 frames .*re-collect"):
+        hidden_target_positions(tmp_path, ["ep_000000.npz", "ep_000001.npz"], [0, 4], 7)

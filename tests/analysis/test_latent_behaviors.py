@@ -27,6 +27,7 @@ from veorl_torchrl.config import as_dict, to_train_config
 from veorl_torchrl.data import keys
 from veorl_torchrl.data.dataset_dir import episode_path
 from veorl_torchrl.data.episodes import write_episode
+from veorl_torchrl.data.hidden_side_files import TARGET_HIDDEN_KEYS, hidden_path, write_hidden
 from veorl_torchrl.testing import TINY_WORLD_MODEL, source_batch, target_batch, tiny_world_model
 from veorl_torchrl.trainers.build import build_run, check_inputs
 from veorl_torchrl.trainers.checkpoint import save_checkpoint
@@ -376,4 +377,19 @@ def test_analyze_run_rebuilds_the_run_and_loads_the_world_model(tmp_path):
     assert truth["target"]["stage1"]["transitions"] == 31 and truth["target"]["stage1"]["action_nmi"] == 0.0
     assert truth["source"]["missing_side_files"] == 2  # these clips were written without hidden side files
     assert truth["source"]["stage1"]["action_nmi"] is None and truth["source"]["stage1"]["perplexity"] == 1.0
+    # the target set too (as one collected before target side files existed): no position NMI, all missing
+    assert truth["target"]["missing_side_files"] == 3 and truth["target"]["final"]["position_nmi"] is None
     assert json.loads((tmp_path / "run" / SUMMARY_FILE).read_text())["truth"] == truth
+
+    # target side files (as veorl collect writes them) for two of the three episodes give the target a position NMI
+    for index, frames in ((0, 12), (1, 10)):
+        walk = np.stack([np.arange(frames, dtype=np.float32), np.zeros(frames, np.float32)], -1)
+        episode = {"image": np.zeros((frames, 1)), "success": np.zeros(frames, np.float32)}
+        write_hidden(
+            hidden_path(tmp_path / "target", index), episode, scene="t", positions=walk, keys=TARGET_HIDDEN_KEYS
+        )
+    again = analyze_run(tmp_path / "run", out_dir=tmp_path / "again", seed=1, chunk_length=2, progress=False)
+    target = again["truth"]["target"]
+    assert target["missing_side_files"] == 1 and target["final"]["position_cells"] == 4
+    assert target["final"]["position_nmi"] == 0.0 == target["stage1"]["position_nmi"]  # one code: no information
+    assert again["truth"]["source"] == truth["source"] and again["target"]["counts"] == summary["target"]["counts"]

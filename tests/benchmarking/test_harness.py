@@ -119,6 +119,36 @@ def test_named_protocols_load():
     assert len({d.out_dir for d in datasets(paper, "out") if d.command == "make-source"}) == 1  # one shared set
 
 
+def test_mw_medium_protocol_loads_and_its_runs_compose_at_the_issued_sizes(tmp_path):
+    """mw_medium: 64 px Meta-World, 5 seeds, >= 10k world-model and >= 5k policy updates, >= 20 evaluation episodes;
+    its tuning protocol has the same runs and data on a seed of its own. Every run's overrides compose and
+    validate as `veorl train` would get them."""
+    from hydra import compose, initialize_config_dir
+
+    from veorl_torchrl.config import config_dir, register_configs, to_train_config
+
+    medium, tuning = load_protocol("mw_medium"), load_protocol("mw_medium_tuning")
+    assert medium.name == "mw_medium" and medium.seeds == [0, 1, 2, 3, 4] and tuning.seeds == [100]
+    assert medium.algorithms == {"veorl": ["algorithm=veorl"], "dreamerv2": ["algorithm=dreamerv2"]}
+    assert (tuning.algorithms, tuning.tasks, tuning.common, tuning.data_root) == (
+        medium.algorithms, medium.tasks, medium.common, medium.data_root
+    )  # fmt: skip
+    for task in medium.tasks.values():
+        assert "recipe=medium" in task.target and "episodes=200" in task.target and "image_size=64" in task.target
+        assert "image_size=64" in task.source
+    runs = expand(medium, tmp_path)
+    assert len(runs) == 5 * len(medium.tasks) * 2
+    register_configs()
+    with initialize_config_dir(config_dir=str(config_dir()), version_base=None):
+        for spec in runs[:2]:  # seed 0: VeoRL and DreamerV2 (the other seeds differ in seed and run_dir only)
+            cfg = to_train_config(compose("train", overrides=list(spec.overrides)))
+            assert cfg.env.image_size == 64 and cfg.env.name == "metaworld/handle-press"
+            assert cfg.schedule.world_model_updates >= 10_000 and cfg.schedule.policy_updates >= 5_000
+            assert cfg.schedule.ban_updates > 0
+            assert cfg.eval.episodes >= 20 and cfg.eval.interval > 0 and cfg.checkpoint.interval > 0
+            assert cfg.algorithm.name == spec.algorithm and cfg.seed == spec.seed
+
+
 def test_protocol_from_a_path_round_trips(tmp_path):
     path = tmp_path / "mine.yaml"
     path.write_text(_protocol().to_yaml())
@@ -432,3 +462,27 @@ def test_main_aggregate_only(tmp_path, capsys):
     _write_run(out, "good", "drawer", 0, 0.5, 3.0, episodes=2)
     assert main([str(path), "--out", str(out), "--aggregate-only"]) == 0
     assert (out / "results.md").is_file() and (out / "learning_curves.png").is_file()
+
+
+def test_a_run_stopped_at_the_ban_gate_is_not_run_again_and_is_listed(tmp_path, launcher, capsys):
+    protocol, out = _protocol(), tmp_path / "out"
+    runs = {(r.algorithm, r.seed): r.run_dir for r in expand(protocol, out)}
+    gated_dir = runs["good", 1]
+    gated_dir.mkdir(parents=True)
+    verdict = "BAN gate failed (perplexity 1.04 < 2.5)"
+    gated = {"status": "gated", "reason": f"ban_gate: {verdict}", "gate": {"passed": False, "verdict": verdict}}
+    (gated_dir / "metrics.json").write_text(json.dumps(gated))
+
+    records = run_protocol(protocol, out, workers=1, threads_per_run=1, progress=False, launcher=launcher)
+    status = {(r["algorithm"], r["seed"]): (r["status"], r["skipped"]) for r in records}
+    assert status["good", 1] == ("gated", True) and status["good", 0] == ("finished", False)
+    assert not (gated_dir / "calls").exists()  # never launched
+    assert "2 finished, 1 stopped at the BAN gate" in capsys.readouterr().out
+
+    paths = write_results(out)
+    markdown = paths["results.md"].read_text()
+    assert "Stopped at the BAN gate after stage 1 (1 runs" in markdown
+    assert f"- good / drawer / seed 1: {verdict}" in markdown
+    good = next(r for r in aggregate(collect_results(out)) if r["algorithm"] == "good")
+    assert good["n_seeds"] == 1  # the gated seed trained no policy: not in the table
+    assert json.loads(paths["results.json"].read_text())["gated"][0]["seed"] == 1

@@ -3,7 +3,8 @@
 Tiny real source sets built by ``build_source_set`` (the path ``veorl make_source`` takes): the synthetic world and
 one Meta-World scene. Alignment is checked by replaying the hidden actions in a fresh env of the clip's scene and
 seed (the frames must come out identical) and, for the synthetic world, by the object's pixels. That training and
-the loaders never open a side file is checked with an audit hook on every ``open`` event of the process.
+the loaders never open a side file, the source set's or the target set's (``veorl collect`` writes those:
+``test_target_side_files.py``), is checked with an audit hook on every ``open`` event of the process.
 """
 
 from __future__ import annotations
@@ -205,6 +206,8 @@ def test_training_never_opens_a_side_file(synthetic_set, tmp_path):
         CollectConfig(env="synthetic/reach", recipe="random", episodes=3, out_dir=str(target), image_size=32),
         progress=False,
     )
+    target_side_files = sorted(p.name for p in (target / HIDDEN_DIR).iterdir())
+    assert target_side_files == [f"ep_{i:06d}.hidden.npz" for i in range(3)]  # the target set has its own
     overrides = [
         "env=synthetic_reach",
         "preset=debug",
@@ -226,12 +229,18 @@ def test_training_never_opens_a_side_file(synthetic_set, tmp_path):
     assert metrics["status"] == "finished"
     opened = _OPENED.paths
     assert any(str(synthetic_set / "episodes") in p for p in opened)  # the hook does see the clips being read
+    assert any(str(target / "episodes") in p for p in opened)  # and the target episodes
     touched = [p for p in opened if is_hidden_side_file(p) or f"{os.sep}{HIDDEN_DIR}{os.sep}" in p]
     assert touched == []
     # The same hook catches a side file being read, so the empty list above is meaningful.
+    _OPENED.paths.clear()
     _OPENED.active = True
     try:
         read_hidden(hidden_path(synthetic_set, 0))
+        read_hidden(hidden_path(target, 0))
     finally:
         _OPENED.active = False
-    assert any(is_hidden_side_file(p) for p in _OPENED.paths)
+    assert [p for p in _OPENED.paths if is_hidden_side_file(p)] == [
+        str(hidden_path(synthetic_set, 0)),
+        str(hidden_path(target, 0)),
+    ]

@@ -4,10 +4,22 @@ from __future__ import annotations
 
 from pathlib import Path
 
+import hydra
 import pytest
 
+from veorl_torchrl.config import register_configs, to_train_config
 from veorl_torchrl.data.collect import CollectConfig, collect_dataset
 from veorl_torchrl.data.source_set import SourceSetConfig, build_source_set
+
+CONFIG_DIR = Path(__file__).resolve().parents[2] / "configs"
+
+
+@pytest.fixture
+def compose():
+    """``compose(*overrides)`` -> the validated TrainConfig of ``train.yaml`` with those hydra overrides."""
+    register_configs()
+    with hydra.initialize_config_dir(config_dir=str(CONFIG_DIR), version_base=None):
+        yield lambda *overrides: to_train_config(hydra.compose("train", overrides=list(overrides)))
 
 
 @pytest.fixture(scope="session")

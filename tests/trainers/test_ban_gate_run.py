@@ -17,7 +17,10 @@ def test_a_failing_gate_stops_after_the_ban_stage_and_a_second_run_goes_on(train
     assert "BAN gate failed (perplexity" in out.out + out.err
     state = torch.load(run_dir / "checkpoint.pt", weights_only=True)
     assert state["position"] == {"phase_index": 1, "phase_update": 0, "update": 4}  # after the 4 BAN updates
-    assert not (run_dir / "metrics.json").exists()
+    gated = json.loads((run_dir / "metrics.json").read_text())  # a deliberate end: a benchmark won't rerun it
+    assert gated["status"] == "gated" and gated["stage_updates"] == {"ban": 4, "world_model": 0, "policy": 0}
+    assert gated["gate"]["passed"] is False and gated["gate"]["verdict"].startswith("BAN gate failed")
+    assert "stopped at the BAN gate after 4 updates: BAN gate failed" in out.out
     report = json.loads((run_dir / "ban_gate.json").read_text())
     assert report["passed"] is False and report["bounds"]["min_perplexity"] == 1000
     assert report["transitions"] > 0 and 0.0 <= report["action_nmi"] <= 1.0

@@ -8,19 +8,12 @@ import hydra
 import pytest
 from omegaconf import OmegaConf
 
-from veorl_torchrl.config import ConfigError, register_configs, to_train_config
+from veorl_torchrl.config import ConfigError, to_train_config
 
 CONFIG_DIR = Path(__file__).resolve().parents[2] / "configs"
 
 
-@pytest.fixture(scope="module")
-def compose():
-    register_configs()
-    with hydra.initialize_config_dir(config_dir=str(CONFIG_DIR), version_base=None):
-        yield lambda *overrides: to_train_config(hydra.compose("train", overrides=list(overrides)))
-
-
-@pytest.fixture(scope="module")
+@pytest.fixture
 def check(compose):
     """Dotted overrides merged into the composed default config (no second hydra composition)."""
     base = OmegaConf.to_container(hydra.compose("train"), resolve=False)

@@ -11,7 +11,7 @@ import pytest
 import torch
 from omegaconf import OmegaConf
 
-from veorl_torchrl.config import ConfigError, register_configs, to_train_config
+from veorl_torchrl.config import ConfigError, to_train_config
 from veorl_torchrl.modules.heads import RewardEnsemble, RewardHead
 
 CONFIG_DIR = Path(__file__).resolve().parents[2] / "configs"
@@ -20,13 +20,6 @@ GUARDS = (
     "algorithm.behavior.pessimism=1.0",
     "model.reward_ensemble=3",
 )
-
-
-@pytest.fixture
-def compose():
-    register_configs()
-    with hydra.initialize_config_dir(config_dir=str(CONFIG_DIR), version_base=None):
-        yield lambda *overrides: to_train_config(hydra.compose("train", overrides=list(overrides)))
 
 
 @pytest.fixture

@@ -1,8 +1,9 @@
 """Do the latent behaviours follow movement or position? NMI against the hidden truth of the data.
 
-For the diagnosis only: the target data's actions are in the dataset, the source clips' hidden actions and
-positions in their side files (:mod:`veorl_torchrl.data.hidden_side_files`, never read by training). Given the
-per-frame BAN labels of a dataset (``-1`` at episode starts, as
+For the diagnosis only: the target data's actions are in the dataset and its positions in the target set's side
+files (written by collection), the source clips' hidden actions and positions in theirs
+(:mod:`veorl_torchrl.data.hidden_side_files`, never read by training). Given the per-frame BAN labels of a
+dataset (``-1`` at episode starts, as
 :class:`~veorl_torchrl.trainers.label_cache.BanLabelCache` keeps them: the labels of the BAN as stage 1 left it,
 stored in the checkpoint), :func:`label_truth_report` gives, per domain, the codebook's perplexity and the NMI of
 the codes with k-means clusters of the actions ("movement") and with a grid cell of the position before the
@@ -24,7 +25,7 @@ from veorl_torchrl.analysis.action_clusters import normalized_mutual_information
 from veorl_torchrl.analysis.ban_gate import ban_health
 from veorl_torchrl.data.hidden_side_files import HIDDEN_DIR, HIDDEN_SUFFIX, read_hidden
 
-__all__ = ["hidden_source_truth", "label_truth_report", "position_cells"]
+__all__ = ["hidden_source_truth", "hidden_target_positions", "label_truth_report", "position_cells"]
 
 
 def hidden_source_truth(source_root: str | os.PathLike, files: list[str], episode_starts: list[int], num_frames: int):
@@ -43,28 +44,63 @@ def hidden_source_truth(source_root: str | os.PathLike, files: list[str], episod
     Raises:
         ValueError: a side file shorter than its clip in the cache.
     """
+    sides, lengths, missing = _side_files(
+        source_root, files, episode_starts, num_frames, "hidden_source_truth", "clip", "rebuild the source set"
+    )
+    actions = [_rows(side, "action", n) for side, n in zip(sides, lengths, strict=True)]
+    positions = [_rows(side, "position", n) for side, n in zip(sides, lengths, strict=True)]
+    return _stack(actions, lengths), _stack(positions, lengths), missing
+
+
+def hidden_target_positions(
+    target_root: str | os.PathLike, files: list[str], episode_starts: list[int], num_frames: int
+) -> tuple[Tensor | None, int]:
+    """The hidden positions ``[N, D]`` of a target cache, from the target set's side files (written by collection).
+
+    Matched to the cache's rows as :func:`hidden_source_truth` matches a source cache (arguments alike).
+
+    Returns:
+        ``(positions, missing)``: the positions over the cache's rows (None when no episode has them: a set
+        collected before side files existed, or an env without a position) and the number of episodes without a
+        side file (their rows are NaN).
+
+    Raises:
+        ValueError: a side file shorter than its episode in the cache.
+    """
+    fix = "re-collect the target set"
+    sides, lengths, missing = _side_files(
+        target_root, files, episode_starts, num_frames, "hidden_target_positions", "episode", fix
+    )
+    positions = [_rows(side, "position", n) for side, n in zip(sides, lengths, strict=True)]
+    return _stack(positions, lengths), missing
+
+
+def _side_files(root, files, episode_starts, num_frames, caller: str, unit: str, fix: str):
+    """``(side files or None, cache rows, missing)`` per episode of a cache, in its order; checks their lengths."""
     ends = [*episode_starts[1:], num_frames]
-    actions: list[np.ndarray | None] = []
-    positions: list[np.ndarray | None] = []
+    sides: list[dict[str, Any] | None] = []
     lengths, missing = [], 0
     for name, start, end in zip(files, episode_starts, ends, strict=True):
-        path = Path(source_root) / HIDDEN_DIR / (Path(name).stem + HIDDEN_SUFFIX)
+        path = Path(root) / HIDDEN_DIR / (Path(name).stem + HIDDEN_SUFFIX)
         length = end - start
         lengths.append(length)
         if not path.is_file():
             missing += 1
-            actions.append(None)
-            positions.append(None)
+            sides.append(None)
             continue
         hidden = read_hidden(path)
-        if hidden["action"].shape[0] < length:
+        rows = min((v.shape[0] for v in hidden.values() if isinstance(v, np.ndarray) and v.ndim), default=length)
+        if rows < length:
             raise ValueError(
-                f"hidden_source_truth: {path} has {hidden['action'].shape[0]} rows but its clip {name} has {length} "
-                "frames in the cache; the side file does not belong to this clip (rebuild the source set)."
+                f"{caller}: {path} has {rows} rows but its {unit} {name} has {length} frames in the cache; the side "
+                f"file does not belong to this {unit} ({fix})."
             )
-        actions.append(hidden["action"][:length])
-        positions.append(hidden["position"][:length] if "position" in hidden else None)
-    return _stack(actions, lengths), _stack(positions, lengths), missing
+        sides.append(hidden)
+    return sides, lengths, missing
+
+
+def _rows(side: dict[str, Any] | None, key: str, length: int) -> np.ndarray | None:
+    return side[key][:length] if side is not None and key in side else None
 
 
 def _stack(parts: list[np.ndarray | None], lengths: list[int]) -> Tensor | None:

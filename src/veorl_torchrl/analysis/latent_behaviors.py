@@ -41,7 +41,7 @@ from veorl_torchrl.analysis.action_clusters import (
     normalized_mutual_information,
     tsne_2d,
 )
-from veorl_torchrl.analysis.hidden_truth import hidden_source_truth, label_truth_report
+from veorl_torchrl.analysis.hidden_truth import hidden_source_truth, hidden_target_positions, label_truth_report
 from veorl_torchrl.analysis.latent_figure import _code_colors, _examples, _mosaic, _plot, _shown_codes
 from veorl_torchrl.analysis.latent_labels import (
     LatentLabels,
@@ -271,7 +271,8 @@ def analyze_run(
         **kwargs,
     )
     stage1 = state["modules"].get("ban_labels")
-    summary["truth"] = truth_reports(run.world_model, caches, cfg.data.source_dir, stage1, seed, progress)
+    data_dirs = {"target": cfg.data.target_dir, "source": cfg.data.source_dir}
+    summary["truth"] = truth_reports(run.world_model, caches, data_dirs, stage1, seed, progress)
     write_json_atomic(summary["files"]["summary"], summary)
     return summary
 
@@ -279,25 +280,26 @@ def analyze_run(
 def truth_reports(
     world_model: VeoRLWorldModel,
     caches: dict,
-    source_dir: str | None,
+    data_dirs: dict[str, str | None],
     stage1_labels: dict | None,
     seed: int,
     progress: bool,
 ) -> dict[str, Any]:
     """:func:`~veorl_torchrl.analysis.hidden_truth.label_truth_report` of the target and source data with the
     final BAN (``"final"``) and, when the checkpoint holds the labels cached at the stage hand-over
-    (``algorithm.world_model.cached_labels``), with the BAN as stage 1 left it (``"stage1"``). Source truth comes
-    from the hidden side files (a source set without them gets NaN-free reports of perplexity only)."""
+    (``algorithm.world_model.cached_labels``), with the BAN as stage 1 left it (``"stage1"``). ``data_dirs`` maps
+    ``"target"`` / ``"source"`` to the dataset folders. Positions (both domains) and the source's actions come from
+    the hidden side files; the target's actions from its episodes. A set without side files (e.g. a target set
+    collected before they existed) gets ``position_nmi`` null, and ``missing_side_files`` counts its episodes."""
     truth: dict[str, Any] = {}
     for name, cache in caches.items():
+        where = (data_dirs[name], cache.files, cache.episode_starts, len(cache.data))
         if name == "target":
             actions = cache.data[keys.ACTION] if keys.ACTION in cache.data.keys() else None
-            positions, missing = None, 0
+            positions, missing = hidden_target_positions(*where)
         else:
-            actions, positions, missing = hidden_source_truth(
-                source_dir, cache.files, cache.episode_starts, len(cache.data)
-            )
-        rows = {"missing_side_files": missing} if name != "target" else {}
+            actions, positions, missing = hidden_source_truth(*where)
+        rows: dict[str, Any] = {"missing_side_files": missing}
         final = frame_labels(world_model, cache.data, progress=progress, desc=f"labelling {name} (final BAN)")
         args = dict(num_codes=int(world_model.ban.num_codes), actions=actions, positions=positions, seed=seed)
         rows["final"] = label_truth_report(final, **args)

@@ -34,6 +34,7 @@ __all__ = [
     "EPISODE_COLUMNS",
     "RESULT_COLUMNS",
     "aggregate",
+    "collect_gated",
     "bootstrap_ci",
     "collect_results",
     "target_dataset_statistics",
@@ -68,6 +69,28 @@ def target_dataset_statistics(run_dir: str | os.PathLike) -> dict[str, Any]:
         return {}
     statistics = metadata.get("statistics", {})
     return statistics if isinstance(statistics, dict) else {}
+
+
+def collect_gated(out_dir: str | os.PathLike) -> list[dict[str, Any]]:
+    """The runs under ``<out_dir>/runs`` that the BAN gate stopped after stage 1 (``metrics.json`` status
+    ``gated``): one row each with ``algorithm``, ``task``, ``seed``, ``run_dir`` and the gate's ``verdict``. They
+    trained no policy, so they are not in the results table; the report lists them."""
+    rows = []
+    for path in sorted(Path(out_dir, "runs").glob("*/*/seed*/metrics.json")):
+        match = _SEED_DIR.match(path.parent.name)
+        try:
+            metrics = json.loads(path.read_text()) if match else None
+        except (OSError, ValueError):
+            continue
+        if isinstance(metrics, dict) and metrics.get("status") == "gated":
+            rows.append({
+                "algorithm": path.parent.parent.parent.name,
+                "task": path.parent.parent.name,
+                "seed": int(match.group(1)),
+                "run_dir": str(path.parent),
+                "verdict": metrics.get("gate", {}).get("verdict", metrics.get("reason")),
+            })  # fmt: skip
+    return rows
 
 
 def collect_results(out_dir: str | os.PathLike) -> list[dict[str, Any]]:
@@ -227,6 +250,7 @@ def _markdown(
     n_boot: int,
     ci: float,
     datasets: dict[str, dict[str, Any]] | None = None,
+    gated: Sequence[dict[str, Any]] = (),
 ) -> str:
     level = f"{100 * ci:g}%"
     lines = [
@@ -254,6 +278,10 @@ def _markdown(
                 f"{mean:.{digits}f} ± {std:.{digits}f}", f"[{_fmt(low, digits)}, {_fmt(high, digits)}]"]  # fmt: skip
         cells.append(_fmt(r.get("model_return_mean"), 1))
         lines.append("| " + " | ".join(cells) + " |")
+    if gated:
+        lines += ["", f"Stopped at the BAN gate after stage 1 ({len(gated)} runs: no policy trained, so not in the "
+                      "table; the seeds column counts the others):", ""]  # fmt: skip
+        lines += [f"- {g['algorithm']} / {g['task']} / seed {g['seed']}: {g['verdict']}" for g in gated]
     for task, stats in (datasets or {}).items():
         lines += ["", f"Target dataset of {task} (its behaviour policy): {stats.get('episodes', 'n/a')} episodes, "
                       f"success rate {_fmt(stats.get('success_rate'), 3)}, return {_fmt(stats.get('return_mean'), 1)} "
@@ -371,14 +399,16 @@ def write_results(
     lists = ("returns", "successes", "lengths", "predicted_returns", "evaluations")  # in episodes.csv / metrics
     runs = [{k: v for k, v in r.items() if k not in lists} for r in rows]
     datasets = _task_datasets(rows)
+    gated = collect_gated(out_dir)
     payload = {"protocol": name, "ci": ci, "n_boot": n_boot, "bootstrap_seed": seed, "eval_seeds_note": note,
-               "results": table, "runs": runs}  # fmt: skip
+               "results": table, "runs": runs, "gated": gated}  # fmt: skip
     return {
         "results.csv": write_text_atomic(results_dir / "results.csv", _csv(RESULT_COLUMNS, table)),
         "episodes.csv": write_text_atomic(results_dir / "episodes.csv", _csv(EPISODE_COLUMNS, _episode_rows(rows))),
         "results.json": write_text_atomic(results_dir / "results.json", json.dumps(payload, indent=2) + "\n"),
         "results.md": write_text_atomic(
-            results_dir / "results.md", _markdown(table, name=name, note=note, n_boot=n_boot, ci=ci, datasets=datasets)
+            results_dir / "results.md",
+            _markdown(table, name=name, note=note, n_boot=n_boot, ci=ci, datasets=datasets, gated=gated),
         ),
         "results.png": _plot_results(table, results_dir / "results.png", ci=ci),
         "learning_curves.png": _plot_learning_curves(rows, results_dir / "learning_curves.png", datasets),

@@ -69,6 +69,11 @@ class ProtocolMismatch(RuntimeError):
     """The output folder already holds the results of another protocol."""
 
 
+DONE_STATUSES = ("finished", "gated")
+"""Run statuses the harness does not run again: ``finished``, and ``gated`` (stopped by the BAN gate after stage 1,
+on purpose; running that run's command by hand goes on past the gate)."""
+
+
 def run_status(run_dir: str | os.PathLike) -> str | None:
     """The ``status`` in ``<run_dir>/metrics.json`` (``finished``), or None without a readable one."""
     try:
@@ -177,11 +182,13 @@ def _record(spec: RunSpec, status: str, **extra: Any) -> dict[str, Any]:
 
 
 def _summary(protocol: Protocol, records: list[dict[str, Any]]) -> str:
-    count = {s: sum(r["status"] == s for r in records) for s in ("finished", "stopped", "failed", "planned")}
+    statuses = ("finished", "gated", "stopped", "failed", "planned")
+    count = {s: sum(r["status"] == s for r in records) for s in statuses}
     skipped = sum(r["skipped"] for r in records)
     text = (
-        f"benchmark {protocol.name}: {len(records)} runs: {count['finished']} finished ({skipped} of them skipped: "
-        f"finished before), {count['stopped']} stopped, {count['failed']} failed"
+        f"benchmark {protocol.name}: {len(records)} runs: {count['finished']} finished, {count['gated']} stopped "
+        f"at the BAN gate ({skipped} of them skipped: done before), {count['stopped']} stopped, "
+        f"{count['failed']} failed"
     )
     if count["planned"]:
         text += f", {count['planned']} to run"
@@ -212,9 +219,10 @@ def run_protocol(
         launcher: the argv prefix of the commands (default: ``python -m veorl_torchrl``); tests put a fake here.
 
     Returns one record per run, in :func:`expand` order: ``algorithm``, ``task``, ``seed``, ``run_dir``, ``log``,
-    ``status`` (``finished``, ``stopped``: ended without finishing, e.g. ``stop_after``; ``failed``: nonzero
-    exit or a missing dataset; ``planned``: dry run), ``skipped`` (finished before this call), ``returncode``,
-    ``wall_s``, ``reason``. A failed run does not stop the others.
+    ``status`` (``finished``; ``gated``: stopped by the BAN gate after stage 1; ``stopped``: ended without
+    finishing, e.g. ``stop_after``; ``failed``: nonzero exit or a missing dataset; ``planned``: dry run),
+    ``skipped`` (finished before this call), ``returncode``, ``wall_s``, ``reason``. A failed run does not stop
+    the others.
 
     Raises:
         ProtocolMismatch: ``out_dir`` holds another protocol's runs.
@@ -227,7 +235,7 @@ def run_protocol(
     out_dir = Path(out_dir)
     check_out_dir(protocol, out_dir)
     builds, specs = datasets(protocol, out_dir), expand(protocol, out_dir)
-    done = {spec: run_status(spec.run_dir) == "finished" for spec in specs}
+    done = {spec: run_status(spec.run_dir) in DONE_STATUSES for spec in specs}
 
     if dry_run:
         print(f"# benchmark {protocol.name} into {out_dir} ({len(specs)} runs, {threads} threads each)")
@@ -236,8 +244,9 @@ def run_protocol(
         records = []
         for spec in specs:
             if done[spec]:
-                print(f"# finished, skipped: {spec.run_dir}")
-                records.append(_record(spec, "finished", skipped=True))
+                status = run_status(spec.run_dir)
+                print(f"# {status}, skipped: {spec.run_dir}")
+                records.append(_record(spec, status, skipped=True))
             else:
                 print(shlex.join(train_command(spec, threads, launcher)))
                 records.append(_record(spec, "planned"))
@@ -251,7 +260,7 @@ def run_protocol(
     pending = [spec for spec in specs if not done[spec]]
     for spec in specs:
         if done[spec]:
-            records_by_spec[spec] = _record(spec, "finished", skipped=True)
+            records_by_spec[spec] = _record(spec, run_status(spec.run_dir), skipped=True)
 
     broken: dict[str, tuple[str, Path]] = {}  # task -> why its data is missing, the build's log
     needed = {spec.task for spec in pending}
@@ -281,8 +290,9 @@ def run_protocol(
         if code != 0:
             reason = f"exit code {code}; see {spec.run_dir / LOG_FILE}"
             return _record(spec, "failed", returncode=code, wall_s=wall, reason=reason)
-        if run_status(spec.run_dir) == "finished":
-            return _record(spec, "finished", returncode=code, wall_s=wall)
+        status = run_status(spec.run_dir)
+        if status in DONE_STATUSES:
+            return _record(spec, status, returncode=code, wall_s=wall)
         return _record(spec, "stopped", returncode=code, wall_s=wall, reason="ended without a finished metrics.json")
 
     bar = tqdm(total=len(specs), initial=len(specs) - len(pending), desc=f"benchmark {protocol.name}", unit="run",

@@ -2,13 +2,16 @@
 
 ``collect_dataset`` writes one directory::
 
-    <out_dir>/metadata.json             recipe, seeds, env config, package versions, statistics
-    <out_dir>/preview.png               a few episodes as rows of frames
-    <out_dir>/episodes/ep_000000.npz    one compressed episode per file (veorl_torchrl.data.episodes)
-    <out_dir>/episodes/ep_000000.json   that episode's seeds, return, success and policy parameters
+    <out_dir>/metadata.json                recipe, seeds, env config, package versions, statistics
+    <out_dir>/preview.png                  a few episodes as rows of frames
+    <out_dir>/episodes/ep_000000.npz       one compressed episode per file (veorl_torchrl.data.episodes)
+    <out_dir>/episodes/ep_000000.json      that episode's seeds, return, success and policy parameters
+    <out_dir>/hidden/ep_000000.hidden.npz  its hidden side file: the position of what moves at each frame (and
+                                           the success flags), for diagnosis only (veorl_torchrl.data.hidden_side_files)
 
-Collection resumes: an episode whose ``.npz`` exists is complete (files are renamed into place when
-written) and is not collected again; anything else is (re)collected. Running again with a larger
+The side file is written before the episode and never read by training or the loaders; the episode file is
+the same with or without it. Collection resumes: an episode whose ``.npz`` exists is complete (files are renamed
+into place when written) and is not collected again; anything else is (re)collected. Running again with a larger
 ``episodes`` extends the dataset. A directory collected with another env, recipe, seed or image size is
 refused, naming the fields that differ, so two datasets are never mixed.
 """
@@ -34,9 +37,17 @@ from veorl_torchrl.data.dataset_dir import (
     write_metadata,
 )
 from veorl_torchrl.data.episodes import write_episode
+from veorl_torchrl.data.hidden_side_files import (
+    TARGET_HIDDEN_KEYS,
+    HiddenStateRecorder,
+    hidden_note,
+    hidden_path,
+    write_hidden,
+)
 from veorl_torchrl.data.job_pool import run_jobs
 from veorl_torchrl.data.preview import write_preview
 from veorl_torchrl.data.rollout import episode_seeds, run_episode
+from veorl_torchrl.envs.hidden_position import with_target_position
 from veorl_torchrl.envs.registry import RECIPES, benchmark_of, env_config, make_behaviour_policy, make_gym_env
 
 __all__ = [
@@ -138,6 +149,8 @@ def quiet_worker_warnings() -> None:
 def _init_worker(cfg: dict[str, Any]) -> None:
     quiet_worker_warnings()
     env = make_gym_env(cfg["env"], seed=cfg["seed"], image_size=cfg["image_size"], **cfg["env_kwargs"])
+    # Records the position per frame for the hidden side file; the episode itself is unchanged.
+    env = HiddenStateRecorder(with_target_position(env, benchmark_of(cfg["env"])))
     policy = make_behaviour_policy(cfg["env"], cfg["recipe"], **cfg["policy_kwargs"])
     _WORKER.update(cfg=cfg, env=env, policy=policy)
 
@@ -150,12 +163,23 @@ def _collect_one(index: int) -> dict[str, Any]:
         env, policy, env_seed=env_seed, rng=rng, max_steps=cfg["max_steps"], origin=f"{cfg['env']} episode {index}"
     )
     stats = {"index": index, "file": path.name, **stats}
+    write_hidden(
+        hidden_path(cfg["out_dir"], index),
+        episode,
+        scene=cfg["env"],
+        positions=env.positions,
+        position_name=env.position_name,
+        keys=TARGET_HIDDEN_KEYS,
+    )
     write_json_atomic(path.with_suffix(".json"), stats)
     write_episode(path, episode)
     return stats
 
 
 # ------------------------------------------------------------------ driver side
+_HIDDEN_NOTE = hidden_note(TARGET_HIDDEN_KEYS, "the position of what moves in each episode, where the env has it")
+
+
 def dataset_statistics(episodes: list[dict[str, Any]]) -> dict[str, Any]:
     """Count, success rate and return/length statistics of per-episode stats dicts."""
     returns = np.asarray([e["return"] for e in episodes], dtype=np.float64)
@@ -230,6 +254,7 @@ def collect_dataset(cfg: CollectConfig, *, progress: bool = True) -> dict[str, A
         "action_space": action_space,
         "env_config": env_settings,
         "packages": package_versions(),
+        "hidden": _HIDDEN_NOTE,
     }
     write_metadata(out_dir, {**base, "status": "incomplete"})
 

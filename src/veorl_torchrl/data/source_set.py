@@ -34,8 +34,8 @@ from veorl_torchrl.data.episodes import write_episode
 from veorl_torchrl.data.hidden_side_files import (
     HIDDEN_DIR,
     HIDDEN_KEYS,
-    HIDDEN_SUFFIX,
     HiddenStateRecorder,
+    hidden_note,
     hidden_path,
     write_hidden,
 )
@@ -166,12 +166,7 @@ def _close_worker_envs() -> None:
     _WORKER.clear()
 
 
-_HIDDEN_NOTE = {
-    "files": f"{HIDDEN_DIR}/ep_{{index:06d}}{HIDDEN_SUFFIX}",
-    "keys": [*HIDDEN_KEYS, "position", "scene", "position_name"],
-    "note": "diagnosis only: the hidden actions (and positions) of each clip, row t = frame t; training and the "
-    "clip loaders never open these files (veorl_torchrl.data.hidden_side_files)",
-}
+_HIDDEN_NOTE = hidden_note(HIDDEN_KEYS, "the hidden actions (and positions) of each clip")
 
 
 def build_source_set(cfg: SourceSetConfig, *, progress: bool = True) -> dict[str, Any]:

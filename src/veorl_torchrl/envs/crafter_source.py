@@ -21,7 +21,10 @@ from veorl_torchrl.envs.crafter_policies import CrafterAchievementHunter, Crafte
 from veorl_torchrl.envs.frame_transforms import night as _night
 from veorl_torchrl.envs.hidden_position import with_hidden_position
 
-__all__ = ["SOURCE_SEED_OFFSET", "crafter_source_scenes", "night", "player_position"]
+__all__ = ["PLAYER_CELL", "SOURCE_SEED_OFFSET", "crafter_source_scenes", "night", "player_position"]
+
+PLAYER_CELL = "player grid cell (x, y)"
+"""What :func:`player_position` returns, for the hidden side files."""
 
 SOURCE_SEED_OFFSET = 10**6
 """Added to the source seeds; keep target-task seeds below it."""
@@ -75,4 +78,4 @@ def crafter_source_scenes(*, image_size: int = 64, length: int = 1000) -> list[S
         )
         for name, view, policy, transform in specs
     ]
-    return [with_hidden_position(scene, player_position, "player grid cell (x, y)") for scene in scenes]
+    return [with_hidden_position(scene, player_position, PLAYER_CELL) for scene in scenes]

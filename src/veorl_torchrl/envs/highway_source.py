@@ -26,7 +26,10 @@ from veorl_torchrl.envs.hidden_position import with_hidden_position
 from veorl_torchrl.envs.highway import HighwayRenderPixels, pixel_render_config
 from veorl_torchrl.envs.highway_policies import HighwayShadowExpert
 
-__all__ = ["MetaActionDriver", "dusk", "ego_position", "highway_source_scenes", "hue_rotation", "night"]
+__all__ = ["EGO_POSITION", "MetaActionDriver", "dusk", "ego_position", "highway_source_scenes", "hue_rotation", "night"]
+
+EGO_POSITION = "ego vehicle (x, y) (m)"
+"""What :func:`ego_position` returns, for the hidden side files."""
 
 
 class MetaActionDriver:
@@ -155,4 +158,4 @@ def highway_source_scenes(*, image_size: int = 64) -> list[SourceScene]:
         )
         for scene in _SCENES
     ]
-    return [with_hidden_position(scene, ego_position, "ego vehicle (x, y) (m)") for scene in scenes]
+    return [with_hidden_position(scene, ego_position, EGO_POSITION) for scene in scenes]

@@ -115,7 +115,7 @@ class SyntheticReach(gym.Env):
 
     metadata = {"render_modes": ["rgb_array"], "render_fps": 10}
     hidden_position_name = "object centre (x, y) in pixels"
-    """What :meth:`hidden_position` returns, for the hidden side files of source sets."""
+    """What :meth:`hidden_position` returns, for the hidden side files (source and target sets)."""
 
     def __init__(
         self,
@@ -183,7 +183,7 @@ class SyntheticReach(gym.Env):
         return float(self.style.speed * self.image_size)
 
     def hidden_position(self) -> np.ndarray:
-        """The object's centre ``(x, y)`` in pixels, for the hidden side files of source sets (diagnosis only)."""
+        """The object's centre ``(x, y)`` in pixels, for the hidden side files of datasets (diagnosis only)."""
         return self.position
 
     def distance(self) -> float:

@@ -68,6 +68,7 @@ OMEGA_DEFAULTS = {
     "synthetic": 0.05,
 }
 RETURN_NORMS = ("none", "percentile")
+INTRINSIC_NORMS = ("none", "task")
 ENTROPY_SCALES = ("none", "return_scale")
 
 
@@ -196,13 +197,26 @@ class ImaginationActorLoss(KeyedLoss):
             first steps, differ). For the same reason it does not combine with ``return_norm="percentile"``,
             which would count ``S`` twice.
         return_decay: decay of ``S``'s EMA (0.99, DreamerV3's).
+        intrinsic_norm: ``"none"`` (the paper's Eq. 6: ``omega * r_bar``) or ``"task"`` (ours): the intrinsic reward
+            is rescaled to the task reward's spread, ``r_bar_n = (r_bar - mean(r_bar)) / (std(r_bar) + 1e-8) *
+            std(r_hat)``, and the reward is ``r_hat + omega * r_bar_n``. ``r_bar = -||.||`` is about -5 per step
+            against task rewards of about 0.01, so raw, its constant offset swamps the task reward in the targets.
+            The statistics are over the batch's ``N x H`` steps (population std) and detached: the gradient flows
+            through ``r_bar`` itself, multiplied by ``omega * std(r_hat) / (std(r_bar) + 1e-8)``. ``mean`` and
+            ``std(r_bar)`` are taken over ``r_bar(s_1) .. r_bar(s_H)``, before ``reward_alignment="current"``
+            shifts them one step (so its zero pad at ``s_0`` is not in the statistics, and the statistics are the
+            same for both alignments); the pad stays 0, which is now the batch's mean, a neutral value. ``std(r_hat)``
+            is over the ``N x H`` task rewards of the alignment in use. The returned and logged intrinsic reward
+            stays the raw ``r_bar``; ``intrinsic_scale`` logs ``std(r_hat) / (std(r_bar) + 1e-8)``. A batch of
+            constant task rewards (``std(r_hat) = 0``) gets no intrinsic reward.
 
     Keys: ``stoch`` and ``deter`` of the start states (``set_keys`` to read them elsewhere).
 
     Output: ``loss_actor``, diagnostics (``return_mean``: the mean imagined lambda-return, unscaled;
     ``return_spread``: this batch's ``P95 - P5`` of it; ``return_scale``: ``S``, when kept; ``entropy_coef``: the
     effective ``eta``, when scaled; ``reward_task``, ``reward_intrinsic``, ``entropy``; ``reward_disagreement``: the
-    mean std of a reward ensemble's members over the rewarded states, when there is one; ...) and ``imagination``
+    mean std of a reward ensemble's members over the rewarded states, when there is one; ``intrinsic_scale``, with
+    ``intrinsic_norm="task"``; ...) and ``imagination``
     ``[N, H]`` (``feature``, ``action``, ``target``, ``weight``, ``latent_index``) for :class:`ImaginationValueLoss`.
     The latent behaviours are there either as ``("imagination", "latent")`` or, when they are codebook rows (the
     default rollout), as ``latent_codebook`` ``[K, code_dim]`` at the root, with ``latent =
@@ -235,8 +249,13 @@ class ImaginationActorLoss(KeyedLoss):
         return_norm: Literal["none", "percentile"] = "none",
         entropy_scale: Literal["none", "return_scale"] = "none",
         return_decay: float = 0.99,
+        intrinsic_norm: Literal["none", "task"] = "none",
     ) -> None:
         super().__init__()
+        if intrinsic_norm not in INTRINSIC_NORMS:
+            raise ValueError(
+                f"ImaginationActorLoss: intrinsic_norm={intrinsic_norm!r}; expected one of {list(INTRINSIC_NORMS)}."
+            )
         if return_norm not in RETURN_NORMS:
             raise ValueError(
                 f"ImaginationActorLoss: return_norm={return_norm!r}; expected one of {list(RETURN_NORMS)}."
@@ -264,13 +283,18 @@ class ImaginationActorLoss(KeyedLoss):
                 f"ImaginationActorLoss: omega={omega} but the rollout has no plan stream (plan_stream='none'), so "
                 "there is no intrinsic reward; set omega=0."
             )
+        if intrinsic_norm != "none" and getattr(imagination, "plan_stream", None) == "none":
+            raise ValueError(
+                f"ImaginationActorLoss: intrinsic_norm={intrinsic_norm!r} but the rollout has no plan stream "
+                "(plan_stream='none'), so there is no intrinsic reward to normalise; set intrinsic_norm='none'."
+            )
         if use_discount_head and imagination.world_model.discount_head is None:
             raise ValueError("ImaginationActorLoss: use_discount_head=True but the world model has no discount head.")
         self.imagination, self.critic, self.slow_critic = imagination, critic, slow_critic
         self.omega, self.gamma, self.lmbda, self.rho, self.entropy_coef = omega, gamma, lmbda, rho, entropy_coef
         self.use_discount_head, self.reward_alignment = use_discount_head, reward_alignment
         self.reverse_lambda_bug, self.value_stop_grad = reverse_lambda_bug, value_stop_grad
-        self.return_norm, self.entropy_scale = return_norm, entropy_scale
+        self.return_norm, self.entropy_scale, self.intrinsic_norm = return_norm, entropy_scale, intrinsic_norm
         kept = return_norm != "none" or entropy_scale != "none"
         self.return_scale = ReturnScale(return_decay) if kept else None
 
@@ -278,10 +302,15 @@ class ImaginationActorLoss(KeyedLoss):
     def world_model(self) -> VeoRLWorldModel:
         return self.imagination.world_model
 
-    def _rewards(self, traj: TensorDict, extras: dict | None = None) -> tuple[Tensor, Tensor, Tensor]:
-        """``(reward [N, H], task reward [N, H], intrinsic reward [N, H])`` of the transitions."""
+    def _rewards(
+        self, traj: TensorDict, extras: dict | None = None, stats: dict | None = None
+    ) -> tuple[Tensor, Tensor, Tensor]:
+        """``(reward [N, H], task reward [N, H], intrinsic reward [N, H])`` of the transitions; the intrinsic reward
+        is the raw ``r_bar`` (``intrinsic_norm`` scales only the part in ``reward``). With ``intrinsic_norm="task"``
+        a ``stats`` dict given receives ``intrinsic_scale``."""
         rows = slice(1, None) if self.reward_alignment == "next" else slice(None, -1)
         task = traj["reward"][:, rows]
+        scaled = None  # the normalised r_bar_n, when intrinsic_norm="task"
         if "plan_feature" in traj.keys():  # r_bar_t for t >= 1; row 0 holds no prediction, its r_bar is 0
             extras = extras or {}
             # a rollout with intrinsic_states="mean" gives the priors' means to compare, else the sampled states
@@ -289,11 +318,18 @@ class ImaginationActorLoss(KeyedLoss):
             trunk_key, plan_key = ("feature_mean", "plan_feature_mean") if means else ("feature", "plan_feature")
             predicted = _next(traj, extras, plan_key)
             intrinsic = -feature_distance(_next(traj, extras, trunk_key), predicted)
+            if self.intrinsic_norm == "task":  # before the shift: r_bar(s_1) .. r_bar(s_H), no zero pad
+                scaled, scale = _task_scaled(intrinsic, task)
+                if stats is not None:
+                    stats["intrinsic_scale"] = scale
             if self.reward_alignment == "current":
                 intrinsic = torch.cat([torch.zeros_like(intrinsic[:, :1]), intrinsic[:, :-1]], 1)
+                if scaled is not None:
+                    scaled = torch.cat([torch.zeros_like(scaled[:, :1]), scaled[:, :-1]], 1)
         else:  # a trunk-only rollout (plan_stream="none"): no plan-net prediction, no intrinsic reward
             intrinsic = torch.zeros_like(task)
-        reward = task + self.omega * intrinsic if self.omega else task
+        scaled = intrinsic if scaled is None else scaled
+        reward = task + self.omega * scaled if self.omega else task
         return reward, task, intrinsic
 
     def _discounts(self, traj: TensorDict) -> Tensor:
@@ -360,7 +396,8 @@ class ImaginationActorLoss(KeyedLoss):
         )
         with frozen(self.world_model), frozen(self.critic):
             traj, extras = self._imagine(start)
-            reward, task, intrinsic = self._rewards(traj, extras)
+            reward_stats: dict = {}
+            reward, task, intrinsic = self._rewards(traj, extras, reward_stats)
             discount = self._discounts(traj)
             value = self._slow_values(traj, extras)  # [N, H + 1]
             targets = lambda_return(reward, value, discount, self.lmbda)  # [N, H]
@@ -416,6 +453,8 @@ class ImaginationActorLoss(KeyedLoss):
             out["log_prob"] = log_prob.detach().mean()
         if self.return_scale is not None:
             out["return_scale"] = self.return_scale.scale.detach().clone()
+        if "intrinsic_scale" in reward_stats:
+            out["intrinsic_scale"] = reward_stats["intrinsic_scale"]
         if self.entropy_scale != "none":
             out["entropy_coef"] = torch.as_tensor(entropy_coef).detach().clone()
         if "reward_std" in traj.keys():  # the rewarded states' (as _rewards: s_1 .. s_H, or s_0 .. s_{H-1})
@@ -512,6 +551,15 @@ class ImaginationValueLoss(KeyedLoss):
                 table = _latent_rows(critic, rows)
                 return _coded_forward(critic.net, feature.detach(), inverse, table).squeeze(-1)
         return critic(feature, latent)
+
+
+def _task_scaled(intrinsic: Tensor, task: Tensor, eps: float = 1e-8) -> tuple[Tensor, Tensor]:
+    """``((intrinsic - mean) * scale, scale)`` with ``scale = std(task) / (std(intrinsic) + eps)``: ``intrinsic``
+    moved to zero mean and ``task``'s std. The statistics are over all entries (population std), in float32, and
+    detached, so the gradient reaches ``intrinsic`` multiplied by ``scale``; ``scale`` is a detached 0-d tensor."""
+    std, mean = torch.std_mean(intrinsic.detach().float(), correction=0)
+    scale = task.detach().float().std(correction=0) / (std + eps)
+    return (intrinsic - mean.to(intrinsic.dtype)) * scale.to(intrinsic.dtype), scale
 
 
 def _next(traj: TensorDict, extras: dict, key: str) -> Tensor:

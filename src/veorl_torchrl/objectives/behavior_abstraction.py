@@ -17,7 +17,7 @@ from veorl_torchrl.data import keys
 from veorl_torchrl.modules.world_model import VeoRLWorldModel
 from veorl_torchrl.objectives.functional import embedding_stats
 from veorl_torchrl.objectives.keyed_loss import KeyedLoss
-from veorl_torchrl.objectives.mmd import _KINDS, mmd
+from veorl_torchrl.objectives.mmd import _KINDS, MMDKind, mmd
 from veorl_torchrl.objectives.sequence_terms import PlanSequence, plan_sequence_terms, shift_left
 from veorl_torchrl.objectives.vq import _DISTANCES, vq_terms
 
@@ -40,7 +40,8 @@ class BehaviorAbstractionLoss(KeyedLoss):
         vq_distance: ``"l2"`` (paper) or ``"squared"`` (reference code).
         mmd_weight: MMD weight (5.0, the reference code's; the paper gives none); 0 disables MMD and makes the
             source key optional.
-        mmd_kind: ``"linear"`` (paper) or ``"kernel"``.
+        mmd_kind: ``"linear"`` (paper), ``"kernel"``, ``"linear_normalized"`` or ``"kernel_normalized"`` (ours: no
+            gradient towards smaller embeddings; see :func:`~veorl_torchrl.objectives.mmd.mmd`).
         behavior_cloning: include F_BC's ``-ln p(a_bar_t | s_bar_t)`` in ``l_plan`` (paper); False as the
             reference code, which has no behaviour cloning in this stage.
         bc_weight: behaviour-cloning weight inside ``l_plan`` (1.0).
@@ -81,7 +82,7 @@ class BehaviorAbstractionLoss(KeyedLoss):
         beta: float = 1.0,
         vq_distance: Literal["l2", "squared"] = "l2",
         mmd_weight: float = 5.0,
-        mmd_kind: Literal["linear", "kernel"] = "linear",
+        mmd_kind: MMDKind = "linear",
         behavior_cloning: bool = True,
         bc_weight: float = 1.0,
         bc_detach_input: bool = False,

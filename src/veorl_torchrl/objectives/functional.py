@@ -29,6 +29,7 @@ __all__ = [
     "masked_mean",
     "mmd_kernel",
     "mmd_linear",
+    "pooled_scale_normalize",
     "refine_shortcuts",
     "vq_losses",
 ]
@@ -131,6 +132,25 @@ def mmd_kernel(source: Tensor, target: Tensor, *, bandwidths: tuple[float, ...] 
     kernel = sum(torch.exp(-sq / (2.0 * s.pow(2))) for s in sigmas)
     n = source.shape[0]
     return (kernel[:n, :n].mean() + kernel[n:, n:].mean() - 2.0 * kernel[:n, n:].mean()).clamp_min(0.0)
+
+
+def pooled_scale_normalize(source: Tensor, target: Tensor, *, eps: float = 1e-6) -> tuple[Tensor, Tensor]:
+    """Both domains' embeddings divided by their pooled spread, so that no MMD of them rewards shrinking.
+
+    ``s = sqrt(mean_d Var_n([e_src; e_tar])_d + eps)`` over all ``N + M`` frames of both domains (population
+    variance), and ``(e_src / s, e_tar / s)``. ``s`` is **not** detached: the result is invariant to a common
+    rescaling of the embeddings (up to ``eps``), so an MMD of it gives an encoder no gradient towards smaller
+    embeddings, while the MMD of raw embeddings is satisfied by shrinking them all (the linear MMD scales with
+    ``s^2``). Our addition; the paper's MMD is on the raw embeddings. Computed in float32.
+
+    Args:
+        source: ``[N, D]``; target: ``[M, D]`` (leading dims flattened).
+        eps: added to the pooled variance (a constant encoder gives ``s = sqrt(eps)``, not a division by 0).
+    """
+    source, target = _flat_pair(source, target, "pooled_scale_normalize")
+    source, target = source.float(), target.float()
+    scale = (torch.cat([source, target], 0).var(0, correction=0).mean() + eps).sqrt()
+    return source / scale, target / scale
 
 
 def _flat_pair(source: Tensor, target: Tensor, name: str) -> tuple[Tensor, Tensor]:

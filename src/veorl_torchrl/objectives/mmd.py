@@ -11,21 +11,29 @@ from tensordict.utils import NestedKey
 from torch import nn
 
 from veorl_torchrl.data import keys
-from veorl_torchrl.objectives.functional import mmd_kernel, mmd_linear
+from veorl_torchrl.objectives.functional import mmd_kernel, mmd_linear, pooled_scale_normalize
 from veorl_torchrl.objectives.keyed_loss import KeyedLoss
 
-__all__ = ["MMDLoss", "mmd"]
+__all__ = ["MMDKind", "MMDLoss", "mmd"]
 
-_KINDS = ("linear", "kernel")
+MMDKind = Literal["linear", "kernel", "linear_normalized", "kernel_normalized"]
+
+_KINDS = ("linear", "kernel", "linear_normalized", "kernel_normalized")
 
 
 def mmd(source: torch.Tensor, target: torch.Tensor, kind: str) -> torch.Tensor:
-    """Dispatch to :func:`mmd_linear` (``kind="linear"``) or :func:`mmd_kernel` (``kind="kernel"``)."""
-    if kind == "linear":
-        return mmd_linear(source, target)
-    if kind == "kernel":
-        return mmd_kernel(source, target)
-    raise ValueError(f"mmd: kind={kind!r}; expected one of {sorted(_KINDS)}.")
+    """MMD of two domains' embeddings by ``kind``.
+
+    ``"linear"`` (:func:`mmd_linear`, the paper's) and ``"kernel"`` (:func:`mmd_kernel`) on the raw embeddings;
+    ``"linear_normalized"`` and ``"kernel_normalized"`` the same on the embeddings divided by their pooled spread
+    (:func:`pooled_scale_normalize`, ours), which shrinking every embedding cannot satisfy.
+    """
+    base, _, normalized = kind.partition("_")
+    if kind not in _KINDS:
+        raise ValueError(f"mmd: kind={kind!r}; expected one of {sorted(_KINDS)}.")
+    if normalized:
+        source, target = pooled_scale_normalize(source, target)
+    return mmd_linear(source, target) if base == "linear" else mmd_kernel(source, target)
 
 
 class MMDLoss(KeyedLoss):
@@ -34,8 +42,9 @@ class MMDLoss(KeyedLoss):
     Args:
         encoder: the image encoder to align.
         weight: loss weight (5.0, the reference code's; the paper gives none).
-        kind: ``"linear"`` (the paper: squared distance of the mean embeddings) or ``"kernel"`` (Gaussian
-            kernel MMD^2).
+        kind: ``"linear"`` (the paper: squared distance of the mean embeddings), ``"kernel"`` (Gaussian
+            kernel MMD^2), or either on scale-normalised embeddings (``"linear_normalized"``,
+            ``"kernel_normalized"``; see :func:`mmd`).
 
     Reads ``source_pixels`` (``("source", "pixels")``) and ``target_pixels`` (``("target", "pixels")``), any
     ``[*, C, H, W]``. Returns ``loss_mmd`` and the unweighted ``mmd``.
@@ -48,7 +57,7 @@ class MMDLoss(KeyedLoss):
 
     default_keys = _AcceptedKeys
 
-    def __init__(self, encoder: nn.Module, *, weight: float = 5.0, kind: Literal["linear", "kernel"] = "linear"):
+    def __init__(self, encoder: nn.Module, *, weight: float = 5.0, kind: MMDKind = "linear"):
         if kind not in _KINDS:
             raise ValueError(f"MMDLoss: kind={kind!r}; expected one of {sorted(_KINDS)}.")
         super().__init__()

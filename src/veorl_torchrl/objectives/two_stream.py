@@ -16,7 +16,7 @@ from veorl_torchrl.data import keys
 from veorl_torchrl.modules.world_model import VeoRLWorldModel
 from veorl_torchrl.objectives.functional import embedding_stats
 from veorl_torchrl.objectives.keyed_loss import KeyedLoss
-from veorl_torchrl.objectives.mmd import _KINDS, mmd
+from veorl_torchrl.objectives.mmd import _KINDS, MMDKind, mmd
 from veorl_torchrl.objectives.plan_net import PlanNetLoss
 from veorl_torchrl.objectives.trunk import TrunkLoss
 
@@ -37,7 +37,8 @@ class TwoStreamWorldModelLoss(KeyedLoss):
 
     Args:
         world_model: the :class:`~veorl_torchrl.modules.world_model.VeoRLWorldModel`.
-        mmd_weight: 5.0 (the reference code's); mmd_kind: ``"linear"`` or ``"kernel"``.
+        mmd_weight: 5.0 (the reference code's); mmd_kind: ``"linear"``, ``"kernel"``, ``"linear_normalized"`` or
+            ``"kernel_normalized"`` (see :func:`~veorl_torchrl.objectives.mmd.mmd`).
         mmd_form: ``"shortcut"`` (MMD in this stage, as above) or ``"none"`` (no MMD in this stage: the paper).
         use_source: train the plan net on source clips (True).
         trunk_kwargs: keyword arguments of :class:`TrunkLoss` (KL settings, weights).
@@ -74,7 +75,7 @@ class TwoStreamWorldModelLoss(KeyedLoss):
         world_model: VeoRLWorldModel,
         *,
         mmd_weight: float = 5.0,
-        mmd_kind: Literal["linear", "kernel"] = "linear",
+        mmd_kind: MMDKind = "linear",
         mmd_form: Literal["shortcut", "none"] = "shortcut",
         use_source: bool = True,
         trunk_kwargs: dict | None = None,

@@ -41,7 +41,7 @@ from veorl_torchrl.trainers.label_cache import BanLabelCache, frame_labels
 from veorl_torchrl.trainers.optimizers import adam
 from veorl_torchrl.trainers.stages import HandOver, LossStep, Phase, Stage, StopTraining, first_phase_of, make_schedule
 
-__all__ = ["ActionSpace", "Run", "build_run", "check_inputs", "entropy_default", "omega_default"]
+__all__ = ["BAN_GATE", "ActionSpace", "Run", "build_run", "check_inputs", "entropy_default", "omega_default"]
 
 _MODEL_ONLY = ("actor_layers", "critic_layers")
 
@@ -357,6 +357,7 @@ def build_run(cfg: DictConfig, caches: dict[str, DatasetCache], *, load_init: bo
         value_stop_grad=behavior.value_stop_grad,
         return_norm=behavior.return_norm,
         entropy_scale=behavior.entropy_scale,
+        intrinsic_norm=behavior.intrinsic_norm,
     )
     if actor_loss.return_scale is not None:  # the return scale's buffers, with the models
         actor_loss.return_scale.to(device)
@@ -415,7 +416,7 @@ def build_run(cfg: DictConfig, caches: dict[str, DatasetCache], *, load_init: bo
         label_cache, label_handovers = _label_cache(world_model, caches, schedule, cfg)
         handovers += label_handovers
     if algo.ban_gate.enabled and not baseline and (first_wm or 0) > 0:
-        handovers.append(HandOver("ban_gate", first_wm, lambda: _ban_gate(world_model, caches, label_cache, cfg)))
+        handovers.append(HandOver(BAN_GATE, first_wm, lambda: _ban_gate(world_model, caches, label_cache, cfg)))
 
     optimizers = {
         "model": adam(world_model.parameters(), optim.model_lr, optim.model_eps),
@@ -441,6 +442,10 @@ def build_run(cfg: DictConfig, caches: dict[str, DatasetCache], *, load_init: bo
     if label_cache is not None:
         run.stateful["ban_labels"] = label_cache
     return run
+
+
+BAN_GATE = "ban_gate"
+"""The name of the BAN gate's hand-over; a run it stops ends with ``status: gated`` in ``metrics.json``."""
 
 
 def _ban_gate(

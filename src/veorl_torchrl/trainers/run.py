@@ -16,6 +16,7 @@ The run folder (``run_dir``) holds::
 from __future__ import annotations
 
 import importlib.util
+import json
 import random
 import time
 from pathlib import Path
@@ -30,7 +31,7 @@ from veorl_torchrl.config import RESUMABLE_FIELDS, ConfigError, as_dict, to_trai
 from veorl_torchrl.data.replay import make_sequence_buffer
 from veorl_torchrl.envs.registry import env_config, make_torchrl_env
 from veorl_torchrl.modules.acting_policy import VeoRLActingPolicy
-from veorl_torchrl.trainers.build import Run, build_run, check_env_actions, check_inputs, is_baseline
+from veorl_torchrl.trainers.build import BAN_GATE, Run, build_run, check_env_actions, check_inputs, is_baseline
 from veorl_torchrl.trainers.checkpoint import load_checkpoint
 from veorl_torchrl.trainers.evaluation import EPISODE_LISTS, imagined_rollout_frames
 from veorl_torchrl.trainers.hooks import EvaluationHook
@@ -206,6 +207,22 @@ def train(cfg: DictConfig | dict, *, progress: bool | None = None) -> dict[str, 
     write_history_csv(trainer.history, run_dir / "history.csv")
     plot_history(trainer.history, run_dir / "losses.png")
     if not finished:
+        if str(trainer.stopped_because).startswith(f"{BAN_GATE}:"):
+            # a deliberate end (a benchmark does not run it again), so it leaves a metrics.json; the same command
+            # again resumes past the gate and overwrites it
+            gated = {
+                "status": "gated",
+                "reason": trainer.stopped_because,
+                "env": cfg.env.name,
+                "seed": cfg.seed,
+                "update": trainer.update,
+                "stage_updates": trainer.stage_updates,
+                "resumed_at": resumed_at,
+                "gate": json.loads((run_dir / "ban_gate.json").read_text()),
+                "handovers": trainer.handover_log,
+            }
+            write_metrics(run_dir / "metrics.json", gated)
+            return gated
         return {
             "status": "stopped",
             "reason": trainer.stopped_because,
