@@ -7,7 +7,12 @@ ban:
   beta: 1.0
   vq_distance: l2
   mmd_weight: 5.0
+  # linear (the paper: squared distance of the mean embeddings) | kernel | linear_normalized | kernel_normalized
+  # (ours: either on embeddings divided by their pooled spread, which shrinking them cannot satisfy)
   mmd_kind: linear
+  # what MMD aligns: embedding (the paper: image embeddings) | behavior_input (ours: the BAN's projected
+  # transition inputs z_e, what the quantizer assigns codes by)
+  mmd_on: embedding
   behavior_cloning: true
   # the one-step plan-net KL: free nats (floor of its batch mean; 0: none) and balance (DreamerV2's and the
   # reference code's values)

@@ -123,6 +123,7 @@ class BanConfig:
     vq_distance: str = "l2"  # l2 (paper) | squared (reference code)
     mmd_weight: float = 5.0
     mmd_kind: str = "linear"  # linear (paper) | kernel | linear_normalized | kernel_normalized
+    mmd_on: str = "embedding"  # embedding (paper) | behavior_input (ours: the BAN's projected pair inputs z_e)
     behavior_cloning: bool = True  # the paper's l_plan has BC; the reference code has none in stage 1
     # ours: also decode the plan prior reached with the code before its frame is seen (0: the paper's l_plan)
     prior_image_weight: float = 0.0
@@ -293,6 +294,7 @@ _CHOICES = {
     "algorithm.name": ("veorl", "dreamerv2"),
     "algorithm.ban.vq_distance": ("l2", "squared"),
     "algorithm.ban.mmd_kind": _MMD_KINDS,
+    "algorithm.ban.mmd_on": ("embedding", "behavior_input"),
     "algorithm.world_model.mmd_kind": _MMD_KINDS,
     "algorithm.world_model.mmd_form": ("shortcut", "none"),
     "algorithm.behavior.plan_stream": ("rerooted", "persistent", "none"),

@@ -1,5 +1,7 @@
 """The scale-normalised MMD kinds: no gradient towards smaller embeddings, a hand-worked value, the dispatch."""
 
+import copy
+
 import pytest
 import torch
 
@@ -68,3 +70,34 @@ def test_unknown_kind_is_named():
         mmd(torch.zeros(2, 3), torch.zeros(2, 3), "linear_norm")
     with pytest.raises(ValueError, match="MMDLoss: kind='rbf'"):
         MMDLoss(torch.nn.Identity(), kind="rbf")
+
+
+def test_ban_mmd_on_behavior_input_aligns_the_quantizer_inputs_without_touching_the_quantizer():
+    from tensordict import TensorDict
+
+    from veorl_torchrl.objectives import BehaviorAbstractionLoss
+    from veorl_torchrl.testing import source_batch, target_batch, tiny_world_model
+
+    torch.manual_seed(0)
+    wm = tiny_world_model(2, ban_projection="mlp", ban_input="difference")
+    size = wm.ban_encoder.image_shape[-1]
+    parts = {
+        "target": target_batch(2, 5, image_size=size, seed=0),
+        "source": source_batch(2, 5, image_size=size, seed=1),
+    }
+    td = TensorDict({k: TensorDict(pixels=v["pixels"], batch_size=v.batch_size) for k, v in parts.items()}, [])
+    plain = copy.deepcopy(wm)
+    out = BehaviorAbstractionLoss(wm, mmd_weight=1.0, mmd_kind="linear_normalized", mmd_on="behavior_input")(td)
+    BehaviorAbstractionLoss(plain, mmd_weight=0.0)(td)
+    expected = plain.ban.quantizer.state_dict()
+    for key, value in wm.ban.quantizer.state_dict().items():  # the source pass adds no usage counts or restarts
+        assert torch.equal(value, expected[key]), key
+    source = wm.ban.project(wm.ban.pair_inputs(wm.ban_encoder(td["source", "pixels"])))
+    target = wm.ban.project(wm.ban.pair_inputs(wm.ban_encoder(td["target", "pixels"])))
+    assert out["mmd"].item() == pytest.approx(mmd(source, target, "linear_normalized").item(), rel=1e-5)
+    embedding = BehaviorAbstractionLoss(wm, mmd_weight=1.0, mmd_kind="linear_normalized")(td)["mmd"]
+    assert embedding.item() != pytest.approx(out["mmd"].item())
+    out["loss_mmd"].backward()  # the projection learns from it (and the encoder)
+    assert any(p.grad is not None and p.grad.abs().sum() > 0 for p in wm.ban.project.parameters())
+    with pytest.raises(ValueError, match="mmd_on='codes'"):
+        BehaviorAbstractionLoss(wm, mmd_on="codes")

@@ -32,7 +32,7 @@ ENVS = {
     "synthetic_reach": ("synthetic/reach", "synthetic"),
     "synthetic_reach_sparse": ("synthetic/reach-sparse", "synthetic"),
 }
-PRESETS = ("debug", "cpu_small", "cpu_bench", "paper", "reference", "minedojo_paper", "mechanism_small")
+PRESETS = ("debug", "cpu_small", "cpu_bench", "paper", "reference", "minedojo_paper", "mechanism_small", "mw_medium")
 
 
 @pytest.fixture(scope="module")

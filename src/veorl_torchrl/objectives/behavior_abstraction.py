@@ -24,6 +24,9 @@ from veorl_torchrl.objectives.vq import _DISTANCES, vq_terms
 __all__ = ["BehaviorAbstractionLoss"]
 
 
+MMD_ON = ("embedding", "behavior_input")
+
+
 class BehaviorAbstractionLoss(KeyedLoss):
     """VQ loss + ``alpha`` x one-step plan-net loss (+ ``mmd_weight`` x MMD) on target frame sequences.
 
@@ -42,6 +45,9 @@ class BehaviorAbstractionLoss(KeyedLoss):
             source key optional.
         mmd_kind: ``"linear"`` (paper), ``"kernel"``, ``"linear_normalized"`` or ``"kernel_normalized"`` (ours: no
             gradient towards smaller embeddings; see :func:`~veorl_torchrl.objectives.mmd.mmd`).
+        mmd_on: what MMD aligns: ``"embedding"`` (the paper: the image embeddings of both domains' frames) or
+            ``"behavior_input"`` (ours: the BAN's projected transition inputs ``z_e`` of both domains' frame pairs,
+            what the quantizer assigns codes by, so aligning them asks for codes the domains share).
         behavior_cloning: include F_BC's ``-ln p(a_bar_t | s_bar_t)`` in ``l_plan`` (paper); False as the
             reference code, which has no behaviour cloning in this stage.
         bc_weight: behaviour-cloning weight inside ``l_plan`` (1.0).
@@ -83,6 +89,7 @@ class BehaviorAbstractionLoss(KeyedLoss):
         vq_distance: Literal["l2", "squared"] = "l2",
         mmd_weight: float = 5.0,
         mmd_kind: MMDKind = "linear",
+        mmd_on: Literal["embedding", "behavior_input"] = "embedding",
         behavior_cloning: bool = True,
         bc_weight: float = 1.0,
         bc_detach_input: bool = False,
@@ -97,6 +104,8 @@ class BehaviorAbstractionLoss(KeyedLoss):
             )
         if mmd_kind not in _KINDS:
             raise ValueError(f"BehaviorAbstractionLoss: mmd_kind={mmd_kind!r}; expected one of {sorted(_KINDS)}.")
+        if mmd_on not in MMD_ON:
+            raise ValueError(f"BehaviorAbstractionLoss: mmd_on={mmd_on!r}; expected one of {list(MMD_ON)}.")
         if prior_image_weight < 0:
             raise ValueError(
                 f"BehaviorAbstractionLoss: prior_image_weight={prior_image_weight}; expected >= 0 (0 is the "
@@ -106,7 +115,7 @@ class BehaviorAbstractionLoss(KeyedLoss):
         super().__init__()
         self.world_model = world_model
         self.alpha, self.beta, self.vq_distance = alpha, beta, vq_distance
-        self.mmd_weight, self.mmd_kind = mmd_weight, mmd_kind
+        self.mmd_weight, self.mmd_kind, self.mmd_on = mmd_weight, mmd_kind, mmd_on
         self.behavior_cloning, self.bc_weight, self.bc_detach_input = (
             behavior_cloning,
             bc_weight,
@@ -157,7 +166,10 @@ class BehaviorAbstractionLoss(KeyedLoss):
         source = None
         if self.mmd_weight > 0:
             source = wm.ban_encoder(self._read(tensordict, "source_pixels"))
-            value = mmd(source, embed, self.mmd_kind)
+            if self.mmd_on == "embedding":
+                value = mmd(source, embed, self.mmd_kind)
+            else:  # the quantizer's inputs z_e of both domains (no quantizer call: no usage tracking or restarts)
+                value = mmd(wm.ban.project(wm.ban.pair_inputs(source)), ban_out["inputs"], self.mmd_kind)
             out["loss_mmd"] = self.mmd_weight * value
             out["mmd"] = value.detach()
             out["source_embed_var"], out["source_embed_norm"] = embedding_stats(source)

@@ -307,6 +307,7 @@ def build_run(cfg: DictConfig, caches: dict[str, DatasetCache], *, load_init: bo
         vq_distance=ban.vq_distance,
         mmd_weight=ban.mmd_weight,
         mmd_kind=ban.mmd_kind,
+        mmd_on=ban.mmd_on,
         behavior_cloning=ban.behavior_cloning,
         prior_image_weight=ban.prior_image_weight,
         free_nats=ban.free_nats,
