@@ -67,6 +67,9 @@ behavior:
 # benchmark protocols. Running the same run folder again goes on past it.
 ban_gate:
   enabled: false
-  min_perplexity: 4.0
-  min_action_nmi: 0.05
+  # chosen on mechanism_small's tuning seed (100): the degenerate stage-1 BANs there had perplexity <= 2.36 and
+  # NMI <= 0.013, the ones whose codes followed the actions >= 3.43 and >= 0.019
+  # (benchmarks/results/mechanism_small_tuning_round3/tuning_notes.md)
+  min_perplexity: 3.0
+  min_action_nmi: 0.015
   clusters: 8

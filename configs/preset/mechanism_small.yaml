@@ -25,6 +25,11 @@ algorithm:
     mmd_weight: 0.0
   world_model:
     cached_labels: true
+  # the BAN gate after stage 1, with the bounds chosen on this protocol's tuning seed (configs/algorithm/veorl.yaml).
+  # On since round 3 of the tuning notes: the committed benchmarks/results/mechanism_small (and _aligned) ran
+  # without it, and their notes say which of their runs it would have stopped
+  ban_gate:
+    enabled: true
   behavior:
     slow_interval: 50
 optim:

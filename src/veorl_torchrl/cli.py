@@ -1,8 +1,9 @@
 """The ``veorl`` command line (also ``python -m veorl_torchrl``): ``veorl <command> [hydra overrides ...]``.
 
-Commands: ``collect``, ``make-source``, ``train``, ``evaluate``, ``demo``. Overrides use hydra's syntax
-(``key=value``, ``group=option``, ``+new_key=value``) on the command's config in the package's ``configs/``
-folder (or ``--config-dir DIR``). ``--print-config`` prints the composed config and exits.
+Commands: ``collect``, ``make-source``, ``train``, ``evaluate``, ``reference``, ``demo``, ``benchmark``,
+``analyze``. Overrides use hydra's syntax (``key=value``, ``group=option``, ``+new_key=value``) on the command's
+config in the package's ``configs/`` folder (or ``--config-dir DIR``). ``--print-config`` prints the composed
+config and exits.
 """
 
 from __future__ import annotations
@@ -25,6 +26,7 @@ COMMANDS = {
     "make-source": ("make_source", "build (or import) an action-free source clip set"),
     "train": ("train", "train all three stages, evaluate and write the report folder"),
     "evaluate": ("train", "evaluate a run's checkpoint (same overrides as train; checkpoint=PATH optional)"),
+    "reference": ("train", "evaluate policy=zero|random on a run's evaluation episodes (same overrides as train)"),
     "demo": ("demo", "collect a small Meta-World dataset and source set, train with preset=cpu_small, report"),
     "benchmark": ("", "run a protocol's algorithms x tasks x seeds (resumable) and aggregate (--help for options)"),
     "analyze": ("", "latent-behaviour analysis of a run: codebook usage, t-SNE of action chunks, NMI (--help)"),
@@ -158,10 +160,12 @@ def main(argv: list[str] | None = None) -> int:
                 return 0
             commands.demo(demo_cfg.collect, demo_cfg.source, train_cfg)
             return 0
-        checkpoint = out = None
+        checkpoint = out = policy = None
         if command == "evaluate":
             checkpoint, overrides = _pop(overrides, "checkpoint")
             out, overrides = _pop(overrides, "out")
+        if command == "reference":
+            policy, overrides = _pop(overrides, "policy")
         cfg = _compose(directory, COMMANDS[command][0], overrides)
         if show:
             print(OmegaConf.to_yaml(cfg))
@@ -172,6 +176,8 @@ def main(argv: list[str] | None = None) -> int:
             commands.make_source(cfg)
         elif command == "train":
             commands.train_run(cfg)
+        elif command == "reference":
+            commands.reference_run(cfg, policy)
         else:
             commands.evaluate_run(cfg, checkpoint=checkpoint, out=out)
     except (ConfigError, CheckpointMismatch, HydraException, FileNotFoundError, FileExistsError) as err:

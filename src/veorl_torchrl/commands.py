@@ -4,6 +4,8 @@
 * :func:`make_source` (``configs/commands/make_source.yaml``): an action-free source clip set, simulated or imported;
 * :func:`train_run` (``configs/train.yaml``): the three stages, evaluation and the report;
 * :func:`evaluate_run` (``configs/train.yaml`` plus ``checkpoint``): evaluate a run's checkpoint;
+* :func:`reference_run` (``configs/train.yaml`` plus ``policy``): a scripted reference policy on a run's
+  evaluation episodes;
 * :func:`demo` (``configs/commands/demo.yaml``): collect a small Meta-World dataset and source set, train, report.
 """
 
@@ -15,7 +17,15 @@ from typing import Any
 
 from omegaconf import DictConfig, OmegaConf
 
-__all__ = ["collect", "demo", "evaluate_run", "make_source", "summarize_metrics", "train_run"]
+__all__ = [
+    "collect",
+    "demo",
+    "evaluate_run",
+    "make_source",
+    "reference_run",
+    "summarize_metrics",
+    "train_run",
+]
 
 
 def collect(cfg: DictConfig) -> dict:
@@ -88,17 +98,31 @@ def train_run(cfg: DictConfig) -> dict:
     return metrics
 
 
+def _print_evaluation(summary: dict[str, Any], suffix: str = "") -> None:
+    success = "n/a" if summary.get("success_rate") is None else f"{summary['success_rate']:.2f}"
+    print(
+        f"{summary['episodes']} episodes: success rate {success}, return {summary['return_mean']:.1f} +- "
+        f"{summary['return_std']:.1f}{suffix}"
+    )
+
+
 def evaluate_run(cfg: DictConfig, checkpoint: str | None = None, out: str | None = None) -> dict:
     """Evaluate the checkpoint of a run (default ``<run_dir>/checkpoint.pt``)."""
     from veorl_torchrl.trainers.run import evaluate_checkpoint
 
     summary = evaluate_checkpoint(cfg, checkpoint=checkpoint, out=out)
-    success = "n/a" if summary.get("success_rate") is None else f"{summary['success_rate']:.2f}"
-    print(
-        f"{summary['episodes']} episodes: success rate {success}, return {summary['return_mean']:.1f} +- "
-        f"{summary['return_std']:.1f}"
-    )
+    _print_evaluation(summary)
     return summary
+
+
+def reference_run(cfg: DictConfig, policy: str | None) -> dict:
+    """Evaluate the scripted reference ``policy`` (``zero`` or ``random``) on the evaluation episodes of a run of
+    ``cfg``; writes ``<run_dir>/metrics.json`` as a finished run's and returns it."""
+    from veorl_torchrl.trainers.reference import evaluate_reference
+
+    metrics = evaluate_reference(cfg, policy)
+    _print_evaluation(metrics["final_eval"], f" (policy={policy}; {cfg.run_dir}/metrics.json)")
+    return metrics
 
 
 def demo(collect_cfg: DictConfig, source_cfg: DictConfig, train_cfg: DictConfig) -> dict:

@@ -187,8 +187,8 @@ class BanGateConfig:
     Running the same run folder again goes on past the gate."""
 
     enabled: bool = False
-    min_perplexity: float = 4.0
-    min_action_nmi: float = 0.05
+    min_perplexity: float = 3.0  # chosen on mechanism_small's tuning seed (configs/algorithm/veorl.yaml)
+    min_action_nmi: float = 0.015
     clusters: int = 8  # k of the k-means over continuous actions (discrete actions are their own clusters)
 
 

@@ -26,8 +26,9 @@ from veorl_torchrl.benchmarking import (
     run_protocol,
     write_results,
 )
-from veorl_torchrl.benchmarking.harness import main
-from veorl_torchrl.benchmarking.protocol import quote
+from veorl_torchrl.benchmarking.aggregate import permutation_test, permutation_tests, saved_results
+from veorl_torchrl.benchmarking.harness import main, train_command
+from veorl_torchrl.benchmarking.protocol import quote, reference_runs
 
 BASE = {
     "name": "tiny",
@@ -187,6 +188,10 @@ def test_unknown_protocol_name_lists_the_known_ones():
         ),
         ({"data_root": 3}, "'data_root'"),
         ({"eval_seeds_note": ["x"]}, "'eval_seeds_note'"),
+        ({"references": "zero"}, "'references' must be a list"),
+        ({"references": ["zero", "expert"]}, "'references' names unknown reference policies \\['expert'\\].*zero"),
+        ({"references": ["zero", "zero"]}, "'references' lists a policy twice"),
+        ({"references": ["zero"], "algorithms": {"zero_action": ["algorithm=veorl"]}}, "rename those algorithms"),
     ],
 )
 def test_protocol_validation_names_the_field(changes, message):
@@ -255,6 +260,32 @@ def test_a_task_may_run_a_subset_of_the_algorithms(tmp_path):
     ]
     assert Protocol.from_dict(protocol.to_dict()) == protocol
     assert "algorithms" not in protocol.to_dict()["tasks"]["t1"]
+
+
+def test_references_are_runs_of_veorl_reference_on_every_task_and_seed(tmp_path):
+    tasks = {
+        "t1": {"env": "metaworld_drawer_open", "target": ["episodes=3"], "source": ["benchmark=metaworld"]},
+        "t2": {"env": "metaworld_button_press", "target": ["episodes=3"], "source": ["benchmark=metaworld"],
+               "algorithms": ["bad"]},
+    }  # fmt: skip
+    protocol = _protocol(tasks=tasks, references=["zero", "random"])
+    runs = expand(protocol, tmp_path)
+    per_seed = [("t1", "good"), ("t1", "bad"), ("t1", "zero_action"), ("t1", "random_action"), ("t2", "bad"),
+                ("t2", "zero_action"), ("t2", "random_action")]  # fmt: skip
+    assert [(r.seed, r.task, r.algorithm) for r in runs] == [(s, t, a) for s in (0, 1) for t, a in per_seed]
+    zero = runs[-2]
+    assert zero.command == "reference" and zero.run_dir == tmp_path / "runs" / "zero_action" / "t2" / "seed1"
+    # the common overrides (preset, eval.*, env.image_size: the evaluation's), no algorithm's, no dataset
+    assert zero.overrides == ("preset=debug", "env=metaworld_button_press", "seed=1", f"run_dir={zero.run_dir}",
+                              "policy=zero")  # fmt: skip
+    assert train_command(zero, 2, ["veorl"]) == ["veorl", "reference", *zero.overrides, "threads=2",
+                                                 "logger.progress=false"]  # fmt: skip
+    assert all(r.command == "train" for r in runs if not r.algorithm.endswith("_action"))
+    assert reference_runs(protocol, tmp_path) == [r for r in runs if r.command == "reference"]
+    assert [r.algorithm for r in reference_runs(_protocol(), tmp_path, ["random"])] == ["random_action"] * 2
+    # saved and read back; a protocol without references saves no such field (as the files written before it)
+    assert Protocol.from_dict(protocol.to_dict()) == protocol and protocol.to_dict()["references"] == ["zero", "random"]
+    assert "references" not in _protocol().to_dict() and _protocol().references == []
 
 
 def test_quoted_values_read_back_unchanged_by_hydra():
@@ -367,17 +398,93 @@ def test_write_results_writes_every_file(tmp_path):
     assert float(table[0]["model_return_mean"]) == pytest.approx(40.0)  # runs of 'a' recorded it, 'b' did not
     markdown = paths["results.md"].read_text()
     assert table[1]["model_return_mean"] == "" and "| b | drawer | 1 | 0.500 ± 0.000 |" in markdown
-    assert markdown.splitlines()[-3].endswith("| n/a |")  # 'b' recorded no model return
-    assert markdown.rstrip().endswith(
-        "drawer (its behaviour policy): 7 episodes, success rate 0.250, return 12.5 ± 2.0."
-    )
+    head, tests = markdown.split("\n## Per-episode permutation tests\n")
+    assert head.splitlines()[-3].endswith("| n/a |")  # 'b' recorded no model return
+    assert head.rstrip().endswith("drawer (its behaviour policy): 7 episodes, success rate 0.250, return 12.5 ± 2.0.")
+    assert tests.rstrip().endswith("| drawer | a | b | 1 | 4 / 2 | +5.00 | 0.0667 | +0.000 | 1.0000 |")  # 15 splits
     for name in ("results.png", "learning_curves.png"):
         assert paths[name].read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     with pytest.raises(FileNotFoundError, match="no finished runs"):
         write_results(tmp_path / "empty")
 
 
-# --- the harness -----------------------------------------------------------------------------------------------
+def test_permutation_test_matches_hand_enumerated_cases():
+    # one seed, A = [1, 2], B = [3, 4]: 6 relabellings with |difference| 2, 1, 0, 0, 1, 2; the observed is -2
+    assert permutation_test([[1.0, 2.0]], [[3.0, 4.0]]) == (pytest.approx(-2.0), pytest.approx(2 / 6), True)
+    # two seeds: 2 x 2 relabellings, A-sums {1, 2} + {10, 20}; observed A = [1] [10] against B = [2] [20]
+    diff, p, exact = permutation_test([[1.0], [10.0]], [[2.0], [20.0]])
+    assert exact and diff == pytest.approx(-5.5) and p == pytest.approx(2 / 4)  # |-5.5| twice among 4.5, 5.5, 5.5, 6.5
+    # identical lists: every relabelling is as extreme as the observed 0 (exactly or with random relabellings)
+    assert permutation_test([[1.0, 2.0, 3.0]], [[1.0, 2.0, 3.0]])[1:] == (1.0, True)
+    same = [[float(i % 3) for i in range(20)]] * 3
+    assert permutation_test(same, same, n_permutations=500) == (0.0, 1.0, False)
+    # clearly separated: the smallest p the random relabellings can give
+    diff, p, exact = permutation_test([[10.0, 11.0] * 10] * 2, [[0.0, 1.0] * 10] * 2, n_permutations=2000, seed=3)
+    assert diff == 10.0 and not exact and p == pytest.approx(1 / 2001) and p < 0.01
+    # stratified by seed: A's mean is 4 above B's only because A has more episodes of the high-return seed; within
+    # each seed A is lower, and no relabelling within the seeds makes the difference smaller than 4
+    assert permutation_test([[0.0], [10.0, 10.0, 10.0]], [[1.0, 1.0, 1.0], [11.0]]) == (4.0, 1.0, True)
+    # random relabellings are reproducible for a generator seed
+    a, b = [[0.0, 1.0, 2.0, 5.0] * 5], [[1.0, 2.0, 3.0, 3.0] * 5]
+    assert permutation_test(a, b, seed=1) == permutation_test(a, b, seed=1)
+    assert 0.05 < permutation_test(a, b)[1] < 1.0
+    with pytest.raises(ValueError, match="strata"):
+        permutation_test([[1.0], []], [[1.0], [2.0]])
+    with pytest.raises(ValueError, match="n_permutations"):
+        permutation_test([[1.0]], [[2.0]], n_permutations=0)
+
+
+def test_permutation_tests_compare_every_two_rows_of_a_task_on_their_shared_seeds():
+    rows = [_row("a", 0, 0.5, 1.0), _row("a", 1, 0.5, 2.0), _row("b", 1, 0.5, 2.0), _row("b", 2, 0.5, 9.0),
+            _row("c", 5, 0.5, 0.0), _row("a", 0, 0.5, 3.0, task="other")]  # fmt: skip
+    rows[2]["successes"] = None  # no success flags in one of the shared runs: no success test
+    (test,) = permutation_tests(rows)
+    assert (test["task"], test["a"], test["b"], test["seeds"]) == ("drawer", "a", "b", [1])  # c shares no seed
+    assert (test["episodes_a"], test["episodes_b"], test["return_diff"], test["return_p"]) == (2, 2, 0.0, 1.0)
+    assert test["success_diff"] is None and test["success_p"] is None and test["exact"]
+
+
+def test_write_results_has_reference_rows_and_permutation_tests_and_keeps_saved_runs(tmp_path):
+    out = tmp_path / "out"
+    (out / "runs").mkdir(parents=True)
+    (out / "protocol.yaml").write_text(_protocol(seeds=[0, 1, 2]).to_yaml())
+    for seed in range(3):
+        _write_run(out, "good", "drawer", seed, 0.5, 10.0 + seed, episodes=4, predicted=12.0)
+        _write_run(out, "zero_action", "drawer", seed, 0.0, 1.0, episodes=4)
+        metrics_path = out / "runs" / "zero_action" / "drawer" / f"seed{seed}" / "metrics.json"
+        metrics = json.loads(metrics_path.read_text())
+        metrics["final_eval_episodes"]["successes"] = [False] * 4
+        metrics_path.write_text(json.dumps({**metrics, "reference": "zero", "evaluations": metrics["evaluations"][:1]}))
+    paths = write_results(out, n_boot=200, n_permutations=300)
+    markdown = paths["results.md"].read_text()
+    assert "| zero_action | drawer | 3 | 0.000 ± 0.000 |" in markdown  # a row like any other
+    assert (
+        "Reference policies (`veorl reference`, no training)" in markdown and "zero_action: the zero action" in markdown
+    )
+    assert "## Per-episode permutation tests" in markdown
+    assert "| drawer | good | zero_action | 3 | 12 / 12 | +10.00 | 0.0033 | +0.500 | 0.0" in markdown
+    saved = json.loads(paths["results.json"].read_text())
+    assert saved["references"] == {"zero_action": "zero"} and saved["n_permutations"] == 300
+    (test,) = saved["permutation_tests"]
+    assert test["return_p"] == pytest.approx(1 / 301) and test["seeds"] == [0, 1, 2]
+    assert "learning_curves.png" in paths
+
+    # the training runs' folders are gone (not in git): their rows come back from results.json and episodes.csv
+    rows = collect_results(out)
+    assert saved_results(out) == [{**r, "evaluations": []} for r in json.loads(json.dumps(rows))]
+    for seed in range(3):
+        for name in ("metrics.json", "config.yaml"):
+            (out / "runs" / "good" / "drawer" / f"seed{seed}" / name).unlink(missing_ok=True)
+    curves = paths["learning_curves.png"].read_bytes()
+    again = write_results(out, n_boot=200, n_permutations=300, keep_saved=True)
+    kept = again["results.md"].read_text()
+    assert "learning_curves.png" not in again and paths["learning_curves.png"].read_bytes() == curves
+    assert kept.replace(
+        "\n3 runs are read back from the previous aggregate of this folder (results.json and "
+        "episodes.csv; their run folders are not here): learning_curves.png is not redrawn.\n",
+        "",
+    ) == (markdown)  # the same tables, numbers and tests
+    assert json.loads(again["results.json"].read_text())["results"] == saved["results"]
 
 
 def test_run_protocol_resumes_skips_finished_and_reports_failures(tmp_path, launcher, capsys):
@@ -417,6 +524,30 @@ def test_run_protocol_resumes_skips_finished_and_reports_failures(tmp_path, laun
     differing = [line.split(":")[0].strip() for line in str(refused.value).splitlines() if line.startswith("  ")]
     assert differing == ["seeds", "common"]
     assert yaml.safe_load((out / "protocol.yaml").read_text()) == protocol.to_dict()  # left as it was
+
+
+def test_reference_runs_need_no_dataset_and_are_skipped_when_finished(tmp_path, launcher, monkeypatch):
+    protocol = _protocol(algorithms={"good": ["algorithm=veorl"]}, seeds=[0], references=["zero", "random"])
+    out = tmp_path / "out"
+    monkeypatch.setenv("FAKE_FAIL", "episodes=3")  # the target dataset cannot be built
+    records = run_protocol(protocol, out, threads_per_run=1, progress=False, launcher=launcher)
+    assert [(r["algorithm"], r["status"]) for r in records] == [
+        ("good", "failed"), ("zero_action", "finished"), ("random_action", "finished")
+    ]  # fmt: skip
+    log = (out / "runs" / "zero_action" / "drawer" / "seed0" / "train.log").read_text()
+    assert "fake reference " in log and "policy=zero" in log and "data.target_dir" not in log
+    monkeypatch.delenv("FAKE_FAIL")
+    again = run_protocol(protocol, out, threads_per_run=1, progress=False, launcher=launcher)
+    assert [(r["status"], r["skipped"]) for r in again] == [("finished", False), ("finished", True), ("finished", True)]
+    assert _calls(out / "runs" / "random_action" / "drawer" / "seed0" / "calls") == ["1"]  # not run again
+    # only reference runs left to run: no dataset is built for them
+    (out / "runs" / "zero_action" / "drawer" / "seed0" / "metrics.json").unlink()
+    target = out / "data" / "target" / "drawer"
+    before = _calls(target / "calls")
+    run_protocol(protocol, out, threads_per_run=1, progress=False, launcher=launcher)
+    assert _calls(target / "calls") == before
+    rows = collect_results(out)
+    assert [r["algorithm"] for r in rows] == ["good", "zero_action", "random_action"]  # the protocol's order
 
 
 def test_failed_dataset_build_fails_its_runs_only(tmp_path, launcher, monkeypatch):

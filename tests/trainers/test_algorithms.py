@@ -182,8 +182,8 @@ def test_no_intrinsic_gives_the_losses_of_a_run_without_the_intrinsic_term(data)
     loss_off, loss_on = ablation.stages["policy"].steps[0].loss, veorl.stages["policy"].steps[0].loss
     original = loss_on._rewards
 
-    def without_intrinsic(traj, extras=None):
-        _, task, intrinsic = original(traj, extras)
+    def without_intrinsic(traj, extras=None, stats=None):
+        _, task, intrinsic = original(traj, extras, stats)
         return task, task, intrinsic
 
     loss_on._rewards = without_intrinsic

@@ -1,19 +1,25 @@
-"""Aggregate a benchmark's finished runs over seeds: tables, bootstrap confidence intervals and plots.
+"""Aggregate a benchmark's finished runs over seeds: tables, bootstrap confidence intervals, permutation tests and
+plots.
 
-:func:`collect_results` reads ``<out_dir>/runs/<algorithm>/<task>/seed<k>/metrics.json`` (finished runs only;
-the world model's return for the evaluation episodes and the target dataset's statistics where known),
-:func:`aggregate` summarises them per (algorithm, task) and :func:`write_results` writes ``results.csv``,
-``episodes.csv``, ``results.json``, ``results.md``, ``results.png`` and ``learning_curves.png``.
+:func:`collect_results` reads ``<out_dir>/runs/<algorithm>/<task>/seed<k>/metrics.json`` (finished runs only,
+reference policies of ``veorl reference`` included; the world model's return for the evaluation episodes and the
+target dataset's statistics where known), :func:`aggregate` summarises them per (algorithm, task),
+:func:`permutation_tests` compares every two rows of a task episode by episode, and :func:`write_results` writes
+``results.csv``, ``episodes.csv``, ``results.json``, ``results.md``, ``results.png`` and ``learning_curves.png``.
 
 The spread is over seeds (one number per run: its final evaluation's success rate or mean return): the sample
 standard deviation (``ddof=1``; 0 with one seed) and a percentile bootstrap interval of the mean over seeds
-(seeds resampled with replacement; with one seed the interval is ``[mean, mean]``).
+(seeds resampled with replacement; with one seed the interval is ``[mean, mean]``). The permutation tests pool the
+evaluation episodes of the seeds two rows share and shuffle the row labels within each seed
+(:func:`permutation_test`): they ask whether the difference is larger than the episodes' own noise, not whether it
+holds across training seeds.
 """
 
 from __future__ import annotations
 
 import csv
 import io
+import itertools
 import json
 import math
 import os
@@ -27,6 +33,7 @@ import yaml
 from matplotlib.figure import Figure
 
 from veorl_torchrl.atomic_files import write_text_atomic
+from veorl_torchrl.benchmarking.protocol import REFERENCES
 from veorl_torchrl.data.dataset_dir import read_metadata
 from veorl_torchrl.trainers.report import save_figure
 
@@ -37,6 +44,9 @@ __all__ = [
     "collect_gated",
     "bootstrap_ci",
     "collect_results",
+    "permutation_test",
+    "permutation_tests",
+    "saved_results",
     "target_dataset_statistics",
     "write_results",
 ]
@@ -48,6 +58,8 @@ RESULT_COLUMNS = (
 )  # fmt: skip
 EPISODE_COLUMNS = ("algorithm", "task", "seed", "episode", "return", "success", "length", "model_return")
 _SEED_DIR = re.compile(r"^seed(\d+)$")
+REFERENCE_NOTE = {"zero": "the zero action", "random": "actions drawn uniformly within the action bounds"}
+REFERENCE_COLORS = {"zero": "black", "random": "C9"}  # away from the first colours, which the curves take
 
 
 def _protocol_order(out_dir: Path) -> dict[str, Any]:
@@ -135,18 +147,61 @@ def collect_results(out_dir: str | os.PathLike) -> list[dict[str, Any]]:
                 float(r) for r in episodes.get("predicted_returns") or final.get("predicted_returns") or []
             ],
             "evaluations": list(metrics.get("evaluations", [])),
-            "dataset": target_dataset_statistics(path.parent),
+            "reference": metrics.get("reference"),  # a scripted policy's name: it trained on no dataset
+            "dataset": {} if metrics.get("reference") else target_dataset_statistics(path.parent),
         })  # fmt: skip
+    return _in_protocol_order(rows, out_dir)
+
+
+def _in_protocol_order(rows: list[dict[str, Any]], out_dir: Path) -> list[dict[str, Any]]:
+    """Rows sorted by algorithm (the protocol's, then others by name, then the reference policies), task and seed,
+    in the order of ``<out_dir>/protocol.yaml`` where it lists them."""
     saved = _protocol_order(out_dir)
     algorithms = list(saved.get("algorithms") or {})
+    references = [REFERENCES.get(r, r) for r in saved.get("references") or []]
+    references = list(dict.fromkeys([*references, *REFERENCES.values()]))
     tasks = list(saved.get("tasks") or {})
     seeds = list(saved.get("seeds") or [])
 
     def position(names: list, value: Any) -> tuple[int, Any]:
         return (names.index(value), "") if value in names else (len(names), value)
 
-    rows.sort(key=lambda r: (position(algorithms, r["algorithm"]), position(tasks, r["task"]),
-                             position(seeds, r["seed"])))  # fmt: skip
+    def algorithm(name: str) -> tuple[int, int, Any]:
+        group = 0 if name in algorithms else 2 if name in references else 1
+        return (group, *position(algorithms if group == 0 else references, name))
+
+    return sorted(rows, key=lambda r: (algorithm(r["algorithm"]), position(tasks, r["task"]),
+                                       position(seeds, r["seed"])))  # fmt: skip
+
+
+def saved_results(results_dir: str | os.PathLike) -> list[dict[str, Any]]:
+    """The rows of an earlier aggregate in ``results_dir`` (its ``results.json`` runs and their ``episodes.csv``
+    lists), for runs whose folders are gone (``runs/`` is not kept in git): the rows of :func:`collect_results`
+    without the evaluation history (``evaluations`` is empty). ``[]`` without a readable ``results.json``."""
+    results_dir = Path(results_dir)
+    try:
+        runs = json.loads((results_dir / "results.json").read_text())["runs"]
+        with open(results_dir / "episodes.csv", newline="") as f:
+            episodes = list(csv.DictReader(f))
+    except (OSError, ValueError, KeyError, TypeError):
+        return []
+    lists: dict[tuple[str, str, int], list[dict[str, str]]] = {}
+    for e in episodes:
+        lists.setdefault((e["algorithm"], e["task"], int(e["seed"])), []).append(e)
+    rows = []
+    for run in runs:
+        mine = sorted(lists.get((run["algorithm"], run["task"], int(run["seed"])), []), key=lambda e: int(e["episode"]))
+        successes = [bool(int(e["success"])) for e in mine if e["success"] != ""]
+        rows.append({
+            **run,
+            "returns": [float(e["return"]) for e in mine],
+            "successes": successes if mine and len(successes) == len(mine) else None,
+            "lengths": [int(e["length"]) for e in mine if e["length"] != ""],
+            "predicted_returns": [float(e["model_return"]) for e in mine if e["model_return"] != ""],
+            "evaluations": [],
+            "reference": run.get("reference"),
+            "dataset": run.get("dataset") or {},
+        })  # fmt: skip
     return rows
 
 
@@ -211,6 +266,95 @@ def aggregate(
     return table
 
 
+def _check_count(name: str, value: Any) -> None:
+    if isinstance(value, bool) or not isinstance(value, int) or value < 1:
+        raise ValueError(f"{name}={value!r}; expected an integer >= 1.")
+
+
+def permutation_test(
+    a: Sequence[Sequence[float]], b: Sequence[Sequence[float]], *, n_permutations: int = 10000, seed: int = 0
+) -> tuple[float, float, bool]:
+    """Two-sided permutation test of ``mean(A) - mean(B)`` over the pooled values, stratified by seed.
+
+    ``a[i]`` and ``b[i]`` are the per-episode values of stratum ``i`` (one training seed: its evaluation episodes
+    share env seeds); a relabelling shuffles the A/B labels of the values within each stratum, keeping each
+    stratum's counts. When there are at most ``n_permutations`` distinct relabellings they are all enumerated and
+    ``p`` is the exact share with ``|difference| >= |observed|``; otherwise ``n_permutations`` random ones are
+    drawn with ``numpy.random.default_rng(seed)`` and ``p = (1 + count) / (1 + n_permutations)``.
+
+    Returns ``(observed difference, p, exact)``.
+
+    Raises:
+        ValueError: no strata, a stratum with an empty side, different stratum counts, or a bad ``n_permutations``.
+    """
+    _check_count("n_permutations", n_permutations)
+    if not a or len(a) != len(b) or any(len(x) == 0 for x in (*a, *b)):
+        raise ValueError("permutation_test: expected the same number (>= 1) of strata on both sides, none empty.")
+    strata = [(np.asarray([*x, *y], dtype=np.float64), len(x)) for x, y in zip(a, b, strict=True)]
+    n_a, n_b = sum(len(x) for x in a), sum(len(y) for y in b)
+    total = float(sum(values.sum() for values, _ in strata))
+
+    def difference(sum_a: np.ndarray | float) -> np.ndarray | float:
+        return sum_a / n_a - (total - sum_a) / n_b
+
+    observed = difference(float(sum(np.sum(x) for x in a)))
+    count = math.prod(math.comb(len(values), k) for values, k in strata)
+    exact = count <= n_permutations
+    if exact:  # every relabelling: per stratum the A-sums of its label choices, then all their combinations
+        sums = np.zeros(1)
+        for values, k in strata:
+            choices = np.array([values[list(c)].sum() for c in itertools.combinations(range(len(values)), k)])
+            sums = (sums[:, None] + choices[None, :]).ravel()
+    else:
+        rng = np.random.default_rng(seed)
+        sums = np.zeros(n_permutations)
+        for values, k in strata:
+            sums += rng.permuted(np.tile(values, (n_permutations, 1)), axis=1)[:, :k].sum(axis=1)
+    scale = max(1.0, max(float(np.abs(values).max()) for values, _ in strata))
+    extreme = int(np.sum(np.abs(difference(sums)) >= abs(observed) - 1e-9 * scale))  # float ties count as equal
+    p = extreme / len(sums) if exact else (1 + extreme) / (1 + n_permutations)
+    return float(observed), float(min(1.0, p)), exact
+
+
+def permutation_tests(
+    rows: Sequence[dict[str, Any]], *, n_permutations: int = 10000, seed: int = 0
+) -> list[dict[str, Any]]:
+    """For each task and each two (algorithm) rows A, B of it with seeds in common (A before B in first-seen order),
+    :func:`permutation_test` of the per-episode return and success over the shared seeds' episodes (a fresh
+    generator seeded with ``seed`` for each test).
+
+    Each entry: ``task``, ``a``, ``b``, ``seeds`` (shared), ``episodes_a``, ``episodes_b``, ``return_diff``,
+    ``return_p``, ``success_diff``, ``success_p`` (None unless every shared run of both has success flags) and
+    ``exact`` (every relabelling enumerated).
+    """
+    runs: dict[tuple[str, str], dict[int, dict[str, Any]]] = {}
+    for row in rows:
+        if row.get("returns"):
+            runs.setdefault((row["task"], row["algorithm"]), {})[row["seed"]] = row
+    tests = []
+    for task in dict.fromkeys(row["task"] for row in rows):
+        names = [algorithm for (t, algorithm) in runs if t == task]
+        for first, second in itertools.combinations(names, 2):
+            a, b = runs[task, first], runs[task, second]
+            seeds = [s for s in a if s in b]
+            if not seeds:
+                continue
+            entry = {"task": task, "a": first, "b": second, "seeds": seeds,
+                     "episodes_a": sum(len(a[s]["returns"]) for s in seeds),
+                     "episodes_b": sum(len(b[s]["returns"]) for s in seeds)}  # fmt: skip
+            diff, p, exact = permutation_test([a[s]["returns"] for s in seeds], [b[s]["returns"] for s in seeds],
+                                              n_permutations=n_permutations, seed=seed)  # fmt: skip
+            entry.update(return_diff=diff, return_p=p, success_diff=None, success_p=None, exact=exact)
+            flags = [r[s].get("successes") for r in (a, b) for s in seeds]
+            if all(f is not None and len(f) > 0 for f in flags):
+                diff, p, _ = permutation_test([[float(v) for v in a[s]["successes"]] for s in seeds],
+                                              [[float(v) for v in b[s]["successes"]] for s in seeds],
+                                              n_permutations=n_permutations, seed=seed)  # fmt: skip
+                entry.update(success_diff=diff, success_p=p)
+            tests.append(entry)
+    return tests
+
+
 def _csv(columns: Sequence[str], rows: Sequence[dict[str, Any]]) -> str:
     buffer = io.StringIO()
     writer = csv.DictWriter(buffer, fieldnames=list(columns), lineterminator="\n")
@@ -251,6 +395,11 @@ def _markdown(
     ci: float,
     datasets: dict[str, dict[str, Any]] | None = None,
     gated: Sequence[dict[str, Any]] = (),
+    references: dict[str, str] | None = None,
+    tests: Sequence[dict[str, Any]] = (),
+    n_permutations: int = 10000,
+    seed: int = 0,
+    kept: int = 0,
 ) -> str:
     level = f"{100 * ci:g}%"
     lines = [
@@ -282,11 +431,48 @@ def _markdown(
         lines += ["", f"Stopped at the BAN gate after stage 1 ({len(gated)} runs: no policy trained, so not in the "
                       "table; the seeds column counts the others):", ""]  # fmt: skip
         lines += [f"- {g['algorithm']} / {g['task']} / seed {g['seed']}: {g['verdict']}" for g in gated]
+    if references:
+        described = "; ".join(f"{name}: {REFERENCE_NOTE.get(policy, policy)}" for name, policy in references.items())
+        lines += ["", "Reference policies (`veorl reference`, no training), evaluated on the evaluation episodes of "
+                      f"the runs of the same seed: {described}."]  # fmt: skip
     for task, stats in (datasets or {}).items():
         lines += ["", f"Target dataset of {task} (its behaviour policy): {stats.get('episodes', 'n/a')} episodes, "
                       f"success rate {_fmt(stats.get('success_rate'), 3)}, return {_fmt(stats.get('return_mean'), 1)} "
                       f"± {_fmt(stats.get('return_std'), 1)}."]  # fmt: skip
+    if kept:
+        lines += ["", f"{kept} runs are read back from the previous aggregate of this folder (results.json and "
+                      "episodes.csv; their run folders are not here): learning_curves.png is not redrawn."]  # fmt: skip
+    if tests:
+        lines += _permutation_markdown(tests, n_permutations=n_permutations, seed=seed)
     return "\n".join(lines) + "\n"
+
+
+def _p(value: float | None) -> str:
+    return "n/a" if value is None else f"{value:.4f}"
+
+
+def _permutation_markdown(tests: Sequence[dict[str, Any]], *, n_permutations: int, seed: int) -> list[str]:
+    lines = [
+        "",
+        "## Per-episode permutation tests",
+        "",
+        "For each task and each two rows A, B with seeds in common: the difference A − B of the mean per-episode "
+        "return and success rate over the pooled evaluation episodes of the shared seeds, and the two-sided p-value "
+        "of a permutation test that shuffles the A/B labels within each seed (the episodes of one seed share their "
+        f"evaluation env seeds): {n_permutations} random relabellings (generator seed {seed}), or all of them where "
+        "there are no more. p ≥ 0.05: the difference is within the noise of the evaluation episodes. The episodes "
+        "are taken as independent draws, so the test does not cover the spread between training seeds (the "
+        "intervals above do).",
+        "",
+        "| task | A | B | seeds | episodes (A / B) | return diff | p | success diff | p |",
+        "| --- | --- | --- | ---: | ---: | ---: | ---: | ---: | ---: |",
+    ]
+    for t in tests:
+        cells = [t["task"], t["a"], t["b"], str(len(t["seeds"])), f"{t['episodes_a']} / {t['episodes_b']}",
+                 f"{t['return_diff']:+.2f}", _p(t["return_p"]),
+                 "n/a" if t["success_diff"] is None else f"{t['success_diff']:+.3f}", _p(t["success_p"])]  # fmt: skip
+        lines.append("| " + " | ".join(cells) + " |")
+    return lines
 
 
 def _plot_results(table: Sequence[dict[str, Any]], path: Path, *, ci: float) -> Path:
@@ -343,7 +529,7 @@ def _plot_learning_curves(
 ) -> Path:
     """Success rate and return against policy updates per task (columns), one line per algorithm (mean over
     seeds, band: +- std over seeds); dashed on the return axis, the world model's return for the same episodes;
-    dotted, the target dataset's mean (its behaviour policy)."""
+    dash-dotted, a reference policy's mean final value; dotted, the target dataset's mean (its behaviour policy)."""
     algorithms = list(dict.fromkeys(r["algorithm"] for r in rows))
     tasks = list(dict.fromkeys(r["task"] for r in rows))
     fig = Figure(figsize=(max(5.0, 3.8 * len(tasks)), 6.5), layout="constrained")
@@ -353,6 +539,11 @@ def _plot_learning_curves(
             ax = axes[row_index][column]
             for algorithm in algorithms:
                 runs = [r for r in rows if r["algorithm"] == algorithm and r["task"] == task]
+                finals = [float(r[key]) for r in runs if r.get(key) is not None]
+                if runs and finals and all(r.get("reference") for r in runs):  # no training: a level, not a curve
+                    color = REFERENCE_COLORS.get(runs[0]["reference"], "C8")
+                    ax.axhline(float(np.mean(finals)), linestyle="-.", color=color, label=f"{algorithm} ({len(runs)})")
+                    continue
                 x, mean, std = _curve(runs, key)
                 if not x:
                     continue
@@ -380,19 +571,33 @@ def write_results(
     n_boot: int = 10000,
     seed: int = 0,
     ci: float = 0.95,
+    n_permutations: int = 10000,
+    keep_saved: bool = False,
 ) -> dict[str, Path]:
     """Aggregate the finished runs of ``out_dir`` and write the result files into ``results_dir`` (default
     ``out_dir``), each atomically; returns their paths by name.
 
+    ``seed`` seeds the bootstrap and the permutation tests (:func:`permutation_tests`, ``n_permutations`` random
+    relabellings). With ``keep_saved``, the runs of the previous aggregate in ``results_dir``
+    (:func:`saved_results`) that have no finished run folder under ``out_dir`` are kept; they have no evaluation
+    history, so ``learning_curves.png`` is then left as it is (and not among the paths returned).
+
     Raises:
-        FileNotFoundError: no finished run under ``<out_dir>/runs``.
+        FileNotFoundError: no finished run under ``<out_dir>/runs`` (nor, with ``keep_saved``, a saved one).
     """
     out_dir = Path(out_dir)
     results_dir = Path(results_dir) if results_dir is not None else out_dir
     rows = collect_results(out_dir)
+    kept: list[dict[str, Any]] = []
+    if keep_saved:
+        have = {(r["algorithm"], r["task"], r["seed"]) for r in rows}
+        kept = [r for r in saved_results(results_dir) if (r["algorithm"], r["task"], r["seed"]) not in have]
+        rows = _in_protocol_order([*rows, *kept], out_dir)
     if not rows:
         raise FileNotFoundError(f"no finished runs under {out_dir / 'runs'} (no metrics.json with status finished).")
     table = aggregate(rows, n_boot=n_boot, seed=seed, ci=ci)
+    tests = permutation_tests(rows, n_permutations=n_permutations, seed=seed)
+    references = {r["algorithm"]: r["reference"] for r in rows if r.get("reference")}
     saved = _protocol_order(out_dir)
     name = str(saved.get("name") or out_dir.name)
     note = str(saved.get("eval_seeds_note") or "")
@@ -401,15 +606,18 @@ def write_results(
     datasets = _task_datasets(rows)
     gated = collect_gated(out_dir)
     payload = {"protocol": name, "ci": ci, "n_boot": n_boot, "bootstrap_seed": seed, "eval_seeds_note": note,
-               "results": table, "runs": runs, "gated": gated}  # fmt: skip
-    return {
+               "results": table, "runs": runs, "gated": gated, "references": references,
+               "n_permutations": n_permutations, "permutation_seed": seed, "permutation_tests": tests}  # fmt: skip
+    markdown = _markdown(table, name=name, note=note, n_boot=n_boot, ci=ci, datasets=datasets, gated=gated,
+                         references=references, tests=tests, n_permutations=n_permutations, seed=seed,
+                         kept=len(kept))  # fmt: skip
+    paths = {
         "results.csv": write_text_atomic(results_dir / "results.csv", _csv(RESULT_COLUMNS, table)),
         "episodes.csv": write_text_atomic(results_dir / "episodes.csv", _csv(EPISODE_COLUMNS, _episode_rows(rows))),
         "results.json": write_text_atomic(results_dir / "results.json", json.dumps(payload, indent=2) + "\n"),
-        "results.md": write_text_atomic(
-            results_dir / "results.md",
-            _markdown(table, name=name, note=note, n_boot=n_boot, ci=ci, datasets=datasets, gated=gated),
-        ),
+        "results.md": write_text_atomic(results_dir / "results.md", markdown),
         "results.png": _plot_results(table, results_dir / "results.png", ci=ci),
-        "learning_curves.png": _plot_learning_curves(rows, results_dir / "learning_curves.png", datasets),
     }
+    if not kept:
+        paths["learning_curves.png"] = _plot_learning_curves(rows, results_dir / "learning_curves.png", datasets)
+    return paths

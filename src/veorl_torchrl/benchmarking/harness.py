@@ -1,4 +1,5 @@
-"""Run a benchmark protocol: build each task's datasets once, then every run as its own `veorl train` process.
+"""Run a benchmark protocol: build each task's datasets once, then every run as its own `veorl train` process
+(and each reference policy the protocol lists as a `veorl reference` process, which reads no dataset).
 
 The output folder holds::
 
@@ -108,12 +109,12 @@ def _has_key(overrides: Sequence[str], key: str) -> bool:
 
 
 def train_command(spec: RunSpec, threads: int, launcher: Sequence[str] = DEFAULT_LAUNCHER) -> list[str]:
-    """``<launcher> train <overrides> threads=<t>``, plus ``logger.progress=false`` unless the overrides set it
-    (both may change on resume)."""
+    """``<launcher> train <overrides> threads=<t>`` (``reference`` for a reference run), plus
+    ``logger.progress=false`` unless the overrides set it (both may change on resume)."""
     extra = [f"threads={threads}"]
     if not _has_key(spec.overrides, "logger.progress"):
         extra.append("logger.progress=false")
-    return [*launcher, "train", *spec.overrides, *extra]
+    return [*launcher, spec.command, *spec.overrides, *extra]
 
 
 def dataset_command(spec: DatasetSpec, launcher: Sequence[str] = DEFAULT_LAUNCHER) -> list[str]:
@@ -263,7 +264,7 @@ def run_protocol(
             records_by_spec[spec] = _record(spec, run_status(spec.run_dir), skipped=True)
 
     broken: dict[str, tuple[str, Path]] = {}  # task -> why its data is missing, the build's log
-    needed = {spec.task for spec in pending}
+    needed = {spec.task for spec in pending if spec.command == "train"}  # reference runs read no dataset
     for build in builds:
         if not needed.intersection(build.tasks):
             continue
@@ -277,7 +278,7 @@ def run_protocol(
 
     runnable = []
     for spec in pending:
-        if spec.task in broken:
+        if spec.task in broken and spec.command == "train":
             reason, log = broken[spec.task]
             records_by_spec[spec] = _record(spec, "failed", reason=reason, log=str(log))
         else:

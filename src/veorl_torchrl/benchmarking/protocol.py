@@ -15,9 +15,13 @@ A protocol is a yaml file (``configs/protocol/<name>.yaml`` in the package's con
     common: [preset=cpu_small]       # overrides of every train run
     data_root: data/protocol/cpu_small   # optional; default <out_dir>/data
     eval_seeds_note: free text on how evaluation episodes are seeded
+    references: [zero, random]       # optional: scripted reference policies (`veorl reference`) on every task x seed
 
 :func:`expand` turns a protocol into one :class:`RunSpec` per (seed, task, algorithm) and :func:`datasets` into
-the dataset builds the runs read. Paths are relative to the working directory, as everywhere in ``veorl``.
+the dataset builds the runs read; each reference becomes one more run per (seed, task) under the pseudo-algorithm
+name of :data:`REFERENCES` (``zero_action``, ``random_action``): ``veorl reference policy=<name>`` with the
+protocol's ``common`` overrides (the same config as the train runs, so the same evaluation episodes).
+Paths are relative to the working directory, as everywhere in ``veorl``.
 """
 
 from __future__ import annotations
@@ -35,6 +39,7 @@ import yaml
 from veorl_torchrl.config import config_dir
 
 __all__ = [
+    "REFERENCES",
     "DatasetSpec",
     "Protocol",
     "ProtocolError",
@@ -49,16 +54,19 @@ __all__ = [
     "override_key",
     "protocol_dir",
     "quote",
+    "reference_runs",
     "source_dir",
     "target_dir",
 ]
 
-FIELDS = ("name", "algorithms", "tasks", "seeds", "common", "data_root", "eval_seeds_note")
+FIELDS = ("name", "algorithms", "tasks", "seeds", "common", "data_root", "eval_seeds_note", "references")
 REQUIRED = ("name", "algorithms", "tasks", "seeds")
 TASK_FIELDS = ("env", "target", "source", "algorithms")
 # Set by the harness for each train run / dataset build; a protocol must not set them itself.
 TRAIN_KEYS = ("seed", "run_dir", "env", "data.target_dir", "data.source_dir", "threads")
 DATA_KEYS = ("out_dir",)
+REFERENCES = {"zero": "zero_action", "random": "random_action"}
+"""The reference policies a protocol may list (``veorl reference policy=<key>``) -> their pseudo-algorithm name."""
 _NAME = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_.-]*$")
 _PLAIN_VALUE = re.compile(r"^[A-Za-z0-9_./@+-]+$")
 _LITERAL = re.compile(r"^([-+]?[0-9._]+([eE][-+]?[0-9]+)?|true|false|null|[-+]?inf|nan)$", re.IGNORECASE)
@@ -89,6 +97,7 @@ class Protocol:
     common: list[str] = field(default_factory=list)
     data_root: str | None = None
     eval_seeds_note: str = ""
+    references: list[str] = field(default_factory=list)
 
     @classmethod
     def from_dict(cls, data: Any, *, where: str = "protocol") -> Protocol:
@@ -136,11 +145,12 @@ class Protocol:
         note = data.get("eval_seeds_note") or ""
         if not isinstance(note, str):
             raise ProtocolError(f"{where}: field 'eval_seeds_note' must be text; got {type(note).__name__}.")
-        return cls(name, algorithms, tasks, list(seeds), common, data_root, note)
+        references = _references(data.get("references"), algorithms, where)
+        return cls(name, algorithms, tasks, list(seeds), common, data_root, note, references)
 
     def to_dict(self) -> dict[str, Any]:
-        """Plain data (what :meth:`from_dict` reads back), in field order."""
-        return {
+        """Plain data (what :meth:`from_dict` reads back), in field order; ``references`` only when there are."""
+        out = {
             "name": self.name,
             "algorithms": {k: list(v) for k, v in self.algorithms.items()},
             "tasks": {k: _task_dict(t) for k, t in self.tasks.items()},
@@ -149,6 +159,9 @@ class Protocol:
             "data_root": self.data_root,
             "eval_seeds_note": self.eval_seeds_note,
         }
+        if self.references:  # absent otherwise, as in the protocol files saved before references existed
+            out["references"] = list(self.references)
+        return out
 
     def to_yaml(self) -> str:
         return yaml.safe_dump(self.to_dict(), sort_keys=False, width=1000)
@@ -156,13 +169,15 @@ class Protocol:
 
 @dataclass(frozen=True)
 class RunSpec:
-    """One training run of a protocol; ``overrides`` is the whole `veorl train` override list."""
+    """One run of a protocol: ``veorl <command> <overrides>``, ``command`` ``train`` or, for a reference policy,
+    ``reference``."""
 
     algorithm: str
     task: str
     seed: int
     run_dir: Path
     overrides: tuple[str, ...]
+    command: str = "train"
 
 
 @dataclass(frozen=True)
@@ -206,6 +221,25 @@ def _overrides(value: Any, name: str, where: str, *, reserved: tuple[str, ...], 
                 f"{where}: field '{name}' sets {override_key(item)!r}, which {owner} sets for each run "
                 f"(reserved: {', '.join(reserved)})."
             )
+    return list(value)
+
+
+def _references(value: Any, algorithms: dict[str, list[str]], where: str) -> list[str]:
+    if value is None:
+        return []
+    if not isinstance(value, list) or any(not isinstance(v, str) for v in value):
+        raise ProtocolError(f"{where}: field 'references' must be a list of reference policies "
+                            f"({', '.join(REFERENCES)}); got {value!r}.")  # fmt: skip
+    unknown = [v for v in value if v not in REFERENCES]
+    if unknown:
+        raise ProtocolError(f"{where}: field 'references' names unknown reference policies {unknown}; known: "
+                            f"{', '.join(REFERENCES)} (the zero action, uniform random actions).")  # fmt: skip
+    if len(set(value)) != len(value):
+        raise ProtocolError(f"{where}: field 'references' lists a policy twice: {value!r}.")
+    taken = [REFERENCES[v] for v in value if REFERENCES[v] in algorithms]
+    if taken:
+        raise ProtocolError(f"{where}: field 'references': the algorithm name(s) {taken} are the names of the "
+                            "reference runs; rename those algorithms.")  # fmt: skip
     return list(value)
 
 
@@ -324,10 +358,33 @@ def datasets(protocol: Protocol, out_dir: str | os.PathLike) -> list[DatasetSpec
     return [*targets, *sources.values()]
 
 
+def _run_dir(out_dir: str | os.PathLike, algorithm: str, task: str, seed: int) -> Path:
+    return Path(out_dir) / "runs" / algorithm / task / f"seed{seed}"
+
+
+def _reference_spec(protocol: Protocol, out_dir: str | os.PathLike, task: str, seed: int, policy: str) -> RunSpec:
+    run_dir = _run_dir(out_dir, REFERENCES[policy], task, seed)
+    overrides = (*protocol.common, f"env={protocol.tasks[task].env}", f"seed={seed}",
+                 f"run_dir={quote(str(run_dir))}", f"policy={policy}")  # fmt: skip
+    return RunSpec(REFERENCES[policy], task, seed, run_dir, overrides, command="reference")
+
+
+def reference_runs(protocol: Protocol, out_dir: str | os.PathLike, policies: list[str] | None = None) -> list[RunSpec]:
+    """The reference runs of ``policies`` (default the protocol's ``references``) for every seed and task, in
+    :func:`expand` order: ``veorl reference`` with ``common``, ``env``, ``seed``, ``run_dir`` and ``policy``."""
+    policies = protocol.references if policies is None else policies
+    unknown = [p for p in policies if p not in REFERENCES]
+    if unknown:
+        raise ProtocolError(f"unknown reference policies {unknown}; known: {', '.join(REFERENCES)}.")
+    return [_reference_spec(protocol, out_dir, task, seed, policy) for seed in protocol.seeds
+            for task in protocol.tasks for policy in policies]  # fmt: skip
+
+
 def expand(protocol: Protocol, out_dir: str | os.PathLike) -> list[RunSpec]:
-    """Every run of the protocol, seed by seed (then task, then algorithm), so that an interrupted benchmark has
-    comparable results early. ``run_dir`` is ``<out_dir>/runs/<algorithm>/<task>/seed<k>``; the overrides are
-    ``common``, the algorithm's, then ``env``, ``seed``, ``data.target_dir``, ``data.source_dir`` and ``run_dir``.
+    """Every run of the protocol, seed by seed (then task, then algorithm, then reference policy), so that an
+    interrupted benchmark has comparable results early. ``run_dir`` is ``<out_dir>/runs/<algorithm>/<task>/seed<k>``;
+    the overrides are ``common``, the algorithm's, then ``env``, ``seed``, ``data.target_dir``, ``data.source_dir``
+    and ``run_dir`` (for a reference run see :func:`reference_runs`).
     """
     runs = []
     for seed in protocol.seeds:
@@ -337,7 +394,7 @@ def expand(protocol: Protocol, out_dir: str | os.PathLike) -> list[RunSpec]:
             for algorithm, algorithm_overrides in protocol.algorithms.items():
                 if task.algorithms is not None and algorithm not in task.algorithms:
                     continue
-                run_dir = Path(out_dir) / "runs" / algorithm / task_name / f"seed{seed}"
+                run_dir = _run_dir(out_dir, algorithm, task_name, seed)
                 overrides = (
                     *protocol.common,
                     *algorithm_overrides,
@@ -348,4 +405,5 @@ def expand(protocol: Protocol, out_dir: str | os.PathLike) -> list[RunSpec]:
                     f"run_dir={quote(str(run_dir))}",
                 )
                 runs.append(RunSpec(algorithm, task_name, seed, run_dir, overrides))
+            runs += [_reference_spec(protocol, out_dir, task_name, seed, policy) for policy in protocol.references]
     return runs

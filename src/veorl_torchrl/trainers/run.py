@@ -39,7 +39,18 @@ from veorl_torchrl.trainers.report import plot_evaluations, plot_history, write_
 from veorl_torchrl.trainers.trainer import VeoRLTrainer
 from veorl_torchrl.trainers.video import write_video
 
-__all__ = ["evaluate_checkpoint", "make_logger", "prepare_run", "train"]
+__all__ = [
+    "EVAL_SEED_OFFSET",
+    "check_video_support",
+    "eval_env_factory",
+    "evaluate_checkpoint",
+    "evaluate_once",
+    "evaluation_hook",
+    "evaluation_records",
+    "make_logger",
+    "prepare_run",
+    "train",
+]
 
 EVAL_SEED_OFFSET = 10_000
 CHECKPOINT = "checkpoint.pt"
@@ -80,7 +91,8 @@ def _seed_everything(seed: int) -> None:
     random.seed(seed)
 
 
-def _eval_env_factory(cfg: DictConfig):
+def eval_env_factory(cfg: DictConfig):
+    """``make_env()`` of a run's evaluation env: ``env.*`` of the config, seeded with ``seed + EVAL_SEED_OFFSET``."""
     name, size, kwargs = cfg.env.name, cfg.env.image_size, dict(cfg.env.kwargs)
     seed = cfg.seed + EVAL_SEED_OFFSET
 
@@ -88,6 +100,60 @@ def _eval_env_factory(cfg: DictConfig):
         return make_torchrl_env(name, seed=seed, image_size=size, **kwargs)
 
     return make_env
+
+
+def check_video_support(cfg: DictConfig, *, imagined: bool = True) -> None:
+    """Refuse ``eval.record > 0`` (or, with ``imagined``, ``eval.imagined_video=true``) without PyAV."""
+    wanted = cfg.eval.record > 0 or (imagined and cfg.eval.imagined_video)
+    if wanted and importlib.util.find_spec("av") is None:
+        raise ConfigError(
+            "eval.record > 0 or eval.imagined_video=true writes videos, which needs PyAV: pip install "
+            "'veorl-torchrl[video]', or set eval.record=0 eval.imagined_video=false."
+        )
+
+
+def evaluation_hook(
+    cfg: DictConfig,
+    make_env,
+    policy,
+    *,
+    video_dir: Path,
+    interval: int = 0,
+    at_start: bool = False,
+    progress: bool | None = None,
+) -> EvaluationHook:
+    """The evaluation of a run's config: ``eval.episodes`` episodes of at most ``eval.max_steps`` steps of
+    ``make_env()`` (:func:`eval_env_factory`), under the torch seed ``seed + EVAL_SEED_OFFSET``, the first
+    ``eval.record`` written to ``video_dir``. Training, ``veorl evaluate`` and ``veorl reference`` all use it, so
+    that they see the same episodes for the same seed and ``eval.*`` settings."""
+    return EvaluationHook(
+        make_env,
+        policy,
+        episodes=cfg.eval.episodes,
+        interval=interval,
+        record=cfg.eval.record,
+        max_steps=cfg.eval.max_steps,
+        video_dir=video_dir,
+        seed=cfg.seed + EVAL_SEED_OFFSET,
+        progress=cfg.logger.progress if progress is None else progress,
+        at_start=at_start,
+    )
+
+
+def evaluate_once(hook: EvaluationHook, *, stage_updates: dict[str, int], update: int) -> dict:
+    """One evaluation of ``hook`` outside training, recorded at ``stage_updates`` / ``update``; its summary."""
+    hook.trainer = SimpleNamespace(records={}, stage_updates=stage_updates, update=update, logger=None)
+    return hook.evaluate()
+
+
+def evaluation_records(final: dict, evaluations: list[dict]) -> dict[str, Any]:
+    """The evaluation entries of a run's ``metrics.json``: ``final_eval`` (scalars), ``final_eval_episodes`` (only
+    the final evaluation's per-episode lists) and ``evaluations`` (every evaluation's scalars)."""
+    return {
+        "final_eval": {k: v for k, v in final.items() if k not in EPISODE_LISTS},
+        "final_eval_episodes": {k: final[k] for k in EPISODE_LISTS if k in final},
+        "evaluations": [{k: v for k, v in e.items() if k not in EPISODE_LISTS} for e in evaluations],
+    }
 
 
 def prepare_run(
@@ -121,12 +187,8 @@ def prepare_run(
     _seed_everything(cfg.seed)
     run = build_run(cfg, caches, load_init=resume_state is None)
     _check_logger_backend(cfg.logger.backend)
-    if (cfg.eval.record > 0 or cfg.eval.imagined_video) and importlib.util.find_spec("av") is None:
-        raise ConfigError(
-            "eval.record > 0 or eval.imagined_video=true writes videos, which needs PyAV: pip install "
-            "'veorl-torchrl[video]', or set eval.record=0 eval.imagined_video=false."
-        )
-    make_env = _eval_env_factory(cfg)
+    check_video_support(cfg)
+    make_env = eval_env_factory(cfg)
     env = make_env()
     try:
         check_env_actions(env, run.action_space, cfg.env.name)
@@ -184,17 +246,14 @@ def train(cfg: DictConfig | dict, *, progress: bool | None = None) -> dict[str, 
     for name, module in run.modules().items():
         trainer.register_module(name, module)
     policy = VeoRLActingPolicy(run.world_model, run.actor, deterministic=True, action_spec=action_spec)
-    hook = EvaluationHook(
+    hook = evaluation_hook(
+        cfg,
         make_env,
         policy,
-        episodes=cfg.eval.episodes,
-        interval=cfg.eval.interval,
-        record=cfg.eval.record,
-        max_steps=cfg.eval.max_steps,
         video_dir=run_dir / "videos",
-        seed=cfg.seed + EVAL_SEED_OFFSET,
-        progress=progress,
+        interval=cfg.eval.interval,
         at_start=cfg.eval.at_start,
+        progress=progress,
     )
     hook.register(trainer)
     resumed_at = None
@@ -247,9 +306,7 @@ def train(cfg: DictConfig | dict, *, progress: bool | None = None) -> dict[str, 
         "seed": cfg.seed,
         "updates": trainer.update,
         "stage_updates": trainer.stage_updates,
-        "final_eval": {k: v for k, v in final.items() if k not in EPISODE_LISTS},
-        "final_eval_episodes": {k: final[k] for k in EPISODE_LISTS if k in final},  # only the final one's lists
-        "evaluations": [{k: v for k, v in e.items() if k not in EPISODE_LISTS} for e in evaluations],
+        **evaluation_records(final, evaluations),
         "last_losses": last,
         "handovers": trainer.handover_log,
         "notes": trainer.records.get("notes", []),
@@ -270,22 +327,8 @@ def evaluate_checkpoint(cfg: DictConfig | dict, *, checkpoint: str | None = None
     for name, module in run.modules().items():
         module.load_state_dict(state["modules"][name])
     policy = VeoRLActingPolicy(run.world_model, run.actor, deterministic=True, action_spec=action_spec)
-
-    view = SimpleNamespace(  # what the hook reads of a trainer
-        records={}, stage_updates=state["stage_updates"], update=state["position"]["update"], logger=None
-    )
-    hook = EvaluationHook(
-        make_env,
-        policy,
-        episodes=cfg.eval.episodes,
-        interval=0,
-        record=cfg.eval.record,
-        max_steps=cfg.eval.max_steps,
-        video_dir=Path(out).parent if out else Path(cfg.run_dir) / "evaluate",  # not over the run's own videos
-        seed=cfg.seed + EVAL_SEED_OFFSET,
-        progress=cfg.logger.progress,
-    )
-    hook.trainer = view
-    summary = hook.evaluate()
+    video_dir = Path(out).parent if out else Path(cfg.run_dir) / "evaluate"  # not over the run's own videos
+    hook = evaluation_hook(cfg, make_env, policy, video_dir=video_dir)
+    summary = evaluate_once(hook, stage_updates=state["stage_updates"], update=state["position"]["update"])
     write_metrics(Path(out) if out else Path(cfg.run_dir) / "evaluation.json", summary)
     return summary
