@@ -131,8 +131,45 @@ def _analyze(args: list[str]) -> int:
         f"target: {target['codes_in_use']} codes in use, perplexity {target['perplexity']:.2f}; "
         f"{summary['num_chunks']} constant-code chunks, NMI with k={summary['k']} action clusters {summary['nmi']:.3f}"
     )
-    print(f"figure: {summary['files']['figure']}, summary: {summary['files']['summary']}")
+    for line in instrument_lines(summary):
+        print(line)
+    print("files: " + ", ".join(f"{name} {path}" for name, path in summary["files"].items()))
     return 0
+
+
+def _g(value) -> str:
+    return "none" if value is None else f"{value:.3g}"
+
+
+def instrument_lines(summary: dict) -> list[str]:
+    """One line each for the intrinsic reward's action dependence and the training instruments of a summary."""
+    intrinsic = summary.get("intrinsic", {})
+    if "skipped" in intrinsic:
+        lines = [f"intrinsic reward: skipped ({intrinsic['skipped']})"]
+    else:
+        forms = [
+            f"{r}: signal/noise {_g(intrinsic[r]['signal_to_noise'])}, r_bar std across actions "
+            f"{_g(intrinsic[r]['intrinsic_action_std'])} (task reward {_g(intrinsic[r]['task_action_std'])})"
+            for r in ("sample", "mean")
+        ]
+        head = f"intrinsic reward ({intrinsic['starts']} starts, {intrinsic['actions']} actions)"
+        lines = [f"{head}: " + "; ".join(forms)]
+    instruments = summary.get("instruments", {})
+    if "missing" in instruments:
+        return [*lines, f"instruments: no {instruments['missing']} in the run folder"]
+    kl = instruments["trunk_kl_over_free_nats"]
+    if kl is not None:
+        lines.append(f"trunk KL / free nats ({kl['free_nats']:g}): first {_g(kl['first'])}, last {_g(kl['last'])}")
+    for stage, columns in instruments["stages"].items():
+        values = [f"{name.split('/', 1)[1]} {_g(v['first'])} -> {_g(v['last'])}" for name, v in columns.items()]
+        lines.append(f"{stage}: " + ", ".join(values))
+    real = instruments["imagined_vs_real"]
+    if "missing" not in real:
+        lines.append(
+            f"last evaluation: predicted return {_g(real['predicted_return_mean'][-1])}, "
+            f"real {_g(real['return_mean'][-1])}"
+        )
+    return lines
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -22,7 +22,8 @@ from veorl_torchrl.analysis import (
     normalized_mutual_information,
     tsne_2d,
 )
-from veorl_torchrl.analysis.latent_behaviors import FIGURE_FILE, SUMMARY_FILE
+from veorl_torchrl.analysis.intrinsic_report import FIGURE_FILE as INTRINSIC_FIGURE
+from veorl_torchrl.analysis.latent_behaviors import FIGURE_FILE, STAGE1_FIGURE_FILE, SUMMARY_FILE
 from veorl_torchrl.config import as_dict, to_train_config
 from veorl_torchrl.data import keys
 from veorl_torchrl.data.dataset_dir import episode_path
@@ -31,6 +32,7 @@ from veorl_torchrl.data.hidden_side_files import TARGET_HIDDEN_KEYS, hidden_path
 from veorl_torchrl.testing import TINY_WORLD_MODEL, source_batch, target_batch, tiny_world_model
 from veorl_torchrl.trainers.build import build_run, check_inputs
 from veorl_torchrl.trainers.checkpoint import save_checkpoint
+from veorl_torchrl.trainers.report import write_history_csv
 
 SIZE = 32
 LENGTHS = (9, 1, 14, 6)  # a one-frame episode has no transition
@@ -334,8 +336,9 @@ def _write_dataset(root, data: TensorDict, *, source: bool) -> None:
         write_episode(episode_path(root, i), episode, source=source)
 
 
-def test_analyze_run_rebuilds_the_run_and_loads_the_world_model(tmp_path):
-    pytest.importorskip("sklearn")
+def _tiny_run(tmp_path, algorithm: dict | None = None, *, stage1_labels: bool = True):
+    """A run folder with a checkpoint over small written datasets; every transition is nearest to code 4 with the
+    saved weights, and the stored stage-1 labels (``ban_labels``) are code 2 on the target, 3 on the source."""
     target, source = flat_episodes((12, 10, 12), seed=30), flat_episodes((10, 10), seed=40, source=True)
     _write_dataset(tmp_path / "target", target, source=False)
     _write_dataset(tmp_path / "source", source, source=True)
@@ -353,20 +356,27 @@ def test_analyze_run_rebuilds_the_run_and_loads_the_world_model(tmp_path):
             },
             "model": model,
             "run_dir": str(tmp_path / "run"),
+            **({"algorithm": algorithm} if algorithm is not None else {}),
         }
     )
     caches = check_inputs(cfg, progress=False)
     weights = build_run(cfg, caches).world_model.state_dict()
     weights["ban.quantizer.codebook"][:4] = 1e3  # every transition is nearest to code 4 with these weights
     weights["ban.quantizer.codebook"][4] = 0.0
-    # labels cached at the stage hand-over (BanLabelCache): code 2 on every target transition, 3 on the source's
-    stage1 = {
-        "target": torch.where(caches["target"].data[keys.IS_INIT], -1, 2).to(torch.int16),
-        "source": torch.where(caches["source"].data[keys.IS_INIT], -1, 3).to(torch.int16),
-    }
-    modules = {"world_model": weights, "ban_labels": stage1}
+    modules = {"world_model": weights}
+    if stage1_labels:  # labels cached at the stage hand-over (BanLabelCache)
+        modules["ban_labels"] = {
+            name: torch.where(caches[name].data[keys.IS_INIT], -1, code).to(torch.int16)
+            for name, code in (("target", 2), ("source", 3))
+            if name in caches
+        }
     save_checkpoint(tmp_path / "run" / "checkpoint.pt", {"modules": modules}, as_dict(cfg))
+    return tmp_path / "run"
 
+
+def test_analyze_run_rebuilds_the_run_and_loads_the_world_model(tmp_path):
+    pytest.importorskip("sklearn")
+    _tiny_run(tmp_path)
     summary = analyze_run(tmp_path / "run", seed=1, chunk_length=2, max_points=30, progress=False)
     assert (tmp_path / "run" / FIGURE_FILE).is_file() and (tmp_path / "run" / SUMMARY_FILE).is_file()
     assert summary["target"]["counts"] == [0, 0, 0, 0, 31]  # 11 + 9 + 11 transitions, labelled by the saved weights
@@ -380,6 +390,22 @@ def test_analyze_run_rebuilds_the_run_and_loads_the_world_model(tmp_path):
     # the target set too (as one collected before target side files existed): no position NMI, all missing
     assert truth["target"]["missing_side_files"] == 3 and truth["target"]["final"]["position_nmi"] is None
     assert json.loads((tmp_path / "run" / SUMMARY_FILE).read_text())["truth"] == truth
+    # the latent figure of the BAN as stage 1 left it, from the stored labels
+    assert summary["files"]["figure_stage1"] == str(tmp_path / "run" / STAGE1_FIGURE_FILE)
+    assert (tmp_path / "run" / STAGE1_FIGURE_FILE).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    assert summary["stage1"]["target"]["counts"] == [0, 0, 31, 0, 0] and summary["stage1"]["k"] == 1
+    assert summary["stage1"]["source"]["counts"] == [0, 0, 0, 18, 0]
+    # the intrinsic reward's action dependence from 32 target sequences, the 8 compass directions of the 2-D box
+    intrinsic = summary["intrinsic"]
+    assert intrinsic["actions"] == "compass" and len(intrinsic["candidate_actions"]) == 8
+    assert intrinsic["starts"] == 32 and intrinsic["sequence_length"] == 8 and intrinsic["rollout_states"] == "sample"
+    assert intrinsic["sample"]["reduce"] == "sample" and intrinsic["sample"]["samples"] == 8
+    assert intrinsic["sample"]["starts"] == 32 == intrinsic["mean"]["starts"] and intrinsic["mean"]["actions"] == 8
+    assert intrinsic["sample"]["sample_variance"] > 0 and intrinsic["mean"]["sample_variance"] == 0.0
+    assert intrinsic["mean"]["action_variance"] > 0
+    assert (tmp_path / "run" / INTRINSIC_FIGURE).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    assert summary["files"]["intrinsic"] == str(tmp_path / "run" / INTRINSIC_FIGURE)
+    assert summary["instruments"] == {"missing": "history.csv"} and "instruments" not in summary["files"]
 
     # target side files (as veorl collect writes them) for two of the three episodes give the target a position NMI
     for index, frames in ((0, 12), (1, 10)):
@@ -393,3 +419,26 @@ def test_analyze_run_rebuilds_the_run_and_loads_the_world_model(tmp_path):
     assert target["missing_side_files"] == 1 and target["final"]["position_cells"] == 4
     assert target["final"]["position_nmi"] == 0.0 == target["stage1"]["position_nmi"]  # one code: no information
     assert again["truth"]["source"] == truth["source"] and again["target"]["counts"] == summary["target"]["counts"]
+    assert again["intrinsic"] == intrinsic  # seeded: the same sequences, actions and draws
+
+
+def test_analyze_run_of_a_baseline_skips_the_intrinsic_reward_and_reads_the_history(tmp_path):
+    pytest.importorskip("sklearn")
+    dreamer = {
+        "name": "dreamerv2",
+        "behavior": {"plan_stream": "none", "use_latent": False, "omega": 0.0},
+        "world_model": {"use_source": False, "mmd_weight": 0.0},
+        "ban": {"mmd_weight": 0.0},
+    }
+    run_dir = _tiny_run(tmp_path, dreamer, stage1_labels=False)
+    rows = [{"update": 5, "stage": "world_model", "world_model/trunk_kl": 4.0}, {"update": 9, "stage": "policy"}]
+    write_history_csv(rows, run_dir / "history.csv")
+    summary = analyze_run(run_dir, out_dir=tmp_path / "out", seed=1, chunk_length=2, progress=False)
+    assert "stage1" not in summary and "figure_stage1" not in summary["files"]
+    assert not (tmp_path / "out" / STAGE1_FIGURE_FILE).exists() and summary["source"] is None
+    assert "dreamerv2" in summary["intrinsic"]["skipped"] and "intrinsic" not in summary["files"]
+    instruments = summary["instruments"]
+    assert instruments["trunk_kl_over_free_nats"] == {"free_nats": 1.0, "first": 4.0, "last": 4.0}
+    assert instruments["imagined_vs_real"] == {"missing": "metrics.json"}
+    assert (tmp_path / "out" / "instruments.png").is_file() and summary["files"]["instruments"].endswith(".png")
+    assert json.loads((tmp_path / "out" / SUMMARY_FILE).read_text())["intrinsic"] == summary["intrinsic"]

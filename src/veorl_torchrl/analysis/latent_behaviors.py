@@ -33,6 +33,7 @@ from typing import Any
 import numpy as np
 import torch
 from tensordict import TensorDictBase
+from torch import Tensor
 
 from veorl_torchrl.analysis.action_clusters import (
     _MIN_TSNE_POINTS,
@@ -42,6 +43,7 @@ from veorl_torchrl.analysis.action_clusters import (
     tsne_2d,
 )
 from veorl_torchrl.analysis.hidden_truth import hidden_source_truth, hidden_target_positions, label_truth_report
+from veorl_torchrl.analysis.intrinsic_report import intrinsic_report
 from veorl_torchrl.analysis.latent_figure import _code_colors, _examples, _mosaic, _plot, _shown_codes
 from veorl_torchrl.analysis.latent_labels import (
     LatentLabels,
@@ -49,7 +51,9 @@ from veorl_torchrl.analysis.latent_labels import (
     codebook_usage,
     constant_chunks,
     label_dataset,
+    labels_from_frames,
 )
+from veorl_torchrl.analysis.training_instruments import run_instruments
 from veorl_torchrl.config import ConfigError, to_train_config
 from veorl_torchrl.data import keys
 from veorl_torchrl.data.dataset_dir import write_json_atomic
@@ -60,6 +64,7 @@ from veorl_torchrl.trainers.label_cache import frame_labels
 
 __all__ = [
     "FIGURE_FILE",
+    "STAGE1_FIGURE_FILE",
     "SUMMARY_FILE",
     "LatentLabels",
     "analyze",
@@ -67,12 +72,15 @@ __all__ = [
     "cluster_actions",
     "codebook_usage",
     "constant_chunks",
+    "describe_labels",
     "label_dataset",
+    "labels_from_frames",
     "normalized_mutual_information",
     "tsne_2d",
 ]
 
 FIGURE_FILE = "latent_behaviors.png"
+STAGE1_FIGURE_FILE = "latent_behaviors_stage1.png"
 SUMMARY_FILE = "latent_behaviors.json"
 CHECKPOINT_FILE = "checkpoint.pt"
 
@@ -90,6 +98,7 @@ def analyze(
     max_points: int = 2000,
     perplexity: float = 30.0,
     batch_frames: int = 512,
+    stage1_labels: dict[str, Tensor] | None = None,
     progress: bool = True,
 ) -> dict[str, Any]:
     """Label the target (and source) data with the BAN and write ``latent_behaviors.png`` and ``.json``.
@@ -105,13 +114,17 @@ def analyze(
         out_dir: where both files go (created; each written atomically).
         seed: seeds the k-means, the t-SNE, its subsample and the examples.
         chunk_length: transitions per action chunk (4, the paper's ``a_{t:t+4}``).
+        stage1_labels: per-frame codes of the data by ``"target"`` (and ``"source"``) as a checkpoint's
+            ``ban_labels`` hold them (the BAN as stage 1 left it, :func:`labels_from_frames`): also described, the
+            same way, in ``latent_behaviors_stage1.png`` (summary ``stage1``, or ``{"skipped": reason}``).
 
     Returns:
         The JSON summary: ``seed``, ``num_codes``, ``chunk_length``, ``target`` and ``source`` (None without
         source data), each ``{"transitions", "counts", "fraction", "codes_in_use", "perplexity"}``,
         ``num_chunks``, ``chunk_codes_in_use``, ``k``, ``nmi``, ``tsne_points``, ``tsne_perplexity`` (None
         without a t-SNE), ``examples`` (``{"codes", "target", "source"}``: the shown codes and their
-        ``[prev, next]`` frame rows) and ``files`` (``figure``, ``summary``).
+        ``[prev, next]`` frame rows), with ``stage1_labels`` ``stage1`` (the same numbers of those labels), and
+        ``files`` (``figure``, ``summary``, with ``stage1_labels`` ``figure_stage1``).
 
     Raises:
         ValueError: no target transitions, no constant-code chunk (try a shorter ``chunk_length``), or a bad
@@ -126,7 +139,6 @@ def analyze(
             "action chunks come from the target data: pass the target dataset (load_cache(..., kind='target'))."
         )
     out = Path(out_dir)
-    num_codes = int(world_model.ban.num_codes)
     target = label_dataset(
         world_model, target_data, batch_frames=batch_frames, progress=progress, desc="labelling target transitions"
     )
@@ -145,6 +157,55 @@ def analyze(
                 f"analyze: source_data ({source_data.batch_size[0]} frames) has no transition inside a clip; pass "
                 "clips of at least two frames, or source_data=None."
             )
+    settings = dict(
+        seed=seed,
+        chunk_length=chunk_length,
+        examples_per_code=examples_per_code,
+        codes_shown=codes_shown,
+        max_points=max_points,
+        perplexity=perplexity,
+    )
+    data = (target_data, source_data)
+    summary = {"seed": seed, **describe_labels(target, source, *data, figure_path=out / FIGURE_FILE, **settings)}
+    files = {"figure": str(out / FIGURE_FILE), "summary": str(out / SUMMARY_FILE)}
+    if stage1_labels:  # a checkpoint without cached labels holds none (or an empty dict)
+        try:
+            stage1 = {
+                name: labels_from_frames(frames, stage1_labels[name], target.num_codes)
+                for name, frames in zip(("target", "source"), data, strict=True)
+                if frames is not None and name in stage1_labels
+            }
+            if "target" not in stage1:
+                raise ValueError(f"the stage-1 labels hold no target labels (only {sorted(stage1_labels)})")
+            summary["stage1"] = describe_labels(
+                stage1["target"], stage1.get("source"), *data, figure_path=out / STAGE1_FIGURE_FILE, **settings
+            )
+            files["figure_stage1"] = str(out / STAGE1_FIGURE_FILE)
+        except ValueError as err:  # e.g. no constant-code chunk among the stage-1 labels
+            summary["stage1"] = {"skipped": str(err)}
+    summary["files"] = files
+    write_json_atomic(out / SUMMARY_FILE, summary)
+    return summary
+
+
+def describe_labels(
+    target: LatentLabels,
+    source: LatentLabels | None,
+    target_data: TensorDictBase,
+    source_data: TensorDictBase | None,
+    *,
+    figure_path: Path,
+    seed: int,
+    chunk_length: int,
+    examples_per_code: int,
+    codes_shown: int,
+    max_points: int,
+    perplexity: float,
+) -> dict[str, Any]:
+    """What :func:`analyze` measures of given labels (of ``target_data`` / ``source_data``, e.g. those a checkpoint
+    stored at the stage hand-over): writes the figure to ``figure_path`` and returns the summary's numbers
+    (:func:`analyze`'s summary less ``seed`` and ``files``). Raises ``ValueError`` without a constant-code chunk."""
+    num_codes = target.num_codes
     usage = {"target": {"transitions": len(target), **codebook_usage(target.index, num_codes)}, "source": None}
     if source is not None:
         usage["source"] = {"transitions": len(source), **codebook_usage(source.index, num_codes)}
@@ -176,9 +237,7 @@ def analyze(
         "target": _examples(target, shown, examples_per_code, rng),
         "source": _examples(source, shown, examples_per_code, rng) if source is not None else None,
     }
-    figure_path, summary_path = out / FIGURE_FILE, out / SUMMARY_FILE
     summary = {
-        "seed": seed,
         "num_codes": num_codes,
         "chunk_length": chunk_length,
         "target": usage["target"],
@@ -190,14 +249,12 @@ def analyze(
         "tsne_points": 0 if tsne is None else int(len(tsne[1])),
         "tsne_perplexity": tsne_perplexity,
         "examples": examples,
-        "files": {"figure": str(figure_path), "summary": str(summary_path)},
     }
     mosaics = {
         "target": _mosaic(target_data, examples["target"], examples_per_code),
         "source": _mosaic(source_data, examples["source"], examples_per_code) if source is not None else None,
     }
     _plot(figure_path, summary, _code_colors(num_codes), tsne, mosaics, shown)
-    write_json_atomic(summary_path, summary)
     return summary
 
 
@@ -212,10 +269,16 @@ def analyze_run(
     progress: bool = True,
     **kwargs: Any,
 ) -> dict[str, Any]:
-    """:func:`analyze` the world model of a training run (``<run_dir>/checkpoint.pt``).
+    """:func:`analyze` the world model of a training run (``<run_dir>/checkpoint.pt``), with every instrument.
 
     The run's saved config is validated again, its caches are opened (the target dataset, and the source clips
-    when the config trains on them) and the run is rebuilt; the world model gets the checkpoint's weights.
+    when the config trains on them) and the run is rebuilt; the world model gets the checkpoint's weights. The
+    summary gains ``truth`` (:func:`truth_reports`), ``stage1`` and ``latent_behaviors_stage1.png`` when the
+    checkpoint holds the labels cached at the stage hand-over (``ban_labels``), ``intrinsic`` (the intrinsic
+    reward's action dependence, :func:`~veorl_torchrl.analysis.intrinsic_report.intrinsic_report`, and
+    ``intrinsic_action_dependence.png``) and ``instruments`` (from the run's ``history.csv`` and ``metrics.json``,
+    :func:`~veorl_torchrl.analysis.training_instruments.run_instruments`, and ``instruments.png``); every figure
+    is listed in ``files``.
 
     Args:
         run_dir: the run folder; the files go there unless ``out_dir`` is given.
@@ -261,18 +324,26 @@ def analyze_run(
     run = build_run(cfg, caches)
     run.world_model.load_state_dict(state["modules"]["world_model"])
     source = caches["source"].data if "source" in caches else None
+    out = run_dir if out_dir is None else Path(out_dir)
+    stage1 = state["modules"].get("ban_labels")
     summary = analyze(
         run.world_model,
         caches["target"].data,
         source,
-        out_dir=run_dir if out_dir is None else out_dir,
+        out_dir=out,
         seed=seed,
+        stage1_labels=stage1,
         progress=progress,
         **kwargs,
     )
-    stage1 = state["modules"].get("ban_labels")
     data_dirs = {"target": cfg.data.target_dir, "source": cfg.data.source_dir}
     summary["truth"] = truth_reports(run.world_model, caches, data_dirs, stage1, seed, progress)
+    summary["intrinsic"], intrinsic_figure = intrinsic_report(run, cfg, out, seed=seed)
+    free_nats = cfg.algorithm.world_model.trunk.get("free_nats")
+    summary["instruments"], instruments_figure = run_instruments(run_dir, out, free_nats=free_nats)
+    for name, figure in (("intrinsic", intrinsic_figure), ("instruments", instruments_figure)):
+        if figure is not None:
+            summary["files"][name] = str(figure)
     write_json_atomic(summary["files"]["summary"], summary)
     return summary
 

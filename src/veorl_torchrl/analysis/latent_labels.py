@@ -94,13 +94,9 @@ def label_dataset(
             "image frames: pass a pixel dataset with 'pixels' [N, C, H, W] and 'is_init' [N]."
         )
     num_frames = data.batch_size[0]
-    is_init = data[keys.IS_INIT].to("cpu", torch.bool).reshape(-1)
-    episode = _episode_ids(data, is_init)
-    # transition t-1 -> t is kept when frame t does not start an episode.
+    nxt, episode = _transition_rows(data)
     valid = torch.zeros(num_frames, dtype=torch.bool)
-    if num_frames > 1:
-        valid[1:] = ~is_init[1:] & (episode[1:] == episode[:-1])
-    nxt = valid.nonzero().flatten()
+    valid[nxt] = True
     device = next(world_model.parameters()).device
     pixels = data[keys.PIXELS]
     codes = torch.empty(num_frames, dtype=torch.int64)
@@ -118,15 +114,56 @@ def label_dataset(
     finally:
         bar.close()
         world_model.train(was_training)
+    return _labels(data, codes[nxt], nxt, episode, int(world_model.ban.num_codes))
+
+
+def _transition_rows(data: TensorDictBase) -> tuple[Tensor, Tensor]:
+    """The arrival frame ``t`` of every transition ``t-1 -> t`` inside an episode (kept when frame ``t`` starts
+    none: ``is_init[t]`` false and the same ``episode``), and the episode id of every frame."""
+    num_frames = data.batch_size[0]
+    is_init = data[keys.IS_INIT].to("cpu", torch.bool).reshape(-1)
+    episode = _episode_ids(data, is_init)
+    valid = torch.zeros(num_frames, dtype=torch.bool)
+    if num_frames > 1:
+        valid[1:] = ~is_init[1:] & (episode[1:] == episode[:-1])
+    return valid.nonzero().flatten(), episode
+
+
+def _labels(data: TensorDictBase, index: Tensor, nxt: Tensor, episode: Tensor, num_codes: int) -> LatentLabels:
     action = data[keys.ACTION][nxt].to("cpu").float() if keys.ACTION in data.keys() else None
-    return LatentLabels(
-        index=codes[nxt],
-        prev=nxt - 1,
-        next=nxt,
-        action=action,
-        episode=episode[nxt],
-        num_codes=int(world_model.ban.num_codes),
-    )
+    return LatentLabels(index=index, prev=nxt - 1, next=nxt, action=action, episode=episode[nxt], num_codes=num_codes)
+
+
+def labels_from_frames(data: TensorDictBase, frame_codes: Tensor, num_codes: int) -> LatentLabels:
+    """The :class:`LatentLabels` of stored per-frame codes, as :func:`label_dataset` would give them.
+
+    Args:
+        data: the flat dataset ``[N]`` the codes label (``is_init``; ``action`` and ``episode`` when present).
+        frame_codes: ``[N]`` codes, row ``t`` the code of ``o_{t-1} -> o_t`` and ``-1`` at episode starts (the
+            layout of :func:`~veorl_torchrl.trainers.label_cache.frame_labels` and of a checkpoint's
+            ``ban_labels``, the labels cached when the world-model stage started).
+        num_codes: the codebook size ``K`` of the BAN that made them.
+
+    Raises:
+        ValueError: the codes cover another number of frames, or a transition has no code in ``[0, K)``.
+    """
+    num_frames = data.batch_size[0]
+    frame_codes = frame_codes.to("cpu", torch.int64).reshape(-1)
+    if frame_codes.shape[0] != num_frames:
+        raise ValueError(
+            f"labels_from_frames: {frame_codes.shape[0]} codes for {num_frames} frames; pass the codes of this "
+            "dataset (one per frame, e.g. a checkpoint's ban_labels of the data it was trained on)."
+        )
+    nxt, episode = _transition_rows(data)
+    index = frame_codes[nxt]
+    bad = (index < 0) | (index >= num_codes)
+    if bad.any():
+        raise ValueError(
+            f"labels_from_frames: {int(bad.sum())} of {len(nxt)} transitions have a code outside [0, {num_codes - 1}] "
+            f"(first at frame {int(nxt[bad][0])}: {int(index[bad][0])}); the codes do not label this dataset's "
+            "transitions with a codebook of this size."
+        )
+    return _labels(data, index, nxt, episode, num_codes)
 
 
 # ----------------------------------------------------------------------------------------------- statistics
