@@ -47,8 +47,8 @@ def _compose(directory: Path, name: str, overrides: list[str]):
         return compose(config_name=name, overrides=overrides)
 
 
-def _split_options(args: list[str]) -> tuple[Path, bool, list[str]]:
-    directory, show, rest = config_dir(), False, []
+def _split_options(args: list[str]) -> tuple[Path, bool, bool, list[str]]:
+    directory, show, wants_help, rest = config_dir(), False, False, []
     i = 0
     while i < len(args):
         arg = args[i]
@@ -62,12 +62,45 @@ def _split_options(args: list[str]) -> tuple[Path, bool, list[str]]:
             directory = Path(arg.split("=", 1)[1]).resolve()
         elif arg == "--print-config":
             show = True
+        elif arg in ("-h", "--help"):
+            wants_help = True
         else:
             rest.append(arg)
         i += 1
     if not (directory / "train.yaml").is_file():
         raise SystemExit(f"--config-dir {directory}: no train.yaml there; copy the package's configs/ folder first.")
-    return directory, show, rest
+    return directory, show, wants_help, rest
+
+
+def command_help(command: str, directory: Path) -> str:
+    """``veorl <command> --help``: what the command does, its options, and the config groups it can override."""
+    name = COMMANDS[command][0]
+    root = directory / "commands" if name in COMMAND_CONFIGS else directory
+    lines = [
+        f"usage: veorl {command} [--config-dir DIR] [--print-config] [overrides ...]",
+        "",
+        COMMANDS[command][1] + ".",
+        "",
+        "options:",
+        "  -h, --help        this help",
+        "  --print-config    print the composed config (with the overrides) and exit",
+        f"  --config-dir DIR  read the configs from DIR (default: {directory})",
+        "",
+        f"overrides: hydra syntax on {root / (name + '.yaml')}: key=value, group=option, +new_key=value.",
+    ]
+    groups = (
+        sorted(p for p in root.iterdir() if p.is_dir() and p.name not in ("commands", "protocol"))
+        if name == "train"
+        else []
+    )
+    if groups:
+        lines += ["", "config groups (group=option):"]
+        lines += [f"  {g.name:<10} {', '.join(sorted(f.stem for f in g.glob('*.yaml')))}" for g in groups]
+    extra = {"evaluate": "checkpoint=PATH out=PATH", "reference": "policy=zero|random"}.get(command)
+    if extra:
+        lines += ["", f"this command also takes: {extra}"]
+    lines += ["", f"e.g. veorl {command} --print-config   (every key and its value)"]
+    return "\n".join(lines)
 
 
 def _pop(overrides: list[str], key: str) -> tuple[str | None, list[str]]:
@@ -187,7 +220,10 @@ def main(argv: list[str] | None = None) -> int:
         return benchmark_main(rest)
     if command == "analyze":
         return _analyze(rest)
-    directory, show, overrides = _split_options(rest)
+    directory, show, wants_help, overrides = _split_options(rest)
+    if wants_help:
+        print(command_help(command, directory))
+        return 0
     register_configs()
     try:
         if command == "demo":
