@@ -13,7 +13,9 @@ with cumulative discount weights ``w_t``. ``rho = 0`` (continuous control) backp
 ``rho = 1`` (discrete) is REINFORCE with the online critic as baseline. The world model's parameters are frozen
 for the duration of the loss (its activations still carry gradients). ``ImaginationValueLoss`` regresses the
 critic onto ``sg(V_t)``: ``1/2 mean_t w_t (v(s_t) - V_t)^2``. The actor loss returns the detached imagined
-trajectory under ``"imagination"`` so that the value loss reuses it.
+trajectory under ``"imagination"`` so that the value loss reuses it. The targets come from
+:func:`~veorl_torchrl.objectives.functional.lambda_return` by default, or from TorchRL's TD0 / TD1 / TD(lambda)
+estimator after ``ImaginationActorLoss.make_value_estimator(ValueEstimators.TDLambda, gamma=..., lmbda=...)``.
 
 Two options against the actor exploiting the model (ours, off by default): ``return_norm="percentile"`` divides
 the returns of the actor's objective by DreamerV3's return scale ``max(1, S)`` (:class:`ReturnScale`), and
@@ -32,6 +34,9 @@ import torch
 from tensordict import TensorDict, TensorDictBase
 from tensordict.utils import NestedKey
 from torch import Tensor, nn
+from torchrl.objectives import LossModule
+from torchrl.objectives.utils import ValueEstimators, dispatch_value_estimator
+from torchrl.objectives.value import TD0Estimator, TD1Estimator, TDLambdaEstimator
 
 from veorl_torchrl.data import keys
 from veorl_torchrl.modules.actor_critic import (
@@ -212,6 +217,9 @@ class ImaginationActorLoss(KeyedLoss):
 
     Keys: ``stoch`` and ``deter`` of the start states (``set_keys`` to read them elsewhere).
 
+    Targets: :func:`~veorl_torchrl.objectives.functional.lambda_return` with ``gamma_t`` and ``lmbda`` (the default),
+    or TorchRL's value estimator chosen with :meth:`make_value_estimator` (TD0, TD1 or TD(lambda)).
+
     Output: ``loss_actor``, diagnostics (``return_mean``: the mean imagined lambda-return, unscaled;
     ``return_spread``: this batch's ``P95 - P5`` of it; ``return_scale``: ``S``, when kept; ``entropy_coef``: the
     effective ``eta``, when scaled; ``reward_task``, ``reward_intrinsic``, ``entropy``; ``reward_disagreement``: the
@@ -230,6 +238,7 @@ class ImaginationActorLoss(KeyedLoss):
         deter: NestedKey = "deter"
 
     default_keys = _AcceptedKeys
+    SUPPORTED_VALUE_ESTIMATORS = (ValueEstimators.TD0, ValueEstimators.TD1, ValueEstimators.TDLambda)
 
     def __init__(
         self,
@@ -388,6 +397,101 @@ class ImaginationActorLoss(KeyedLoss):
             self.return_scale.update(spread)
         return self.return_scale.divisor(device)
 
+    def make_value_estimator(self, value_type: ValueEstimators | str | None = None, **hyperparams):
+        """Choose how the targets ``V_t`` are computed; returns the loss.
+
+        ``None`` (the default, also without a call): :func:`~veorl_torchrl.objectives.functional.lambda_return` with
+        the loss's ``gamma_t`` and ``lmbda``; it takes no hyperparameters. ``ValueEstimators.TDLambda`` (or
+        ``"tdlambda"``), ``TD1`` (lambda 1) and ``TD0`` (lambda 0): TorchRL's estimator of that kind
+        (``torchrl.objectives.value``) on the imagined trajectory, with ``gamma`` (and, for TD(lambda), ``lmbda``)
+        defaulting to the loss's own and the other keyword arguments passed to the estimator (``vectorized``, ...);
+        an instance of one of those three estimators is taken as it is. The estimator's ``gamma`` then also gives
+        the weights ``w_t``. With ``gamma`` and ``lmbda`` equal to the loss's, the targets are those of the default
+        (to float rounding).
+
+        Refused (``ValueError``): ``use_discount_head=True`` (TorchRL's estimators take one scalar gamma, and a
+        continuation probability is no exact done flag), ``reverse_lambda_bug=True`` (a reproduction of the
+        reference code's own lambda-returns) and a ``value_network`` (the slow critic values the imagined states).
+        GAE, MAGAE, VTrace and other estimators raise ``NotImplementedError``: they are advantage estimators for
+        on-policy data and have no meaning as imagination targets.
+        """
+        if value_type is None:
+            _no_hyperparams(self, hyperparams)
+            self._value_estimator, self.value_type = None, None
+            return self
+        self._check_estimator_options()
+        if "value_network" in hyperparams:
+            raise ValueError(
+                f"{type(self).__name__}.make_value_estimator: no value_network; the loss values the imagined states "
+                "with its slow critic and hands those values to the estimator."
+            )
+        estimators = (TD0Estimator, TD1Estimator, TDLambdaEstimator)
+        if isinstance(value_type, estimators):
+            if hyperparams:
+                raise ValueError(
+                    f"{type(self).__name__}.make_value_estimator: an estimator instance takes no hyperparameters "
+                    f"(got {sorted(hyperparams)}); set them on the instance."
+                )
+            return LossModule.make_value_estimator(self, value_type)
+        if isinstance(value_type, str):
+            value_type = next((v for v in ValueEstimators if v.name.lower() == value_type.lower()), value_type)
+        if value_type not in self.SUPPORTED_VALUE_ESTIMATORS:
+            raise NotImplementedError(
+                f"{type(self).__name__}.make_value_estimator: {value_type!r} is not supported; supported are None "
+                "(the default lambda_return), ValueEstimators.TDLambda, TD1 and TD0, or an instance of TorchRL's "
+                "TDLambdaEstimator, TD1Estimator or TD0Estimator."
+            )
+        if value_type is ValueEstimators.TDLambda:
+            hyperparams.setdefault("lmbda", self.lmbda)
+        elif "lmbda" in hyperparams:
+            raise ValueError(
+                f"{type(self).__name__}.make_value_estimator: lmbda is for ValueEstimators.TDLambda; {value_type.name} "
+                "has a fixed lambda (TD0: 0, TD1: 1)."
+            )
+        hyperparams.setdefault("gamma", self.gamma)
+        device = self._default_device
+        if device is not None:
+            hyperparams.setdefault("device", device)
+        supported = self.SUPPORTED_VALUE_ESTIMATORS
+        dispatch_value_estimator(self, value_type, supported=supported, value_network=None, **hyperparams)
+        return self
+
+    def _check_estimator_options(self) -> None:
+        """Raise for the options that TorchRL's value estimators cannot reproduce."""
+        if self.use_discount_head:
+            raise ValueError(
+                f"{type(self).__name__}: use_discount_head=True does not work with a TorchRL value estimator: it "
+                "takes one scalar gamma, while the discount head gives gamma times a continuation probability per "
+                "step, which is no exact done flag. Use the default lambda_return (make_value_estimator(None))."
+            )
+        if self.reverse_lambda_bug:
+            raise ValueError(
+                f"{type(self).__name__}: reverse_lambda_bug=True reproduces the reference code's time-reversed "
+                "lambda-returns and has no TorchRL value estimator; use the default lambda_return "
+                "(make_value_estimator(None))."
+            )
+
+    def _estimated_targets(self, reward: Tensor, value: Tensor) -> tuple[Tensor, Tensor]:
+        """``(targets [N, H], discount [N, H])`` from the TorchRL estimator of :meth:`make_value_estimator`: the
+        rewards of ``s_t -> s_{t+1}`` and the slow critic's ``v(s_{t+1})`` in TorchRL's ``("next", ...)`` layout,
+        never done (imagination has no episode end), and its ``gamma`` at every step."""
+        self._check_estimator_options()
+        estimator = self._value_estimator
+        names = estimator.tensor_keys
+        next_value = value[:, 1:].unsqueeze(-1)
+        never = torch.zeros(next_value.shape, dtype=torch.bool, device=next_value.device)
+        data = TensorDict(
+            {
+                ("next", names.reward): reward.unsqueeze(-1),
+                ("next", names.value): next_value,
+                ("next", names.done): never,
+                ("next", names.terminated): never,
+            },
+            batch_size=reward.shape,
+        )
+        targets = estimator.value_estimate(data, next_value=next_value).squeeze(-1)
+        return targets, estimator.gamma.to(reward.device, reward.dtype).expand(reward.shape)
+
     def forward(self, tensordict: TensorDictBase) -> TensorDict:
         start = TensorDict(
             stoch=self._read(tensordict, "stoch").detach(),
@@ -400,7 +504,10 @@ class ImaginationActorLoss(KeyedLoss):
             reward, task, intrinsic = self._rewards(traj, extras, reward_stats)
             discount = self._discounts(traj)
             value = self._slow_values(traj, extras)  # [N, H + 1]
-            targets = lambda_return(reward, value, discount, self.lmbda)  # [N, H]
+            if self._value_estimator is not None:  # TorchRL's estimator, from make_value_estimator
+                targets, discount = self._estimated_targets(reward, value)
+            else:
+                targets = lambda_return(reward, value, discount, self.lmbda)  # [N, H]
             if self.reverse_lambda_bug:
                 targets = targets.flip(-1)
             weights = torch.cumprod(torch.cat([torch.ones_like(discount[:, :1]), discount[:, :-1]], 1), 1).detach()
@@ -504,6 +611,18 @@ class ImaginationValueLoss(KeyedLoss):
         super().__init__()
         self.critic = critic
 
+    def make_value_estimator(self, value_type: ValueEstimators | str | None = None, **hyperparams):
+        """The value loss computes no targets: it regresses on ``("imagination", "target")``, which
+        :class:`ImaginationActorLoss` computes, so its estimator is chosen there
+        (:meth:`ImaginationActorLoss.make_value_estimator`). ``None`` (the default) is accepted and changes nothing."""
+        if value_type is not None:
+            raise NotImplementedError(
+                f"{type(self).__name__}.make_value_estimator({value_type!r}): the value loss takes its targets from "
+                "ImaginationActorLoss's output; call make_value_estimator on the ImaginationActorLoss."
+            )
+        _no_hyperparams(self, hyperparams)
+        return self
+
     def forward(self, tensordict: TensorDictBase) -> TensorDict:
         feature = self._read(tensordict, "feature")
         if "latent" in self._optional_keys:  # a critic without the latent input
@@ -551,6 +670,16 @@ class ImaginationValueLoss(KeyedLoss):
                 table = _latent_rows(critic, rows)
                 return _coded_forward(critic.net, feature.detach(), inverse, table).squeeze(-1)
         return critic(feature, latent)
+
+
+def _no_hyperparams(loss: LossModule, hyperparams: dict) -> None:
+    """Raise if ``make_value_estimator(None, **hyperparams)`` got more than TorchRL's own ``device``."""
+    if set(hyperparams) - {"device"}:
+        raise ValueError(
+            f"{type(loss).__name__}.make_value_estimator(None, ...): the default targets take no hyperparameters "
+            f"(got {sorted(hyperparams)}); they use the actor loss's gamma and lmbda. Pass "
+            "value_type=ValueEstimators.TDLambda to set gamma and lmbda."
+        )
 
 
 def _task_scaled(intrinsic: Tensor, task: Tensor, eps: float = 1e-8) -> tuple[Tensor, Tensor]:
