@@ -128,6 +128,12 @@ class LatentActor(nn.Module):
         layers, units: MLP depth and width (4 x 400).
         min_std: std floor of continuous actions (0.1).
         use_latent: condition on the latent behaviour (True).
+
+    The distributions are built in float32 from a float32 or bfloat16 network (and under autocast), in float64 from
+    a float64 one: :class:`~veorl_torchrl.modules.truncated_normal.TruncatedNormal` needs at least float32 (in
+    bfloat16 its ``1 - 1e-6`` clamp rounds to 1 and a sample can be infinite). So a bf16 actor's actions, log
+    probabilities and entropies are float32 (the rollout casts the actions to the model's dtype). The bounds
+    ``low``/``high`` are buffers: ``.to(dtype)`` casts them too (bf16 rounds bounds other than ``+-1``, ``0``, ...).
     """
 
     def __init__(
@@ -169,15 +175,17 @@ class LatentActor(nn.Module):
 
     def _distribution(self, out: Tensor) -> Distribution:
         """The action distribution from the network's output (``forward`` is ``_distribution(net(inputs))``)."""
+        out = out if out.dtype == torch.float64 else out.float()  # float32 distributions, float64 ones kept
         if self.discrete:
-            return OneHotCategorical(logits=out.float(), grad_method=ReparamGradientStrategy.PassThrough)
-        mean_raw, std_raw = out.float().chunk(2, -1)
-        half = (self.high - self.low) / 2
-        mean = self.low + half * (torch.tanh(mean_raw) + 1)
+            return OneHotCategorical(logits=out, grad_method=ReparamGradientStrategy.PassThrough)
+        mean_raw, std_raw = out.chunk(2, -1)
+        low, high = self.low.to(out.dtype), self.high.to(out.dtype)
+        half = (high - low) / 2
+        mean = low + half * (torch.tanh(mean_raw) + 1)
         std = half * (2 * torch.sigmoid(std_raw / 2) + self.min_std)
         if self.distribution == "normal":
             return Independent(Normal(mean, std), 1)
-        return TruncatedNormal(mean, std, low=self.low, high=self.high)
+        return TruncatedNormal(mean, std, low=low, high=high)
 
     def mode(self, dist: Distribution) -> Tensor:
         """The deterministic (evaluation) action: the tanh mean, or the most likely one-hot action."""

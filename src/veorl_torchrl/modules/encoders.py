@@ -18,13 +18,16 @@ from veorl_torchrl.modules.row_blocks import row_blocked
 __all__ = ["ConvDecoder", "ConvEncoder", "MLP", "MLPDecoder", "MLPEncoder", "preprocess_pixels"]
 
 
-def preprocess_pixels(pixels: Tensor) -> Tensor:
-    """Map images to the model's input range ``[-0.5, 0.5]``.
+def preprocess_pixels(pixels: Tensor, dtype: torch.dtype | None = None) -> Tensor:
+    """Map images to the model's input range ``[-0.5, 0.5]``, as ``dtype`` (None: float32 for uint8 images, the
+    images' own dtype for floating ones).
 
-    uint8 images are scaled as ``x / 255 - 0.5``; floating images are taken to be already in that range.
+    uint8 images are scaled as ``x / 255 - 0.5`` (in float32, or in float64 for ``dtype=torch.float64``, then cast
+    to ``dtype``); floating images are taken to be already in that range and only cast.
     """
     if pixels.dtype == torch.uint8:
-        return pixels.float().div_(255.0).sub_(0.5)
+        scaled = pixels.to(torch.float64 if dtype == torch.float64 else torch.float32).div_(255.0).sub_(0.5)
+        return scaled if dtype is None else scaled.to(dtype)
     if not pixels.is_floating_point():
         raise TypeError(f"pixels must be uint8 or floating point, got dtype {pixels.dtype}.")
     if pixels.numel() and (pixels.amin() < -0.5 - 1e-3 or pixels.amax() > 0.5 + 1e-3):
@@ -32,7 +35,7 @@ def preprocess_pixels(pixels: Tensor) -> Tensor:
             f"float pixels must already be in [-0.5, 0.5] (got values in [{float(pixels.amin()):.3g}, "
             f"{float(pixels.amax()):.3g}]); pass uint8 images in [0, 255] or scale them as x / 255 - 0.5."
         )
-    return pixels
+    return pixels if dtype is None else pixels.to(dtype)
 
 
 def _conv_out(size: int, kernel: int, stride: int) -> int:
@@ -53,7 +56,9 @@ class ConvEncoder(nn.Module):
         channels_last: run the convs in channels-last memory format (faster on CPU and GPU).
 
     Inputs are ``[*, C, H, W]`` images, uint8 (scaled by :func:`preprocess_pixels`) or float in
-    ``[-0.5, 0.5]``; the output is ``[*, out_features]`` (1024 for 64x64 with depth 32).
+    ``[-0.5, 0.5]``, both cast to the convs' parameter dtype (so the encoder works after ``.to(torch.float64)`` or
+    ``.to(torch.bfloat16)``; under autocast the parameters stay float32 and so do the inputs); the output is
+    ``[*, out_features]`` (1024 for 64x64 with depth 32).
 
     Examples:
         >>> enc = ConvEncoder(image_size=64)
@@ -102,7 +107,7 @@ class ConvEncoder(nn.Module):
                 "the matching image_size / in_channels."
             )
         lead = pixels.shape[:-3]
-        x = preprocess_pixels(pixels).reshape(-1, *self.image_shape)
+        x = preprocess_pixels(pixels, self.net[0].weight.dtype).reshape(-1, *self.image_shape)
         if self.channels_last:
             x = x.contiguous(memory_format=torch.channels_last)
         return self.net(x).reshape(*lead, self.out_features)

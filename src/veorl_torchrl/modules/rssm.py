@@ -290,7 +290,8 @@ class RSSMObserver(TensorDictModuleBase):
 
     Reads ``embed_key`` ``[B, T, E]``, ``action_key`` ``[B, T, A]`` and (optionally) ``is_init_key``, and
     writes the ``observe`` outputs under ``out_prefix`` (a sub-TensorDict, e.g. ``"trunk"`` or ``"plan"``),
-    so the trunk net and the plan net can write into the same TensorDict without clashing.
+    so the trunk net and the plan net can write into the same TensorDict without clashing. The actions are cast to
+    the RSSM's parameter dtype (float32 data drives a float64 or bf16 model).
 
     Examples:
         >>> obs = RSSMObserver(RSSM(action_dim=2, embed_dim=8), action_key="latent_behavior", out_prefix="plan")
@@ -319,6 +320,7 @@ class RSSMObserver(TensorDictModuleBase):
 
     def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
         is_init = tensordict.get(self.is_init_key, None) if self.is_init_key is not None else None
-        out = self.rssm.observe(tensordict.get(self.embed_key), tensordict.get(self.action_key), is_init)
+        action = tensordict.get(self.action_key).to(self.rssm.input_action.weight.dtype)  # float32 data, any model
+        out = self.rssm.observe(tensordict.get(self.embed_key), action, is_init)
         tensordict.set(self.out_prefix, out)
         return tensordict

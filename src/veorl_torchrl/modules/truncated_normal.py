@@ -49,12 +49,21 @@ class TruncatedNormal(Distribution):
     Args:
         loc, scale: ``[*, A]`` (``scale`` is floored at 1e-6).
         low, high: bounds, broadcastable to ``loc`` (``low < high``; the actor checks it once at construction).
+
+    Computed in ``loc``'s dtype, which must be float32 or float64 (else ``TypeError``): in bfloat16 (or float16) the
+    clamp ``1 - 1e-6`` rounds to 1, and a sample far in a tail is then infinite
+    (:class:`~veorl_torchrl.modules.actor_critic.LatentActor` builds its distributions in float32 for a bf16 net).
     """
 
     arg_constraints = {"loc": constraints.real, "scale": constraints.positive}
     has_rsample = True
 
     def __init__(self, loc: Tensor, scale: Tensor, low: Tensor | float, high: Tensor | float) -> None:
+        if loc.dtype not in (torch.float32, torch.float64):
+            raise TypeError(
+                f"TruncatedNormal: loc has dtype {loc.dtype}; it needs float32 or float64 (in lower precision the "
+                "clamp 1 - 1e-6 rounds to 1 and samples can be infinite). Pass loc.float(), scale.float()."
+            )
         self.loc, self.scale = loc, scale.clamp_min(_EPS)
         self.low = torch.as_tensor(low, dtype=loc.dtype, device=loc.device)
         self.high = torch.as_tensor(high, dtype=loc.dtype, device=loc.device)

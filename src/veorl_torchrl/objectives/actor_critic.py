@@ -107,6 +107,10 @@ class ReturnScale(nn.Module):
     our actors collapse; the later updates are the same EMA). ``S`` and the update count are buffers, so they are in
     the state dict and a checkpoint restores them; :meth:`update` is called by the loss in training mode only.
 
+    ``S`` is a float buffer, so ``.to(torch.bfloat16)`` of the loss casts it too, and in bf16 (8 mantissa bits) a 1%
+    EMA step smaller than about a fifth of ``S`` rounds away: ``S`` stalls. After casting a loss to bf16, keep it in
+    float32 with ``loss.return_scale.float()`` (updates and the divisor then run in float32).
+
     Args:
         decay: the EMA's decay per update (0.99, DreamerV3's).
     """
@@ -342,11 +346,15 @@ class ImaginationActorLoss(KeyedLoss):
         return reward, task, intrinsic
 
     def _discounts(self, traj: TensorDict) -> Tensor:
-        """``gamma_t`` after each of the states ``s_0 .. s_{H-1}``: ``[N, H]``."""
+        """``gamma_t`` after each of the states ``s_0 .. s_{H-1}``: ``[N, H]``, in the features' dtype, or float32 for
+        bf16 features (bf16 would round ``gamma = 0.99`` to 0.988; the lambda-returns then run in float32 too). Under
+        autocast the features are float32 and the discount head's output is taken in the dtype it comes in."""
         features = traj["feature"][:, 1:]
+        dtype = torch.promote_types(features.dtype, torch.float32)
         if self.use_discount_head:
-            return self.gamma * torch.sigmoid(self.world_model.discount_head(features))
-        return torch.full(features.shape[:-1], self.gamma, device=features.device, dtype=features.dtype)
+            logits = self.world_model.discount_head(features)
+            return self.gamma * torch.sigmoid(logits if features.dtype == dtype else logits.to(dtype))
+        return torch.full(features.shape[:-1], self.gamma, device=features.device, dtype=dtype)
 
     def _imagine(self, start: TensorDict) -> tuple[TensorDict, dict]:
         """The rollout, plus what it computed that the loss reuses (for an unmodified TwoStreamImagination)."""
@@ -490,7 +498,8 @@ class ImaginationActorLoss(KeyedLoss):
             batch_size=reward.shape,
         )
         targets = estimator.value_estimate(data, next_value=next_value).squeeze(-1)
-        return targets, estimator.gamma.to(reward.device, reward.dtype).expand(reward.shape)
+        dtype = torch.promote_types(reward.dtype, torch.float32)  # as _discounts: no bf16 gamma
+        return targets, estimator.gamma.to(reward.device, dtype).expand(reward.shape)
 
     def forward(self, tensordict: TensorDictBase) -> TensorDict:
         start = TensorDict(
