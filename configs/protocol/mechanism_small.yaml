@@ -3,6 +3,8 @@
 # clips are the goal-seeking expert in a shifted look (a yellow disc on khaki instead of an orange square on navy),
 # action-free and reward-free. Controls: VeoRL without source clips, and VeoRL with a control source set of random
 # behaviour in the same shifted look (task reach-sparse-control: same target data, VeoRL only).
+# The committed results ran before preset=mechanism_small turned the BAN gate on; gate_verdicts.txt in the results
+# folder says which runs it would have stopped (a rerun now stops those after stage 1 and lists them).
 #   veorl benchmark mechanism_small --workers 2        # -> benchmarks/results/mechanism_small/
 # Settings chosen on the tuning seed only: configs/protocol/mechanism_small_tuning.yaml (seed 100).
 name: mechanism_small

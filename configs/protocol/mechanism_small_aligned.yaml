@@ -8,6 +8,8 @@
 #   (algorithm.behavior.intrinsic_states=mean, intrinsic_norm=task, omega=1.0), for VeoRL with and without source.
 # The same tasks, datasets, seeds and evaluation episodes as configs/protocol/mechanism_small.yaml, whose offline
 # DreamerV2 rows (unchanged by these options) are the comparison.
+# The committed results ran before preset=mechanism_small turned the BAN gate on; gate_verdicts.txt in the results
+# folder says which runs it would have stopped (a rerun now stops those after stage 1 and lists them).
 #   veorl benchmark mechanism_small_aligned --workers 2    # -> benchmarks/results/mechanism_small_aligned/
 name: mechanism_small_aligned
 algorithms:
