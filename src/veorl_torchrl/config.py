@@ -80,6 +80,8 @@ class ModelConfig:
 
     cnn_depth: int = 32
     encoder_kernel: int = 4  # 4, stride 2 (reference code); 3 is one reading of the paper's "Conv3-32"
+    # floating pixels in [-0.5, 0.5] (centered) or [0, 1] (unit: TorchRL's ToTensorImage); uint8 is [0, 255] always
+    pixel_range: str = "centered"
     deter_dim: int = 200
     hidden_dim: int = 200
     stoch_dim: int = 50
@@ -289,6 +291,7 @@ _CHOICES = {
     "model.stoch_type": ("gaussian", "categorical"),
     "model.ban_projection": ("identity", "mlp"),
     "model.ban_input": ("pair", "difference"),
+    "model.pixel_range": ("centered", "unit"),
     "model.code_restart": ("steps", "ema"),
     "model.behavior_head_mode": ("categorical", "regression"),
     "algorithm.name": ("veorl", "dreamerv2"),

@@ -18,23 +18,35 @@ from veorl_torchrl.modules.row_blocks import row_blocked
 __all__ = ["ConvDecoder", "ConvEncoder", "MLP", "MLPDecoder", "MLPEncoder", "preprocess_pixels"]
 
 
-def preprocess_pixels(pixels: Tensor, dtype: torch.dtype | None = None) -> Tensor:
+PIXEL_RANGES = ("centered", "unit")
+
+
+def preprocess_pixels(pixels: Tensor, dtype: torch.dtype | None = None, *, float_range: str = "centered") -> Tensor:
     """Map images to the model's input range ``[-0.5, 0.5]``, as ``dtype`` (None: float32 for uint8 images, the
     images' own dtype for floating ones).
 
     uint8 images are scaled as ``x / 255 - 0.5`` (in float32, or in float64 for ``dtype=torch.float64``, then cast
-    to ``dtype``); floating images are taken to be already in that range and only cast.
+    to ``dtype``). Floating images are read by ``float_range``: ``"centered"`` takes them to be in ``[-0.5, 0.5]``
+    already and only casts them; ``"unit"`` takes them in ``[0, 1]`` (TorchRL's ``ToTensorImage``) and shifts them
+    by ``-0.5``. Values outside the expected range raise (a wrong range would silently shift every image).
     """
+    if float_range not in PIXEL_RANGES:
+        raise ValueError(f"preprocess_pixels: float_range={float_range!r}; expected one of {list(PIXEL_RANGES)}.")
     if pixels.dtype == torch.uint8:
         scaled = pixels.to(torch.float64 if dtype == torch.float64 else torch.float32).div_(255.0).sub_(0.5)
         return scaled if dtype is None else scaled.to(dtype)
     if not pixels.is_floating_point():
         raise TypeError(f"pixels must be uint8 or floating point, got dtype {pixels.dtype}.")
-    if pixels.numel() and (pixels.amin() < -0.5 - 1e-3 or pixels.amax() > 0.5 + 1e-3):
+    low, high = (-0.5, 0.5) if float_range == "centered" else (0.0, 1.0)
+    if pixels.numel() and (pixels.amin() < low - 1e-3 or pixels.amax() > high + 1e-3):
+        other = "unit" if float_range == "centered" else "centered"
         raise ValueError(
-            f"float pixels must already be in [-0.5, 0.5] (got values in [{float(pixels.amin()):.3g}, "
-            f"{float(pixels.amax()):.3g}]); pass uint8 images in [0, 255] or scale them as x / 255 - 0.5."
+            f"float pixels must be in [{low:g}, {high:g}] with pixel_range={float_range!r} (got values in "
+            f"[{float(pixels.amin()):.3g}, {float(pixels.amax()):.3g}]); pass uint8 images in [0, 255], or build "
+            f"the world model with pixel_range={other!r} (model.pixel_range) if that is your images' range."
         )
+    if float_range == "unit":
+        pixels = pixels - 0.5
     return pixels if dtype is None else pixels.to(dtype)
 
 
@@ -54,6 +66,8 @@ class ConvEncoder(nn.Module):
         kernel_size: conv kernel (4).
         stride: conv stride (2).
         channels_last: run the convs in channels-last memory format (faster on CPU and GPU).
+        pixel_range: the range of floating inputs, ``"centered"`` (``[-0.5, 0.5]``) or ``"unit"`` (``[0, 1]``,
+            TorchRL's ``ToTensorImage``); see :func:`preprocess_pixels`. uint8 inputs are ``[0, 255]`` either way.
 
     Inputs are ``[*, C, H, W]`` images, uint8 (scaled by :func:`preprocess_pixels`) or float in
     ``[-0.5, 0.5]``, both cast to the convs' parameter dtype (so the encoder works after ``.to(torch.float64)`` or
@@ -76,8 +90,12 @@ class ConvEncoder(nn.Module):
         kernel_size: int = 4,
         stride: int = 2,
         channels_last: bool = True,
+        pixel_range: str = "centered",
     ) -> None:
         super().__init__()
+        if pixel_range not in PIXEL_RANGES:
+            raise ValueError(f"ConvEncoder: pixel_range={pixel_range!r}; expected one of {list(PIXEL_RANGES)}.")
+        self.pixel_range = pixel_range
         height, width = (image_size, image_size) if isinstance(image_size, int) else tuple(image_size)
         if num_layers is None:
             num_layers = _max_layers(min(height, width), kernel_size, stride, limit=4)
@@ -107,7 +125,8 @@ class ConvEncoder(nn.Module):
                 "the matching image_size / in_channels."
             )
         lead = pixels.shape[:-3]
-        x = preprocess_pixels(pixels, self.net[0].weight.dtype).reshape(-1, *self.image_shape)
+        x = preprocess_pixels(pixels, self.net[0].weight.dtype, float_range=self.pixel_range)
+        x = x.reshape(-1, *self.image_shape)
         if self.channels_last:
             x = x.contiguous(memory_format=torch.channels_last)
         return self.net(x).reshape(*lead, self.out_features)
@@ -155,6 +174,8 @@ class ConvDecoder(nn.Module):
         depth: decoder width (32).
         kernel_sizes: transposed-conv kernels; by default :func:`decoder_kernel_sizes` of ``image_size``.
         channels_last: run the convs in channels-last memory format.
+        pixel_range: the range of floating *target* frames (``"centered"`` or ``"unit"``, as the encoder's), which
+            :func:`~veorl_torchrl.objectives.sequence_terms.image_nll` maps to the model range before scoring.
 
     Inputs ``[*, in_features]``; outputs ``[*, C, H, W]`` means in the ``[-0.5, 0.5]`` pixel range.
     """
@@ -168,8 +189,12 @@ class ConvDecoder(nn.Module):
         depth: int = 32,
         kernel_sizes: Sequence[int] | None = None,
         channels_last: bool = True,
+        pixel_range: str = "centered",
     ) -> None:
         super().__init__()
+        if pixel_range not in PIXEL_RANGES:
+            raise ValueError(f"ConvDecoder: pixel_range={pixel_range!r}; expected one of {list(PIXEL_RANGES)}.")
+        self.pixel_range = pixel_range  # the range of the floating target frames its likelihood is scored on
         kernels = tuple(kernel_sizes) if kernel_sizes is not None else decoder_kernel_sizes(image_size)
         size = 1
         for k in kernels:

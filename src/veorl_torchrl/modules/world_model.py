@@ -133,6 +133,7 @@ def make_world_model(
     separate_ban_encoder: bool = False,
     separate_plan_decoder: bool = False,
     channels_last: bool = True,
+    pixel_range: Literal["centered", "unit"] = "centered",
 ) -> VeoRLWorldModel:
     """Build the full two-stream world model with the paper's sizes as defaults.
 
@@ -159,6 +160,8 @@ def make_world_model(
             copies it into ``encoder`` at the stage hand-over). False shares one encoder (paper).
         separate_plan_decoder: give the plan net its own decoder (reference code). False shares it (paper).
         channels_last: channels-last convs.
+        pixel_range: the range of floating pixel inputs and targets: ``"centered"`` (``[-0.5, 0.5]``) or
+            ``"unit"`` (``[0, 1]``, TorchRL's ``ToTensorImage``); uint8 frames are read as ``[0, 255]`` either way.
     """
     if obs_type == "pixels":
         encoder: nn.Module = ConvEncoder(
@@ -167,6 +170,7 @@ def make_world_model(
             depth=cnn_depth,
             kernel_size=encoder_kernel,
             channels_last=channels_last,
+            pixel_range=pixel_range,
         )
     elif obs_type == "vector":
         if obs_dim is None:
@@ -207,6 +211,7 @@ def make_world_model(
             out_channels=in_channels,
             depth=cnn_depth,
             channels_last=channels_last,
+            pixel_range=pixel_range,
         )
     else:
         decoder = MLPDecoder(feature_dim, obs_dim, hidden=units)

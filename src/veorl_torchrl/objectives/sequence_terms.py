@@ -33,7 +33,8 @@ def image_nll(decoder: nn.Module, features: Tensor, pixels: Tensor, mask: Tensor
     Args:
         decoder: features ``[N, F]`` -> images ``[N, C, H, W]``.
         features: ``[*, F]``.
-        pixels: target frames ``[*, C, H, W]`` (uint8 or float in ``[-0.5, 0.5]``).
+        pixels: target frames ``[*, C, H, W]``: uint8, or float in the decoder's ``pixel_range`` (``[-0.5, 0.5]``
+            unless the decoder says ``"unit"``).
         mask: boolean ``[*]`` or None.
     """
     if mask is not None:
@@ -41,7 +42,7 @@ def image_nll(decoder: nn.Module, features: Tensor, pixels: Tensor, mask: Tensor
         if features.shape[0] == 0:
             return features.sum() * 0.0
     pred = decoder(features)
-    target = preprocess_pixels(pixels)
+    target = preprocess_pixels(pixels, float_range=getattr(decoder, "pixel_range", "centered"))
     return gaussian_nll(pred, target, event_dims=target.dim() - features.dim() + 1).mean()
 
 
