@@ -99,6 +99,7 @@ def analyze(
     perplexity: float = 30.0,
     batch_frames: int = 512,
     stage1_labels: dict[str, Tensor] | None = None,
+    final_labels: dict[str, Tensor] | None = None,
     progress: bool = True,
 ) -> dict[str, Any]:
     """Label the target (and source) data with the BAN and write ``latent_behaviors.png`` and ``.json``.
@@ -117,6 +118,8 @@ def analyze(
         stage1_labels: per-frame codes of the data by ``"target"`` (and ``"source"``) as a checkpoint's
             ``ban_labels`` hold them (the BAN as stage 1 left it, :func:`labels_from_frames`): also described, the
             same way, in ``latent_behaviors_stage1.png`` (summary ``stage1``, or ``{"skipped": reason}``).
+        final_labels: the same per-frame codes of ``world_model``'s BAN, when the caller has them already
+            (:func:`analyze_run` labels each dataset once for this and its ``truth``); None labels the data here.
 
     Returns:
         The JSON summary: ``seed``, ``num_codes``, ``chunk_length``, ``target`` and ``source`` (None without
@@ -139,9 +142,16 @@ def analyze(
             "action chunks come from the target data: pass the target dataset (load_cache(..., kind='target'))."
         )
     out = Path(out_dir)
-    target = label_dataset(
-        world_model, target_data, batch_frames=batch_frames, progress=progress, desc="labelling target transitions"
-    )
+    num_codes = int(world_model.ban.num_codes)
+
+    def labelled(name: str, data: TensorDictBase) -> LatentLabels:
+        if final_labels is not None and name in final_labels:
+            return labels_from_frames(data, final_labels[name], num_codes)
+        return label_dataset(
+            world_model, data, batch_frames=batch_frames, progress=progress, desc=f"labelling {name} transitions"
+        )
+
+    target = labelled("target", target_data)
     if len(target) == 0:
         raise ValueError(
             f"analyze: target_data ({target_data.batch_size[0]} frames) has no transition inside an episode "
@@ -149,9 +159,7 @@ def analyze(
         )
     source = None
     if source_data is not None:
-        source = label_dataset(
-            world_model, source_data, batch_frames=batch_frames, progress=progress, desc="labelling source transitions"
-        )
+        source = labelled("source", source_data)
         if len(source) == 0:
             raise ValueError(
                 f"analyze: source_data ({source_data.batch_size[0]} frames) has no transition inside a clip; pass "
@@ -326,6 +334,11 @@ def analyze_run(
     source = caches["source"].data if "source" in caches else None
     out = run_dir if out_dir is None else Path(out_dir)
     stage1 = state["modules"].get("ban_labels")
+    # the final BAN's codes of every frame, computed once for the figure and for the truth reports
+    final = {
+        name: frame_labels(run.world_model, cache.data, progress=progress, desc=f"labelling {name} (final BAN)")
+        for name, cache in caches.items()
+    }
     summary = analyze(
         run.world_model,
         caches["target"].data,
@@ -333,11 +346,12 @@ def analyze_run(
         out_dir=out,
         seed=seed,
         stage1_labels=stage1,
+        final_labels=final,
         progress=progress,
         **kwargs,
     )
     data_dirs = {"target": cfg.data.target_dir, "source": cfg.data.source_dir}
-    summary["truth"] = truth_reports(run.world_model, caches, data_dirs, stage1, seed, progress)
+    summary["truth"] = truth_reports(int(run.world_model.ban.num_codes), caches, data_dirs, final, stage1, seed)
     summary["intrinsic"], intrinsic_figure = intrinsic_report(run, cfg, out, seed=seed)
     free_nats = cfg.algorithm.world_model.trunk.get("free_nats")
     summary["instruments"], instruments_figure = run_instruments(run_dir, out, free_nats=free_nats)
@@ -349,19 +363,20 @@ def analyze_run(
 
 
 def truth_reports(
-    world_model: VeoRLWorldModel,
+    num_codes: int,
     caches: dict,
     data_dirs: dict[str, str | None],
+    final_labels: dict[str, Tensor],
     stage1_labels: dict | None,
     seed: int,
-    progress: bool,
 ) -> dict[str, Any]:
     """:func:`~veorl_torchrl.analysis.hidden_truth.label_truth_report` of the target and source data with the
-    final BAN (``"final"``) and, when the checkpoint holds the labels cached at the stage hand-over
-    (``algorithm.world_model.cached_labels``), with the BAN as stage 1 left it (``"stage1"``). ``data_dirs`` maps
-    ``"target"`` / ``"source"`` to the dataset folders. Positions (both domains) and the source's actions come from
-    the hidden side files; the target's actions from its episodes. A set without side files (e.g. a target set
-    collected before they existed) gets ``position_nmi`` null, and ``missing_side_files`` counts its episodes."""
+    final BAN's per-frame codes ``final_labels`` (``"final"``) and, when the checkpoint holds the labels cached at
+    the stage hand-over (``algorithm.world_model.cached_labels``), with the BAN as stage 1 left it (``"stage1"``).
+    ``data_dirs`` maps ``"target"`` / ``"source"`` to the dataset folders. Positions (both domains) and the
+    source's actions come from the hidden side files; the target's actions from its episodes. A set without side
+    files (e.g. a target set collected before they existed) gets ``position_nmi`` null, and ``missing_side_files``
+    counts its episodes."""
     truth: dict[str, Any] = {}
     for name, cache in caches.items():
         where = (data_dirs[name], cache.files, cache.episode_starts, len(cache.data))
@@ -371,9 +386,8 @@ def truth_reports(
         else:
             actions, positions, missing = hidden_source_truth(*where)
         rows: dict[str, Any] = {"missing_side_files": missing}
-        final = frame_labels(world_model, cache.data, progress=progress, desc=f"labelling {name} (final BAN)")
-        args = dict(num_codes=int(world_model.ban.num_codes), actions=actions, positions=positions, seed=seed)
-        rows["final"] = label_truth_report(final, **args)
+        args = dict(num_codes=num_codes, actions=actions, positions=positions, seed=seed)
+        rows["final"] = label_truth_report(final_labels[name], **args)
         if stage1_labels is not None and name in stage1_labels:
             rows["stage1"] = label_truth_report(stage1_labels[name].long(), **args)
         truth[name] = rows
