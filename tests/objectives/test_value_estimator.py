@@ -138,7 +138,9 @@ def test_refusals_name_the_option():
 def test_an_estimator_instance_is_used_as_given():
     actor, loss, start = build(lmbda=0.0)
     default, _ = run(loss, start, actor)
-    loss.make_value_estimator(TD0Estimator(gamma=0.99, value_network=None))
+    estimator = TD0Estimator(gamma=0.99, value_network=None)
+    loss.make_value_estimator(estimator)
+    assert loss._value_estimator is estimator  # the instance itself, not a default-path fallback
     close(run(loss, start, actor)[0]["imagination", "target"], default["imagination", "target"])
 
 
