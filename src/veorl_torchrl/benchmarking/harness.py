@@ -236,7 +236,8 @@ def run_protocol(
     out_dir = Path(out_dir)
     check_out_dir(protocol, out_dir)
     builds, specs = datasets(protocol, out_dir), expand(protocol, out_dir)
-    done = {spec: run_status(spec.run_dir) in DONE_STATUSES for spec in specs}
+    before = {spec: run_status(spec.run_dir) for spec in specs}  # read once: finished / gated runs are skipped
+    done = {spec: before[spec] in DONE_STATUSES for spec in specs}
 
     if dry_run:
         print(f"# benchmark {protocol.name} into {out_dir} ({len(specs)} runs, {threads} threads each)")
@@ -245,9 +246,8 @@ def run_protocol(
         records = []
         for spec in specs:
             if done[spec]:
-                status = run_status(spec.run_dir)
-                print(f"# {status}, skipped: {spec.run_dir}")
-                records.append(_record(spec, status, skipped=True))
+                print(f"# {before[spec]}, skipped: {spec.run_dir}")
+                records.append(_record(spec, before[spec], skipped=True))
             else:
                 print(shlex.join(train_command(spec, threads, launcher)))
                 records.append(_record(spec, "planned"))
@@ -261,7 +261,7 @@ def run_protocol(
     pending = [spec for spec in specs if not done[spec]]
     for spec in specs:
         if done[spec]:
-            records_by_spec[spec] = _record(spec, run_status(spec.run_dir), skipped=True)
+            records_by_spec[spec] = _record(spec, before[spec], skipped=True)
 
     broken: dict[str, tuple[str, Path]] = {}  # task -> why its data is missing, the build's log
     needed = {spec.task for spec in pending if spec.command == "train"}  # reference runs read no dataset
