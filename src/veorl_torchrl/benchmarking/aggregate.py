@@ -83,26 +83,37 @@ def target_dataset_statistics(run_dir: str | os.PathLike) -> dict[str, Any]:
     return statistics if isinstance(statistics, dict) else {}
 
 
+def _run_metrics(out_dir: str | os.PathLike, status: str):
+    """``(metrics.json path, seed, metrics)`` of every run under ``<out_dir>/runs/<algorithm>/<task>/seed<k>/``
+    whose readable ``metrics.json`` has this ``status``, in path order (unreadable files are skipped)."""
+    for path in sorted(Path(out_dir, "runs").glob("*/*/seed*/metrics.json")):
+        match = _SEED_DIR.match(path.parent.name)
+        if match is None:
+            continue
+        try:
+            metrics = json.loads(path.read_text())
+        except (OSError, ValueError):
+            continue
+        if isinstance(metrics, dict) and metrics.get("status") == status:
+            yield path, int(match.group(1)), metrics
+
+
+def _run_identity(path: Path, seed: int) -> dict[str, Any]:
+    return {"algorithm": path.parent.parent.parent.name, "task": path.parent.parent.name, "seed": seed}
+
+
 def collect_gated(out_dir: str | os.PathLike) -> list[dict[str, Any]]:
     """The runs under ``<out_dir>/runs`` that the BAN gate stopped after stage 1 (``metrics.json`` status
     ``gated``): one row each with ``algorithm``, ``task``, ``seed``, ``run_dir`` and the gate's ``verdict``. They
     trained no policy, so they are not in the results table; the report lists them."""
-    rows = []
-    for path in sorted(Path(out_dir, "runs").glob("*/*/seed*/metrics.json")):
-        match = _SEED_DIR.match(path.parent.name)
-        try:
-            metrics = json.loads(path.read_text()) if match else None
-        except (OSError, ValueError):
-            continue
-        if isinstance(metrics, dict) and metrics.get("status") == "gated":
-            rows.append({
-                "algorithm": path.parent.parent.parent.name,
-                "task": path.parent.parent.name,
-                "seed": int(match.group(1)),
-                "run_dir": str(path.parent),
-                "verdict": metrics.get("gate", {}).get("verdict", metrics.get("reason")),
-            })  # fmt: skip
-    return rows
+    return [
+        {
+            **_run_identity(path, seed),
+            "run_dir": str(path.parent),
+            "verdict": metrics.get("gate", {}).get("verdict", metrics.get("reason")),
+        }
+        for path, seed, metrics in _run_metrics(out_dir, "gated")
+    ]
 
 
 def collect_results(out_dir: str | os.PathLike) -> list[dict[str, Any]]:
@@ -116,23 +127,12 @@ def collect_results(out_dir: str | os.PathLike) -> list[dict[str, Any]]:
     """
     out_dir = Path(out_dir)
     rows = []
-    for path in sorted((out_dir / "runs").glob("*/*/seed*/metrics.json")):
-        match = _SEED_DIR.match(path.parent.name)
-        if match is None:
-            continue
-        try:
-            metrics = json.loads(path.read_text())
-        except (OSError, ValueError):
-            continue
-        if not isinstance(metrics, dict) or metrics.get("status") != "finished":
-            continue
+    for path, seed, metrics in _run_metrics(out_dir, "finished"):
         final, episodes = metrics.get("final_eval", {}), metrics.get("final_eval_episodes", {})
         returns = [float(r) for r in episodes.get("returns", [])]
         successes = episodes.get("successes")
         rows.append({
-            "algorithm": path.parent.parent.parent.name,
-            "task": path.parent.parent.name,
-            "seed": int(match.group(1)),
+            **_run_identity(path, seed),
             "env": metrics.get("env"),
             "run_dir": str(path.parent),
             "success_rate": final.get("success_rate"),
