@@ -26,11 +26,11 @@ os.environ.setdefault("MUJOCO_GL", "egl")
 import numpy as np
 import torch
 
+from veorl_torchrl.collection.rollout import episode_seeds, run_episode
 from veorl_torchrl.data.cache import load_cache
 from veorl_torchrl.data.dataset_dir import episode_path
 from veorl_torchrl.data.episodes import write_episode
 from veorl_torchrl.data.replay import VeoRLBatchSampler, make_sequence_buffer
-from veorl_torchrl.data.rollout import episode_seeds, run_episode
 from veorl_torchrl.envs.registry import make_behaviour_policy, make_gym_env
 
 

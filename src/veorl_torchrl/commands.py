@@ -30,7 +30,7 @@ __all__ = [
 
 def collect(cfg: DictConfig) -> dict:
     """Collect a target dataset; prints and returns its metadata."""
-    from veorl_torchrl.data.collect import CollectConfig, collect_dataset
+    from veorl_torchrl.collection.collect import CollectConfig, collect_dataset
 
     options = OmegaConf.to_container(cfg, resolve=True)
     progress = options.pop("progress", True)
@@ -46,7 +46,7 @@ def collect(cfg: DictConfig) -> dict:
 
 def make_source(cfg: DictConfig) -> dict:
     """Simulate (or, with ``import.kind``, import) a source clip set; prints and returns its metadata."""
-    from veorl_torchrl.data.source_set import SourceSetConfig, build_source_set, import_videos
+    from veorl_torchrl.collection.source_set import SourceSetConfig, build_source_set, import_videos
 
     options = OmegaConf.to_container(cfg, resolve=True)
     progress = options.pop("progress", True)

@@ -9,7 +9,7 @@ import pytest
 
 pytest.importorskip("metaworld")
 
-from veorl_torchrl.data.collect import CollectConfig, collect_dataset  # noqa: E402
+from veorl_torchrl.collection.collect import CollectConfig, collect_dataset  # noqa: E402
 from veorl_torchrl.data.dataset_dir import episode_path  # noqa: E402
 from veorl_torchrl.data.episodes import read_episode  # noqa: E402
 

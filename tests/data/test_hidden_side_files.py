@@ -18,6 +18,7 @@ os.environ.setdefault("MUJOCO_GL", "egl")
 import numpy as np  # noqa: E402
 import pytest  # noqa: E402
 
+from veorl_torchrl.collection.source_set import SourceSetConfig, build_source_set, import_videos  # noqa: E402
 from veorl_torchrl.data.cache import load_cache  # noqa: E402
 from veorl_torchrl.data.dataset_dir import episode_path, read_metadata  # noqa: E402
 from veorl_torchrl.data.episodes import read_episode  # noqa: E402
@@ -28,7 +29,6 @@ from veorl_torchrl.data.hidden_side_files import (  # noqa: E402
     read_hidden,
     write_hidden,
 )
-from veorl_torchrl.data.source_set import SourceSetConfig, build_source_set, import_videos  # noqa: E402
 from veorl_torchrl.data.video import open_video_source  # noqa: E402
 from veorl_torchrl.envs.registry import source_scenes  # noqa: E402
 from veorl_torchrl.testing.synthetic import SOURCE_STYLE  # noqa: E402
@@ -197,8 +197,8 @@ sys.addaudithook(_OPENED)  # audit hooks cannot be removed; it records only whil
 def test_training_never_opens_a_side_file(synthetic_set, tmp_path):
     from hydra import compose, initialize_config_dir
 
+    from veorl_torchrl.collection.collect import CollectConfig, collect_dataset
     from veorl_torchrl.config import config_dir, register_configs
-    from veorl_torchrl.data.collect import CollectConfig, collect_dataset
     from veorl_torchrl.trainers.run import train
 
     target = tmp_path / "target"

@@ -7,12 +7,12 @@ import torch
 
 pytest.importorskip("metaworld")
 
+from veorl_torchrl.collection.collect import CollectConfig, collect_dataset  # noqa: E402
+from veorl_torchrl.collection.source_set import SourceSetConfig, build_source_set  # noqa: E402
 from veorl_torchrl.data import keys  # noqa: E402
-from veorl_torchrl.data.collect import CollectConfig, collect_dataset  # noqa: E402
 from veorl_torchrl.data.dataset_dir import read_metadata  # noqa: E402
 from veorl_torchrl.data.episodes import read_episode  # noqa: E402
 from veorl_torchrl.data.replay import VeoRLBatchSampler  # noqa: E402
-from veorl_torchrl.data.source_set import SourceSetConfig, build_source_set  # noqa: E402
 from veorl_torchrl.objectives import TwoStreamWorldModelLoss  # noqa: E402
 from veorl_torchrl.testing.tiny_models import tiny_world_model  # noqa: E402
 

@@ -6,11 +6,11 @@ import numpy as np
 import pytest
 from PIL import Image
 
+from veorl_torchrl.collection.source_set import SourceSetConfig, build_source_set, import_videos
 from veorl_torchrl.data import keys
 from veorl_torchrl.data.cache import load_cache
 from veorl_torchrl.data.dataset_dir import episode_path
 from veorl_torchrl.data.episodes import read_episode
-from veorl_torchrl.data.source_set import SourceSetConfig, build_source_set, import_videos
 
 
 def write_trajectory(folder, frames: int, colour: int) -> None:

@@ -16,12 +16,12 @@ import numpy as np  # noqa: E402
 import pytest  # noqa: E402
 
 from veorl_torchrl.analysis.hidden_truth import hidden_target_positions  # noqa: E402
+from veorl_torchrl.collection.collect import CollectConfig, collect_dataset  # noqa: E402
+from veorl_torchrl.collection.rollout import episode_seeds, run_episode  # noqa: E402
 from veorl_torchrl.data.cache import load_cache  # noqa: E402
-from veorl_torchrl.data.collect import CollectConfig, collect_dataset  # noqa: E402
 from veorl_torchrl.data.dataset_dir import complete_episode_indices, episode_path, list_episode_files  # noqa: E402
 from veorl_torchrl.data.episodes import read_episode  # noqa: E402
 from veorl_torchrl.data.hidden_side_files import HIDDEN_DIR, hidden_path, read_hidden  # noqa: E402
-from veorl_torchrl.data.rollout import episode_seeds, run_episode  # noqa: E402
 from veorl_torchrl.envs.hidden_position import with_target_position  # noqa: E402
 from veorl_torchrl.envs.registry import benchmark_of, make_behaviour_policy, make_gym_env  # noqa: E402
 from veorl_torchrl.testing.synthetic import TARGET_STYLE  # noqa: E402

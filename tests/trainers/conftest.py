@@ -7,9 +7,9 @@ from pathlib import Path
 import hydra
 import pytest
 
+from veorl_torchrl.collection.collect import CollectConfig, collect_dataset
+from veorl_torchrl.collection.source_set import SourceSetConfig, build_source_set
 from veorl_torchrl.config import register_configs, to_train_config
-from veorl_torchrl.data.collect import CollectConfig, collect_dataset
-from veorl_torchrl.data.source_set import SourceSetConfig, build_source_set
 
 CONFIG_DIR = Path(__file__).resolve().parents[2] / "configs"
 

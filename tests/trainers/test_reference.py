@@ -14,9 +14,9 @@ from torchrl.data import Bounded, Categorical, OneHot, Unbounded
 
 from veorl_torchrl.benchmarking import collect_results
 from veorl_torchrl.cli import main
+from veorl_torchrl.collection.collect import CollectConfig, collect_dataset
+from veorl_torchrl.collection.source_set import SourceSetConfig, build_source_set
 from veorl_torchrl.config import ConfigError
-from veorl_torchrl.data.collect import CollectConfig, collect_dataset
-from veorl_torchrl.data.source_set import SourceSetConfig, build_source_set
 from veorl_torchrl.envs.registry import make_gym_env
 from veorl_torchrl.trainers import hooks
 from veorl_torchrl.trainers.reference import POLICIES, ScriptedPolicy, evaluate_reference, noop_action

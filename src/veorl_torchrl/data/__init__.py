@@ -1,7 +1,7 @@
-"""Data: key names, the episode format, dataset caches, replay buffers, collection and source-clip sets.
+"""Data: key names, the episode format, dataset caches, replay buffers, the TorchRL layout adapter, video loaders.
 
-Heavier pieces (collection, which imports the simulators' registry; the video loaders) are imported from
-their modules: ``veorl_torchrl.data.collect``, ``veorl_torchrl.data.source_set``, ``veorl_torchrl.data.video``.
+``data`` imports no simulator: collection and source-set building, which drive the envs, live one layer up in
+:mod:`veorl_torchrl.collection`. The video loaders are imported from :mod:`veorl_torchrl.data.video`.
 """
 
 from veorl_torchrl.data import keys

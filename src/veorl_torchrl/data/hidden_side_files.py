@@ -3,8 +3,8 @@
 Source clips are action-free, and training must stay so. But when a clip set is simulated the actions that made
 each clip are known, and diagnosing what the behaviour abstraction network learned (do its latent behaviours
 follow the hidden actions? does the plan net predict where the object goes?) needs them, and the position of
-what moves, in both domains. So the source-set builder (:func:`veorl_torchrl.data.source_set.build_source_set`)
-and the target collector (:func:`veorl_torchrl.data.collect.collect_dataset`) both write, next to the episodes::
+what moves, in both domains. So the source-set builder (:func:`veorl_torchrl.collection.source_set.build_source_set`)
+and the target collector (:func:`veorl_torchrl.collection.collect.collect_dataset`) both write, next to the episodes::
 
     <out_dir>/episodes/ep_000007.npz          the episode: what training reads (unchanged by the side file)
     <out_dir>/episodes/ep_000007.json         its seeds, length and statistics

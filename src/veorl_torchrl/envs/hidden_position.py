@@ -1,8 +1,8 @@
 """Expose the moving object's / agent's position of a source scene's or target task's env, for hidden side files only.
 
-The source-set builder (:mod:`veorl_torchrl.data.source_set`) records, next to each action-free clip, the actions
+The source-set builder (:mod:`veorl_torchrl.collection.source_set`) records, next to each action-free clip, the actions
 that made it and, where the simulator has it cheaply, the position of what moves; the target collector
-(:mod:`veorl_torchrl.data.collect`) records that position for each target episode
+(:mod:`veorl_torchrl.collection.collect`) records that position for each target episode
 (:mod:`veorl_torchrl.data.hidden_side_files`); training never reads them. An env offers that position through a
 method ``hidden_position() -> np.ndarray`` anywhere in its wrapper chain (found with ``get_wrapper_attr``).
 :class:`~veorl_torchrl.envs.synthetic.SyntheticReach` defines it itself; for the other simulators

@@ -3,7 +3,7 @@
 The source domain is :data:`~veorl_torchrl.testing.synthetic.SOURCE_STYLE` (a larger yellow disc on khaki, a
 magenta goal marker; the target is an orange square on navy), with the same dynamics and episode length as
 ``synthetic/reach``. Two scene sets (``SourceScene.info["scene_set"]``, see
-:func:`veorl_torchrl.data.source_set.build_source_set`):
+:func:`veorl_torchrl.collection.source_set.build_source_set`):
 
 * ``default`` (what ``veorl make_source benchmark=synthetic`` builds): ``synthetic/source/expert``, the
   goal-seeking expert with a little noise (:class:`~veorl_torchrl.envs.synthetic_policies.SyntheticReachPolicy`):

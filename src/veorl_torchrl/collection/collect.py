@@ -29,6 +29,9 @@ from typing import Any
 import gymnasium as gym
 import numpy as np
 
+from veorl_torchrl.collection.job_pool import run_jobs
+from veorl_torchrl.collection.preview import write_preview
+from veorl_torchrl.collection.rollout import episode_seeds, run_episode
 from veorl_torchrl.data.dataset_dir import (
     complete_episode_indices,
     episode_path,
@@ -44,9 +47,6 @@ from veorl_torchrl.data.hidden_side_files import (
     hidden_path,
     write_hidden,
 )
-from veorl_torchrl.data.job_pool import run_jobs
-from veorl_torchrl.data.preview import write_preview
-from veorl_torchrl.data.rollout import episode_seeds, run_episode
 from veorl_torchrl.envs.hidden_position import with_target_position
 from veorl_torchrl.envs.registry import RECIPES, benchmark_of, env_config, make_behaviour_policy, make_gym_env
 

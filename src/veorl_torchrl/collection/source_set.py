@@ -22,7 +22,10 @@ from typing import Any
 import numpy as np
 from tqdm.auto import tqdm
 
-from veorl_torchrl.data.collect import check_same_settings, package_versions, quiet_worker_warnings
+from veorl_torchrl.collection.collect import check_same_settings, package_versions, quiet_worker_warnings
+from veorl_torchrl.collection.job_pool import run_jobs
+from veorl_torchrl.collection.preview import write_preview
+from veorl_torchrl.collection.rollout import episode_seeds, run_episode
 from veorl_torchrl.data.dataset_dir import (
     complete_episode_indices,
     episode_path,
@@ -39,10 +42,7 @@ from veorl_torchrl.data.hidden_side_files import (
     hidden_path,
     write_hidden,
 )
-from veorl_torchrl.data.job_pool import run_jobs
 from veorl_torchrl.data.load_report import LoadReport
-from veorl_torchrl.data.preview import write_preview
-from veorl_torchrl.data.rollout import episode_seeds, run_episode
 from veorl_torchrl.data.video import open_video_source
 from veorl_torchrl.envs.registry import BENCHMARKS, source_scenes
 
