@@ -25,6 +25,7 @@ __all__ = [
     "make_behaviour_policy",
     "make_gym_env",
     "make_torchrl_env",
+    "paper_omega",
     "source_scenes",
 ]
 
@@ -40,6 +41,10 @@ class _Benchmark:
     source_factory: str
     source_module: str
     has_task: bool
+    # The paper's intrinsic-reward weight omega for this benchmark (Table: "omega in Eq. 6"; the reference code has
+    # no omega, i.e. 1): 0.05 Meta-World, 0.1 CARLA (highway stands in), 1e-5 MineDojo (Crafter stands in); the
+    # synthetic world pays a dense distance reward of Meta-World's scale per step, so it takes Meta-World's value.
+    omega: float
 
 
 BENCHMARKS: dict[str, _Benchmark] = {
@@ -53,6 +58,7 @@ BENCHMARKS: dict[str, _Benchmark] = {
         "metaworld_source_scenes",
         "veorl_torchrl.envs.metaworld_source",
         True,
+        0.05,
     ),
     "highway": _Benchmark(
         "veorl_torchrl.envs.highway",
@@ -64,6 +70,7 @@ BENCHMARKS: dict[str, _Benchmark] = {
         "highway_source_scenes",
         "veorl_torchrl.envs.highway_source",
         False,
+        0.1,
     ),
     "crafter": _Benchmark(
         "veorl_torchrl.envs.crafter",
@@ -75,6 +82,7 @@ BENCHMARKS: dict[str, _Benchmark] = {
         "crafter_source_scenes",
         "veorl_torchrl.envs.crafter_source",
         True,
+        1e-5,
     ),
     "synthetic": _Benchmark(
         "veorl_torchrl.envs.synthetic",
@@ -86,6 +94,7 @@ BENCHMARKS: dict[str, _Benchmark] = {
         "synthetic_source_scenes",
         "veorl_torchrl.envs.synthetic_source",
         True,
+        0.05,
     ),
 }
 
@@ -103,6 +112,13 @@ def _parse(name: str) -> tuple[str, _Benchmark, str | None]:
     if not spec.has_task and task:
         raise ValueError(f"env={name!r}: {benchmark} takes no task; use env='{benchmark}' and scenario arguments.")
     return benchmark, spec, task or None
+
+
+def paper_omega(benchmark: str) -> float:
+    """The paper's intrinsic-reward weight omega for ``benchmark`` (``"metaworld"``, ``"highway"``, ...)."""
+    if benchmark not in BENCHMARKS:
+        raise ValueError(f"benchmark={benchmark!r}: unknown; expected one of {list(BENCHMARKS)}.")
+    return BENCHMARKS[benchmark].omega
 
 
 def benchmark_of(name: str) -> str:
