@@ -31,14 +31,14 @@ from veorl_torchrl.data.cache import load_cache
 from veorl_torchrl.data.dataset_dir import episode_path
 from veorl_torchrl.data.episodes import write_episode
 from veorl_torchrl.data.replay import VeoRLBatchSampler, make_sequence_buffer
-from veorl_torchrl.envs.registry import make_behaviour_policy, make_gym_env
+from veorl_torchrl.envs.registry import make_behavior_policy, make_gym_env
 
 
 def collection_speed(task: str, episodes: int, fast_render: bool, out_dir: Path) -> tuple[float, int, float]:
     """Steps/s of whole episodes (reset, step, render, policy, recording, compressed write), env built first."""
     start = time.perf_counter()
     env = make_gym_env(f"metaworld/{task}", seed=0, image_size=64, fast_render=fast_render)
-    policy = make_behaviour_policy(f"metaworld/{task}", "medium")
+    policy = make_behavior_policy(f"metaworld/{task}", "medium")
     built = time.perf_counter() - start
     steps = 0
     start = time.perf_counter()

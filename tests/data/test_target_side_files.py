@@ -23,7 +23,7 @@ from veorl_torchrl.data.dataset_dir import complete_episode_indices, episode_pat
 from veorl_torchrl.data.episodes import read_episode  # noqa: E402
 from veorl_torchrl.data.hidden_side_files import HIDDEN_DIR, hidden_path, read_hidden  # noqa: E402
 from veorl_torchrl.envs.hidden_position import with_target_position  # noqa: E402
-from veorl_torchrl.envs.registry import benchmark_of, make_behaviour_policy, make_gym_env  # noqa: E402
+from veorl_torchrl.envs.registry import benchmark_of, make_behavior_policy, make_gym_env  # noqa: E402
 from veorl_torchrl.testing.synthetic import TARGET_STYLE  # noqa: E402
 
 EPISODES, STEPS, SIZE = 3, 8, 32
@@ -80,7 +80,7 @@ def test_each_target_episode_gets_a_side_file_with_the_env_positions(target_set,
 
 def test_episode_files_are_what_they_were_without_side_files(target_set):
     root, metadata = target_set
-    policy = make_behaviour_policy("synthetic/reach", "random")
+    policy = make_behavior_policy("synthetic/reach", "random")
     env = make_gym_env("synthetic/reach", seed=0, image_size=SIZE)
     for stats in metadata["episodes"]:
         episode = read_episode(episode_path(root, stats["index"]))

@@ -11,7 +11,7 @@ import pytest
 import torch
 from crafter import constants, engine
 
-from veorl_torchrl.envs.behaviour import BehaviourPolicy
+from veorl_torchrl.envs.behavior import BehaviorPolicy
 from veorl_torchrl.envs.crafter import CRAFTER_TASKS, make_crafter_env, make_crafter_gym
 from veorl_torchrl.envs.crafter_policies import CrafterPlanner, CrafterScriptedAgent, make_crafter_policy
 from veorl_torchrl.envs.crafter_source import SOURCE_SEED_OFFSET, crafter_source_scenes
@@ -63,7 +63,7 @@ def test_scripted_agent_collects_wood_quickly_then_the_episode_terminates():
     env = make_crafter_gym("harvest_log", seed=0, count=1)
     obs, info = env.reset()
     agent = CrafterScriptedAgent(epsilon=0.0)
-    assert isinstance(agent, BehaviourPolicy)
+    assert isinstance(agent, BehaviorPolicy)
     agent.reset(env, np.random.default_rng(0))
     rewards = []
     while len(rewards) < 60:

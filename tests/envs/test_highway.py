@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 import torch
 
-from veorl_torchrl.envs.behaviour import BehaviourPolicy
+from veorl_torchrl.envs.behavior import BehaviorPolicy
 from veorl_torchrl.envs.highway import CRASH_COEF, STEER_COEF, VEHICLE_MASS, make_highway_env, make_highway_gym
 from veorl_torchrl.envs.highway_policies import make_highway_policy
 from veorl_torchrl.envs.highway_source import highway_source_scenes
@@ -124,7 +124,7 @@ def test_expert_medium_and_random_policies(env):
     rng = np.random.default_rng(0)
     obs, info = env.reset(seed=1)
     expert = make_highway_policy("expert")
-    assert isinstance(expert, BehaviourPolicy)
+    assert isinstance(expert, BehaviorPolicy)
     expert.reset(env, rng)
     rewards = []
     for _ in range(25):

@@ -10,7 +10,7 @@ import numpy as np  # noqa: E402
 import pytest  # noqa: E402
 import torch  # noqa: E402
 
-from veorl_torchrl.envs.behaviour import BehaviourPolicy, RandomPolicy  # noqa: E402
+from veorl_torchrl.envs.behavior import BehaviorPolicy, RandomPolicy  # noqa: E402
 from veorl_torchrl.envs.franka_kitchen import franka_kitchen_scene  # noqa: E402
 from veorl_torchrl.envs.metaworld import (  # noqa: E402
     PAPER_TASKS,
@@ -178,7 +178,7 @@ def test_medium_policy_is_reproducible_from_the_rng():
 
     def actions(seed: int) -> tuple[dict, np.ndarray]:
         policy = make_metaworld_policy("plate-slide", "medium")
-        assert isinstance(policy, BehaviourPolicy)
+        assert isinstance(policy, BehaviorPolicy)
         params = policy.reset(env, np.random.default_rng(seed))
         return params, np.stack([policy(obs, info) for _ in range(5)])
 

@@ -7,15 +7,15 @@ import pytest
 import torch
 from torchrl.envs.utils import check_env_specs
 
-from veorl_torchrl.envs.behaviour import BehaviourPolicy, RandomPolicy
-from veorl_torchrl.envs.registry import make_behaviour_policy, make_gym_env, make_torchrl_env, source_scenes
+from veorl_torchrl.envs.behavior import BehaviorPolicy, RandomPolicy
+from veorl_torchrl.envs.registry import make_behavior_policy, make_gym_env, make_torchrl_env, source_scenes
 from veorl_torchrl.envs.synthetic import SUCCESS_RADIUS, SyntheticReach, make_synthetic_gym
 from veorl_torchrl.envs.synthetic_frames import base_frame, draw_object, move
 from veorl_torchrl.envs.synthetic_policies import SyntheticReachPolicy, evaluate_policy, make_synthetic_policy
 from veorl_torchrl.testing.synthetic import SOURCE_STYLE, TARGET_STYLE, render_frames, rollout
 
 
-def _roll(env: SyntheticReach, policy: BehaviourPolicy, seed: int, steps: int | None = None):
+def _roll(env: SyntheticReach, policy: BehaviorPolicy, seed: int, steps: int | None = None):
     """Positions, goal, actions, rewards, successes and frames of one episode (rows aligned with the frames)."""
     obs, info = env.reset(seed=seed)
     policy.reset(env, np.random.default_rng(seed))
@@ -174,9 +174,9 @@ def test_expert_succeeds_far_more_often_than_random():
 
 
 def test_recipes_and_errors():
-    assert isinstance(make_behaviour_policy("synthetic/reach", "random"), RandomPolicy)
-    expert = make_behaviour_policy("synthetic/reach", "expert")
-    medium = make_behaviour_policy("synthetic/reach", "medium")
+    assert isinstance(make_behavior_policy("synthetic/reach", "random"), RandomPolicy)
+    expert = make_behavior_policy("synthetic/reach", "expert")
+    medium = make_behavior_policy("synthetic/reach", "medium")
     assert isinstance(expert, SyntheticReachPolicy) and expert.goal_offset_std == 0.0
     assert medium.goal_offset_std > 0 and medium.action_noise_std > expert.action_noise_std
     with pytest.raises(ValueError, match="unknown synthetic behaviour recipe 'great'"):

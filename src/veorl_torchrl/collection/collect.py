@@ -48,7 +48,7 @@ from veorl_torchrl.data.hidden_side_files import (
     write_hidden,
 )
 from veorl_torchrl.envs.hidden_position import with_target_position
-from veorl_torchrl.envs.registry import RECIPES, benchmark_of, env_config, make_behaviour_policy, make_gym_env
+from veorl_torchrl.envs.registry import RECIPES, benchmark_of, env_config, make_behavior_policy, make_gym_env
 
 __all__ = [
     "CollectConfig",
@@ -151,7 +151,7 @@ def _init_worker(cfg: dict[str, Any]) -> None:
     env = make_gym_env(cfg["env"], seed=cfg["seed"], image_size=cfg["image_size"], **cfg["env_kwargs"])
     # Records the position per frame for the hidden side file; the episode itself is unchanged.
     env = HiddenStateRecorder(with_target_position(env, benchmark_of(cfg["env"])))
-    policy = make_behaviour_policy(cfg["env"], cfg["recipe"], **cfg["policy_kwargs"])
+    policy = make_behavior_policy(cfg["env"], cfg["recipe"], **cfg["policy_kwargs"])
     _WORKER.update(cfg=cfg, env=env, policy=policy)
 
 

@@ -13,7 +13,7 @@ from typing import Any
 import gymnasium as gym
 import numpy as np
 
-from veorl_torchrl.envs.behaviour import BehaviourPolicy
+from veorl_torchrl.envs.behavior import BehaviorPolicy
 
 __all__ = ["episode_seeds", "run_episode"]
 
@@ -53,7 +53,7 @@ def _encode_action(action: Any, space: gym.Space) -> np.ndarray:
 
 def run_episode(
     env: gym.Env,
-    policy: BehaviourPolicy,
+    policy: BehaviorPolicy,
     *,
     env_seed: int,
     rng: np.random.Generator,
@@ -66,7 +66,7 @@ def run_episode(
 
     Args:
         env: a pixel env (``obs["pixels"]`` uint8 ``(3, H, W)``).
-        policy: a :class:`~veorl_torchrl.envs.behaviour.BehaviourPolicy`; ``reset(env, rng)`` is called after
+        policy: a :class:`~veorl_torchrl.envs.behavior.BehaviorPolicy`; ``reset(env, rng)`` is called after
             ``env.reset(seed=env_seed)``.
         env_seed, rng: from :func:`episode_seeds`.
         max_steps: stop after this many steps (the clip is then truncated, ``is_terminal`` stays false).

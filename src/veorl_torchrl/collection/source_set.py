@@ -2,7 +2,7 @@
 
 Both write a dataset directory in the episode format (``metadata.json`` + ``episodes/ep_{i:06d}.npz``) whose
 files hold ``image`` and ``is_first`` only: no actions, no rewards. ``build_source_set`` rolls the benchmark's
-:class:`~veorl_torchrl.envs.behaviour.SourceScene` s (another embodiment, camera, layout, colouring; never the
+:class:`~veorl_torchrl.envs.behavior.SourceScene` s (another embodiment, camera, layout, colouring; never the
 target task), cycling through them clip by clip; it resumes like dataset collection. ``import_videos`` converts
 anything a :mod:`veorl_torchrl.data.video` loader reads (video folders, BridgeData, NuScenes, npz, LeRobot).
 

@@ -5,11 +5,11 @@ The benchmark modules (``envs.metaworld``, ``envs.highway``, ``envs.crafter`` an
 registry (``make_torchrl_env("metaworld/button-press", seed=0)``) or import them directly.
 """
 
-from veorl_torchrl.envs.behaviour import BehaviourPolicy, RandomPolicy, SourceScene
+from veorl_torchrl.envs.behavior import BehaviorPolicy, RandomPolicy, SourceScene
 from veorl_torchrl.envs.registry import (
     BENCHMARKS,
     RECIPES,
-    make_behaviour_policy,
+    make_behavior_policy,
     make_gym_env,
     make_torchrl_env,
     source_scenes,
@@ -20,12 +20,28 @@ __all__ = [
     "BENCHMARKS",
     "RECIPES",
     "ArrayInfo",
-    "BehaviourPolicy",
+    "BehaviorPolicy",
     "RandomPolicy",
     "SourceScene",
-    "make_behaviour_policy",
+    "make_behavior_policy",
     "make_gym_env",
     "make_torchrl_env",
     "source_scenes",
     "to_torchrl_env",
 ]
+
+_RENAMED = {"BehaviourPolicy": "BehaviorPolicy", "make_behaviour_policy": "make_behavior_policy"}
+
+
+def __getattr__(name: str):
+    """The old British-spelled names, for one release (with a DeprecationWarning)."""
+    if name in _RENAMED:
+        import warnings
+
+        warnings.warn(
+            f"veorl_torchrl.envs.{name} is renamed {_RENAMED[name]}; the old name goes in the next release.",
+            DeprecationWarning,
+            stacklevel=2,
+        )
+        return globals()[_RENAMED[name]]
+    raise AttributeError(f"module 'veorl_torchrl.envs' has no attribute {name!r}")

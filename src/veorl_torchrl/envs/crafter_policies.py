@@ -32,7 +32,7 @@ import crafter
 import gymnasium as gym
 import numpy as np
 
-from veorl_torchrl.envs.behaviour import RECIPES, BehaviourPolicy, RandomPolicy
+from veorl_torchrl.envs.behavior import RECIPES, BehaviorPolicy, RandomPolicy
 from veorl_torchrl.envs.crafter import CRAFTER_ACTIONS, CRAFTER_TASKS
 
 __all__ = [
@@ -385,7 +385,7 @@ class CrafterExplorer:
         return self._planner.explore()
 
 
-def make_crafter_policy(task: str, recipe: str) -> BehaviourPolicy:
+def make_crafter_policy(task: str, recipe: str) -> BehaviorPolicy:
     """A behaviour policy for a ``make_crafter_gym(task)`` env.
 
     Args:

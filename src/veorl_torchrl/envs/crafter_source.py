@@ -15,7 +15,7 @@ from functools import partial
 import gymnasium as gym
 import numpy as np
 
-from veorl_torchrl.envs.behaviour import SourceScene
+from veorl_torchrl.envs.behavior import SourceScene
 from veorl_torchrl.envs.crafter import make_crafter_gym
 from veorl_torchrl.envs.crafter_policies import CrafterAchievementHunter, CrafterExplorer
 from veorl_torchrl.envs.frame_transforms import night as _night

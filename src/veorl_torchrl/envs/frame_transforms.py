@@ -1,6 +1,6 @@
 """Colour transforms of ``uint8 (3, H, W)`` frames for source-clip "looks" (night, dusk, hue shifts).
 
-Each has the ``frame_transform`` signature of :class:`~veorl_torchrl.envs.behaviour.SourceScene`:
+Each has the ``frame_transform`` signature of :class:`~veorl_torchrl.envs.behavior.SourceScene`:
 ``(frame, rng) -> frame``; randomness (sensor noise) comes from ``rng`` so clips are reproducible.
 """
 

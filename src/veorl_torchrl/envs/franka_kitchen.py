@@ -23,7 +23,7 @@ import gymnasium as gym  # noqa: E402
 import numpy as np  # noqa: E402
 
 from veorl_torchrl.envs import rendering  # noqa: E402
-from veorl_torchrl.envs.behaviour import SourceScene  # noqa: E402
+from veorl_torchrl.envs.behavior import SourceScene  # noqa: E402
 
 __all__ = ["FrankaKitchenPixels", "SmoothRandomPolicy", "franka_kitchen_scene"]
 
@@ -152,7 +152,7 @@ class FrankaKitchenPixels(gym.Env):
 class SmoothRandomPolicy:
     """Smooth random "play" actions: ``a <- clip(decay * a + scale * eps, low, high)``, ``eps ~ N(0, I)``.
 
-    Implements :class:`~veorl_torchrl.envs.behaviour.BehaviourPolicy` for any ``Box`` action space; the
+    Implements :class:`~veorl_torchrl.envs.behavior.BehaviorPolicy` for any ``Box`` action space; the
     action starts at 0 each episode and the noise comes from the collection RNG.
 
     Args:
@@ -208,7 +208,7 @@ def franka_kitchen_scene(
         scale: Innovation std of the play policy.
 
     Returns:
-        The :class:`~veorl_torchrl.envs.behaviour.SourceScene`; ``make_env(seed)`` builds a fresh env and
+        The :class:`~veorl_torchrl.envs.behavior.SourceScene`; ``make_env(seed)`` builds a fresh env and
         ``make_policy()`` a fresh policy.
     """
 

@@ -24,7 +24,7 @@ from typing import Any
 import gymnasium as gym
 import numpy as np
 
-from veorl_torchrl.envs.behaviour import SourceScene
+from veorl_torchrl.envs.behavior import SourceScene
 
 __all__ = ["HiddenPosition", "Probe", "with_hidden_position", "with_target_position"]
 

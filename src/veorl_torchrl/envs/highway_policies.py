@@ -29,7 +29,7 @@ import gymnasium as gym
 import numpy as np
 from highway_env.vehicle.behavior import IDMVehicle
 
-from veorl_torchrl.envs.behaviour import RECIPES, BehaviourPolicy, RandomPolicy
+from veorl_torchrl.envs.behavior import RECIPES, BehaviorPolicy, RandomPolicy
 
 __all__ = [
     "EXPERT_TARGET_SPEED",
@@ -166,7 +166,7 @@ class HighwayShadowExpert:
         return action[::-1].copy() if self._flip else action
 
 
-def make_highway_policy(recipe: str) -> BehaviourPolicy:
+def make_highway_policy(recipe: str) -> BehaviorPolicy:
     """A behaviour policy for ``make_highway_gym`` envs.
 
     Args:

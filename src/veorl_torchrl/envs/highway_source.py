@@ -20,7 +20,7 @@ from typing import Any
 import gymnasium as gym
 import numpy as np
 
-from veorl_torchrl.envs.behaviour import SourceScene
+from veorl_torchrl.envs.behavior import SourceScene
 from veorl_torchrl.envs.frame_transforms import dusk, hue_rotation, night
 from veorl_torchrl.envs.hidden_position import with_hidden_position
 from veorl_torchrl.envs.highway import HighwayRenderPixels, pixel_render_config

@@ -11,7 +11,7 @@ The env is built on the raw ``metaworld.env_dict.ALL_V3_ENVIRONMENTS[task]`` cla
   gives exactly the upright, arm-on-the-left frames of mujoco-py-era datasets (APV, DreamerV2, VeoRL);
 * fast rendering (:func:`~veorl_torchrl.envs.rendering.fast_render`): about 15x faster at 64x64.
 
-Observations follow the package's pixel convention (see :mod:`veorl_torchrl.envs.behaviour`): a ``Dict`` with
+Observations follow the package's pixel convention (see :mod:`veorl_torchrl.envs.behavior`): a ``Dict`` with
 ``"pixels"`` (``uint8``, ``(3, H, W)``) and ``"state"`` (``float32``, ``(39,)``). ``info["success"]`` is a
 float 0/1 per step; episode success is "success at any step". Episodes are truncated at
 ``max_episode_steps`` (500) and never terminate. Rewards are Meta-World v3's shaped reward (0 to 10 per step),

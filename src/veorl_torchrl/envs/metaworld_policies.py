@@ -22,7 +22,7 @@ import gymnasium as gym  # noqa: E402
 import numpy as np  # noqa: E402
 from metaworld.policies import ENV_POLICY_MAP  # noqa: E402
 
-from veorl_torchrl.envs.behaviour import RECIPES, BehaviourPolicy, RandomPolicy, run_episodes  # noqa: E402
+from veorl_torchrl.envs.behavior import RECIPES, BehaviorPolicy, RandomPolicy, run_episodes  # noqa: E402
 from veorl_torchrl.envs.metaworld import MetaWorldPixels, resolve_task  # noqa: E402
 
 __all__ = [
@@ -71,7 +71,7 @@ def _silence_expert_warnings() -> None:
 class MetaWorldScriptedPolicy:
     """Meta-World's scripted expert with a per-episode perception offset and per-step action noise.
 
-    Implements :class:`~veorl_torchrl.envs.behaviour.BehaviourPolicy`. With both stds at 0 it is the expert.
+    Implements :class:`~veorl_torchrl.envs.behavior.BehaviorPolicy`. With both stds at 0 it is the expert.
 
     Args:
         task: Task name, with or without ``-v3``.
@@ -131,7 +131,7 @@ class MetaWorldScriptedPolicy:
         return np.clip(action, -1.0, 1.0).astype(np.float32)
 
 
-def make_metaworld_policy(task: str, recipe: str, *, obs_offset_std: float | None = None) -> BehaviourPolicy:
+def make_metaworld_policy(task: str, recipe: str, *, obs_offset_std: float | None = None) -> BehaviorPolicy:
     """Build a behaviour policy for a Meta-World task from a recipe name.
 
     Args:
@@ -167,7 +167,7 @@ def make_metaworld_policy(task: str, recipe: str, *, obs_offset_std: float | Non
 
 def evaluate_state_only(
     task: str,
-    policy: BehaviourPolicy,
+    policy: BehaviorPolicy,
     *,
     episodes: int,
     seed: int,

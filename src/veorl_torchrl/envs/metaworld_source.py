@@ -18,7 +18,7 @@ from functools import partial  # noqa: E402
 import gymnasium as gym  # noqa: E402
 import numpy as np  # noqa: E402
 
-from veorl_torchrl.envs.behaviour import SourceScene  # noqa: E402
+from veorl_torchrl.envs.behavior import SourceScene  # noqa: E402
 from veorl_torchrl.envs.hidden_position import with_hidden_position  # noqa: E402
 from veorl_torchrl.envs.metaworld import CAMERAS, PAPER_TASKS, MetaWorldPixels, resolve_task  # noqa: E402
 from veorl_torchrl.envs.metaworld_policies import MetaWorldScriptedPolicy  # noqa: E402
@@ -84,7 +84,7 @@ def metaworld_source_scenes(
     max_episode_steps: int = 500,
     kitchen: bool = True,
 ) -> list[SourceScene]:
-    """One :class:`~veorl_torchrl.envs.behaviour.SourceScene` per (task, camera) pair, plus Franka Kitchen play.
+    """One :class:`~veorl_torchrl.envs.behavior.SourceScene` per (task, camera) pair, plus Franka Kitchen play.
 
     Args:
         image_size: Side of the square frames.

@@ -15,14 +15,14 @@ from typing import Any
 import gymnasium as gym
 from torchrl.envs import EnvBase
 
-from veorl_torchrl.envs.behaviour import RECIPES, BehaviourPolicy, SourceScene
+from veorl_torchrl.envs.behavior import RECIPES, BehaviorPolicy, SourceScene
 
 __all__ = [
     "BENCHMARKS",
     "RECIPES",
     "benchmark_of",
     "env_config",
-    "make_behaviour_policy",
+    "make_behavior_policy",
     "make_gym_env",
     "make_torchrl_env",
     "paper_omega",
@@ -171,7 +171,7 @@ def make_torchrl_env(name: str, *, seed: int, image_size: int = 64, **kwargs: An
     return factory(*args, seed=seed, image_size=image_size, **kwargs)
 
 
-def make_behaviour_policy(name: str, recipe: str, **kwargs: Any) -> BehaviourPolicy:
+def make_behavior_policy(name: str, recipe: str, **kwargs: Any) -> BehaviorPolicy:
     """The scripted behaviour policy of ``recipe`` (``expert``, ``medium``, ``random``) for env ``name``."""
     if recipe not in RECIPES:
         raise ValueError(f"recipe={recipe!r}; expected one of {list(RECIPES)}.")

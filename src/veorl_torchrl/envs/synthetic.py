@@ -24,7 +24,7 @@ navy, green goal) and ``"source"`` (:data:`~veorl_torchrl.testing.synthetic.SOUR
 on khaki, magenta goal), or any :class:`~veorl_torchrl.testing.synthetic.WorldStyle`; the source look renders
 the shifted domain of :mod:`veorl_torchrl.envs.synthetic_source`.
 
-Observations follow the package's pixel convention (see :mod:`veorl_torchrl.envs.behaviour`): a ``Dict`` with
+Observations follow the package's pixel convention (see :mod:`veorl_torchrl.envs.behavior`): a ``Dict`` with
 ``"pixels"`` only (``uint8``, ``(3, H, W)``). The object's position and the goal are simulator state for scripted
 policies (:attr:`SyntheticReach.position`, :attr:`SyntheticReach.goal`), never part of the observation.
 Rendering is a small numpy composite (no MuJoCo, no OpenGL, no torch threads): thousands of frames per second.

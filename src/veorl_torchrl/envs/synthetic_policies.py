@@ -25,7 +25,7 @@ from typing import Any
 import gymnasium as gym
 import numpy as np
 
-from veorl_torchrl.envs.behaviour import RECIPES, BehaviourPolicy, RandomPolicy, run_episodes
+from veorl_torchrl.envs.behavior import RECIPES, BehaviorPolicy, RandomPolicy, run_episodes
 from veorl_torchrl.envs.synthetic import SyntheticReach, make_synthetic_gym, resolve_task
 
 __all__ = [
@@ -58,7 +58,7 @@ def _synthetic_env(env: gym.Env, who: str) -> SyntheticReach:
 class SyntheticReachPolicy:
     """The goal-seeking expert with a per-episode goal offset and per-step action noise.
 
-    Implements :class:`~veorl_torchrl.envs.behaviour.BehaviourPolicy`; reads the position and the goal from the
+    Implements :class:`~veorl_torchrl.envs.behavior.BehaviorPolicy`; reads the position and the goal from the
     env given to :meth:`reset` (through wrappers, via ``env.unwrapped``).
 
     Args:
@@ -110,7 +110,7 @@ def make_synthetic_policy(
     *,
     goal_offset_std: float | None = None,
     action_noise_std: float | None = None,
-) -> BehaviourPolicy:
+) -> BehaviorPolicy:
     """Build a behaviour policy for a synthetic task from a recipe name.
 
     Args:
@@ -141,7 +141,7 @@ def make_synthetic_policy(
 
 
 def evaluate_policy(
-    policy: BehaviourPolicy, *, episodes: int, seed: int, **env_kwargs: Any
+    policy: BehaviorPolicy, *, episodes: int, seed: int, **env_kwargs: Any
 ) -> tuple[np.ndarray, np.ndarray]:
     """Roll ``policy`` in ``synthetic/reach`` and return per-episode success and return.
 

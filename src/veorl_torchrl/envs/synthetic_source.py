@@ -19,7 +19,7 @@ from __future__ import annotations
 
 from functools import partial
 
-from veorl_torchrl.envs.behaviour import RandomPolicy, SourceScene
+from veorl_torchrl.envs.behavior import RandomPolicy, SourceScene
 from veorl_torchrl.envs.synthetic import MAX_EPISODE_STEPS, SyntheticReach
 from veorl_torchrl.envs.synthetic_policies import EXPERT_ACTION_NOISE_STD, SyntheticReachPolicy
 
