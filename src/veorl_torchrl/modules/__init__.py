@@ -13,6 +13,17 @@ from veorl_torchrl.modules.encoders import (
 )
 from veorl_torchrl.modules.heads import BehaviorCloningHead, DiscountHead, RewardHead
 from veorl_torchrl.modules.imagination import TwoStreamImagination
+from veorl_torchrl.modules.imagined_env import VeoRLImaginedEnv
+from veorl_torchrl.modules.prior_step import (
+    LatentBehaviorStep,
+    PriorKeys,
+    RSSMPriorStep,
+    StateReward,
+    TwoStreamReward,
+    make_latent_module,
+    make_trunk_prior_module,
+    make_two_stream_prior_module,
+)
 from veorl_torchrl.modules.quantizer import QuantizerOutput, VectorQuantizer
 from veorl_torchrl.modules.rssm import RSSM, LayerNormGRUCell, RSSMObserver
 from veorl_torchrl.modules.tensordict_modules import FeatureHead, LatentBehaviorModule, make_world_model_modules
@@ -28,24 +39,33 @@ __all__ = [
     "FeatureHead",
     "LatentActor",
     "LatentBehaviorModule",
+    "LatentBehaviorStep",
     "LatentCritic",
     "LayerNormGRUCell",
     "MLP",
     "MLPDecoder",
     "MLPEncoder",
+    "PriorKeys",
     "QuantizerOutput",
     "RSSM",
     "RSSMObserver",
+    "RSSMPriorStep",
     "RewardHead",
     "SlowCopy",
+    "StateReward",
     "TruncatedNormal",
     "TwoStreamImagination",
+    "TwoStreamReward",
     "VectorQuantizer",
     "VeoRLActingPolicy",
+    "VeoRLImaginedEnv",
     "VeoRLWorldModel",
+    "make_latent_module",
     "make_policy_env_transforms",
     "make_policy_primer",
     "make_rssm",
+    "make_trunk_prior_module",
+    "make_two_stream_prior_module",
     "make_world_model",
     "make_world_model_modules",
     "preprocess_pixels",
