@@ -273,9 +273,9 @@ def test_register_op_passes_its_keyword_arguments():
 def test_register_op_unknown_destination():
     trainer = _build().trainer
     with pytest.raises(ValueError) as info:
-        trainer.register_op("pre_steps_log", lambda: None)
+        trainer.register_op("post_step", lambda: None)
     message = str(info.value)
-    assert "dest='pre_steps_log'" in message
+    assert "dest='post_step'" in message
     assert str(list(HOOK_POINTS)) in message
 
 

@@ -12,7 +12,7 @@ from torchrl.envs import EnvBase, TransformedEnv
 
 from veorl_torchrl.modules.acting_policy import VeoRLActingPolicy
 from veorl_torchrl.trainers.evaluation import evaluate_policy
-from veorl_torchrl.trainers.video import write_video
+from veorl_torchrl.trainers.video import log_video, write_video
 
 __all__ = ["EvaluationHook"]
 
@@ -24,9 +24,11 @@ class EvaluationHook:
     Each evaluation builds a fresh env with ``make_env()`` (so every round sees the same episode seeds), runs
     ``episodes`` deterministic episodes under its own random seed (``torch.random.fork_rng``: evaluating does
     not move the training random stream, and the same round gives the same result after a resume), writes the
-    first ``record`` episodes to ``<video_dir>/eval_<policy updates>.mp4``, records the return the world model
-    predicts along the real episodes (``predicted_return_mean``), logs ``eval/*`` scalars and appends
-    its summary to ``trainer.records["evaluations"]`` (kept in checkpoints).
+    first ``record`` episodes to ``<video_dir>/eval_<policy updates>.mp4`` and to the TorchRL logger (video
+    ``eval/video`` at step ``trainer.update``), records the return the world model predicts along the real
+    episodes (``predicted_return_mean``), logs ``eval/*`` scalars (also kept in ``trainer._log_dict``, where
+    TorchRL's ``EarlyStopping`` can monitor them) and appends its summary to ``trainer.records["evaluations"]``
+    (kept in checkpoints).
     """
 
     def __init__(
@@ -95,12 +97,19 @@ class EvaluationHook:
             finally:
                 env.close()
         summary = {"update": trainer.update, "policy_updates": done, **result.summary()}
-        if self.video_dir is not None and result.frames:
-            path = write_video(np.concatenate(result.frames), self.video_dir / f"eval_{done:07d}.mp4")
-            summary["video"] = str(path.relative_to(self.video_dir.parent))  # relative: the same in every run
+        if result.frames:
+            frames = np.concatenate(result.frames)
+            if self.video_dir is not None:
+                path = write_video(frames, self.video_dir / f"eval_{done:07d}.mp4")
+                summary["video"] = str(path.relative_to(self.video_dir.parent))  # relative: the same in every run
+            log_video(trainer.logger, "eval/video", frames, step=trainer.update)
         self.evaluations.append(summary)
-        if trainer.logger is not None:
-            for key in ("success_rate", "return_mean", "return_std", "length_mean", "predicted_return_mean"):
-                if summary.get(key) is not None:
-                    trainer.logger.log_scalar(f"eval/{key}", float(summary[key]), step=trainer.update)
+        log_dict = getattr(trainer, "_log_dict", None)  # absent on evaluate_once's stand-in trainer
+        for key in ("success_rate", "return_mean", "return_std", "length_mean", "predicted_return_mean"):
+            if summary.get(key) is None:
+                continue
+            if trainer.logger is not None:
+                trainer.logger.log_scalar(f"eval/{key}", float(summary[key]), step=trainer.update)
+            if log_dict is not None:
+                log_dict[f"eval/{key}"].append(float(summary[key]))
         return summary

@@ -5,7 +5,7 @@ from __future__ import annotations
 import csv
 import math
 import os
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -14,7 +14,15 @@ from matplotlib.figure import Figure
 from veorl_torchrl.atomic_files import atomic_path
 from veorl_torchrl.data.dataset_dir import write_json_atomic
 
-__all__ = ["plot_evaluations", "plot_history", "save_figure", "write_history_csv", "write_metrics"]
+__all__ = [
+    "flat_config",
+    "log_config",
+    "plot_evaluations",
+    "plot_history",
+    "save_figure",
+    "write_history_csv",
+    "write_metrics",
+]
 
 # The curves drawn per stage: (panel title, scalar names).
 PANELS = {
@@ -115,3 +123,24 @@ def write_history_csv(history: Sequence[dict[str, Any]], path: str | os.PathLike
 def write_metrics(path: str | os.PathLike, metrics: dict[str, Any]) -> Path:
     """``metrics.json``, written atomically."""
     return write_json_atomic(path, metrics)
+
+
+def flat_config(config: Mapping[str, Any], prefix: str = "") -> dict[str, bool | int | float | str]:
+    """A nested config as one level of dotted keys (``{"optim": {"lr": 1e-3}}`` -> ``{"optim.lr": 1e-3}``);
+    values that are not bool, int, float or str (None, lists) become their ``str``, as hyperparameter tables
+    (TensorBoard's ``add_hparams``) take only those types."""
+    flat: dict[str, bool | int | float | str] = {}
+    for key, value in config.items():
+        name = f"{prefix}{key}"
+        if isinstance(value, Mapping):
+            flat.update(flat_config(value, prefix=f"{name}."))
+        else:
+            flat[name] = value if isinstance(value, bool | int | float | str) else str(value)
+    return flat
+
+
+def log_config(logger: Any, config: Mapping[str, Any]) -> None:
+    """Send the resolved run config to a TorchRL logger (``logger.log_hparams``; the CSV logger writes it to
+    ``texts/hparams0.txt``) as :func:`flat_config`; nothing when ``logger`` is None."""
+    if logger is not None:
+        logger.log_hparams(flat_config(config))

@@ -4,7 +4,10 @@ The run folder (``run_dir``) holds::
 
     config.yaml          the resolved config
     checkpoint.pt        the latest checkpoint (atomic; resumed from when present)
-    logs/                the TorchRL logger's files (CSV by default)
+    logs/                the TorchRL logger's files (CSV by default): the logged rows' scalars, the resolved
+                         config (log_hparams; CSV: texts/hparams0.txt) and the videos below (log_video; CSV:
+                         videos/eval/video_<update>.pt and videos/imagined/video_<update>.pt, uint8 [1, T, 3, H, W],
+                         or .mp4 with torchcodec installed)
     history.csv          every logged row (losses and diagnostics averaged over logger.interval updates)
     losses.png           loss curves per stage
     eval.png             success rate and return against policy updates
@@ -35,9 +38,9 @@ from veorl_torchrl.trainers.build import BAN_GATE, Run, build_run, check_env_act
 from veorl_torchrl.trainers.checkpoint import load_checkpoint
 from veorl_torchrl.trainers.evaluation import EPISODE_LISTS, imagined_rollout_frames
 from veorl_torchrl.trainers.hooks import EvaluationHook
-from veorl_torchrl.trainers.report import plot_evaluations, plot_history, write_history_csv, write_metrics
+from veorl_torchrl.trainers.report import log_config, plot_evaluations, plot_history, write_history_csv, write_metrics
 from veorl_torchrl.trainers.trainer import VeoRLTrainer
-from veorl_torchrl.trainers.video import write_video
+from veorl_torchrl.trainers.video import log_video, write_video
 
 __all__ = [
     "EVAL_SEED_OFFSET",
@@ -57,11 +60,20 @@ CHECKPOINT = "checkpoint.pt"
 
 
 def make_logger(cfg: DictConfig, run_dir: Path):
-    """The TorchRL logger of ``logger.backend`` writing under ``<run_dir>/logs`` (None for ``none``)."""
+    """The TorchRL logger of ``logger.backend`` writing under ``<run_dir>/logs`` (None for ``none``).
+
+    The CSV logger saves the logged videos as mp4 when torchcodec is installed (what ``get_logger("csv")``
+    always asks for), else as ``.pt`` tensors (uint8 ``[1, T, 3, H, W]``; the mp4 files under ``videos/`` are
+    written with PyAV either way).
+    """
     backend = cfg.logger.backend
     if backend == "none":
         return None
-    from torchrl.record.loggers import get_logger
+    from torchrl.record.loggers import CSVLogger, get_logger
+
+    if backend == "csv":
+        video_format = "mp4" if importlib.util.find_spec("torchcodec") is not None else "pt"
+        return CSVLogger(exp_name="veorl", log_dir=str(run_dir / "logs"), video_format=video_format)
 
     kwargs: dict[str, Any] = {}
     if backend == "wandb":
@@ -76,12 +88,20 @@ def make_logger(cfg: DictConfig, run_dir: Path):
         ) from err
 
 
-def _check_logger_backend(backend: str) -> None:
+def _check_logger_backend(backend: str, *, videos: bool = False) -> None:
+    """Refuse a logger backend whose package is missing (and, when the run logs videos, TensorBoard without
+    moviepy, which TorchRL's TensorboardLogger.log_video needs)."""
     package = {"tensorboard": "tensorboard", "wandb": "wandb"}.get(backend)
     if package is not None and importlib.util.find_spec(package) is None:
         raise ConfigError(
             f"logger.backend={backend!r} needs the package {package!r}: pip install {package}, or use "
             "logger.backend=csv."
+        )
+    if backend == "tensorboard" and videos and importlib.util.find_spec("moviepy") is None:
+        raise ConfigError(
+            "logger.backend='tensorboard' logs the run's videos (eval.record > 0 or eval.imagined_video=true), "
+            "which TorchRL's TensorboardLogger encodes with moviepy: pip install moviepy, or set eval.record=0 "
+            "eval.imagined_video=false, or use logger.backend=csv."
         )
 
 
@@ -186,7 +206,7 @@ def prepare_run(
     caches = check_inputs(cfg, progress=progress)
     _seed_everything(cfg.seed)
     run = build_run(cfg, caches, load_init=resume_state is None)
-    _check_logger_backend(cfg.logger.backend)
+    _check_logger_backend(cfg.logger.backend, videos=cfg.eval.record > 0 or cfg.eval.imagined_video)
     check_video_support(cfg)
     make_env = eval_env_factory(cfg)
     env = make_env()
@@ -198,7 +218,8 @@ def prepare_run(
     return cfg, run, make_env, action_spec, resume_state
 
 
-def _imagined_video(cfg: DictConfig, run: Run, path: Path) -> Path | None:
+def _imagined_video(cfg: DictConfig, run: Run, path: Path, *, logger: Any = None, step: int = 0) -> Path | None:
+    """Write the imagined-rollout video to ``path`` and to ``logger`` (video ``imagined/video`` at ``step``)."""
     cache = run.caches["target"]
     length = cfg.data.batch_length
     buffer = make_sequence_buffer(
@@ -209,6 +230,7 @@ def _imagined_video(cfg: DictConfig, run: Run, path: Path) -> Path | None:
         frames = imagined_rollout_frames(
             run.world_model, buffer.sample(), context=min(5, length - 1), plan_stream=not is_baseline(cfg)
         )
+    log_video(logger, "imagined/video", frames, step=step, fps=10)
     return write_video(frames, path, fps=10)
 
 
@@ -243,6 +265,7 @@ def train(cfg: DictConfig | dict, *, progress: bool | None = None) -> dict[str, 
         device=cfg.device,
         annotate=run.label_cache.attach if run.label_cache is not None else None,
     )
+    log_config(trainer.logger, config)  # the resolved config, as config.yaml
     for name, module in run.modules().items():
         trainer.register_module(name, module)
     policy = VeoRLActingPolicy(run.world_model, run.actor, deterministic=True, action_spec=action_spec)
@@ -295,7 +318,7 @@ def train(cfg: DictConfig | dict, *, progress: bool | None = None) -> dict[str, 
     plot_evaluations(evaluations, run_dir / "eval.png")
     files["eval_plot"] = "eval.png"
     if cfg.eval.imagined_video:
-        _imagined_video(cfg, run, run_dir / "imagined.mp4")
+        _imagined_video(cfg, run, run_dir / "imagined.mp4", logger=trainer.logger, step=trainer.update)
         files["imagined_video"] = "imagined.mp4"
     last = {}
     for row in trainer.history:

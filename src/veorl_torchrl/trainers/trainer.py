@@ -1,16 +1,23 @@
 """The offline trainer: walks a schedule of stages, runs their updates, calls hooks, logs and checkpoints.
 
-It keeps TorchRL's trainer contract (``register_op(dest, op)``, hook objects with a ``register(trainer)``
-method, ``register_module(name, module)`` for what a checkpoint holds, ``state_dict``/``load_state_dict``) but
-has no collector: every update samples its batch from the replay buffers its stage names. Hook points:
+It keeps the hook contract of ``torchrl.trainers.Trainer`` (:mod:`~veorl_torchrl.trainers.torchrl_contract`:
+every ``register_op`` destination with TorchRL's calling conventions, hook objects with a ``register(trainer)``
+method, ``register_module(name, module)`` for what a checkpoint holds, TorchRL's ``_log`` and counters), so
+TorchRL's stock hooks work on it unchanged, but has no collector: every update samples its batch from the
+replay buffers its stage names. VeoRL's own hook points:
 
 * ``setup()`` before the first update and ``shutdown()`` after the last (also after an interrupt);
 * ``pre_stage(phase)`` / ``post_stage(phase)`` when a phase starts (not when it is resumed mid-way) and ends;
-* ``batch_process(batch) -> batch`` on each sampled batch, before the stage's ``prepare``;
+* ``batch_process(batch) -> batch`` on each sampled batch, before the stage's ``prepare`` (a stage with
+  ``members=()`` samples nothing and skips it; its batch comes from ``process_optim_batch``, e.g. TorchRL's
+  ``ReplayBufferTrainer``);
 * ``post_loss(step_name, out)`` after each loss forward;
 * ``post_optim()`` after each update (evaluation hooks go here; they read ``trainer.update``,
   ``trainer.stage_updates`` and ``trainer.current_stage``), then
-* ``post_optim_log(scalars) -> dict | None``: extra scalars to log for this update (TorchRL's order).
+* ``post_optim_log(scalars) -> dict | None``: extra scalars to log for this update (TorchRL's order);
+
+and TorchRL's others (``pre_steps_log``, ``process_optim_batch``, ``post_steps``, ...) at the places the
+contract module lists.
 
 Scalars of the updates are averaged over ``log_interval`` updates into rows of :attr:`history` (kept in the
 checkpoint, so a resumed run reports the same rows as one that ran straight through) and written to the
@@ -41,26 +48,10 @@ from tqdm import tqdm
 from veorl_torchrl.modules.world_model import VeoRLWorldModel
 from veorl_torchrl.trainers.checkpoint import load_checkpoint, rng_state, save_checkpoint, set_rng_state
 from veorl_torchrl.trainers.stages import HandOver, Phase, Stage, StopTraining
+from veorl_torchrl.trainers.torchrl_contract import HOOK_POINTS, OP_LISTS, TORCHRL_HOOK_POINTS, TorchRLContract
 
-__all__ = ["HOOK_POINTS", "TORCHRL_ALIASES", "VeoRLTrainer"]
+__all__ = ["HOOK_POINTS", "TORCHRL_HOOK_POINTS", "VeoRLTrainer"]
 
-HOOK_POINTS = (
-    "setup",
-    "pre_stage",
-    "batch_process",
-    "post_loss",
-    "post_optim",
-    "post_optim_log",
-    "post_stage",
-    "shutdown",
-)
-# TorchRL's names of the equivalent points (an offline update is one batch): hooks written for
-# torchrl.trainers.Trainer, e.g. TargetNetUpdaterHook, register themselves here unchanged.
-TORCHRL_ALIASES = {
-    "process_optim_batch": "batch_process",
-    "post_steps": "post_optim",
-    "post_steps_log": "post_optim_log",
-}
 _BOOKKEEPING = ("index", "collector")
 # Scalars shown in the progress bar of each stage (when present).
 _SHOWN = {
@@ -92,7 +83,7 @@ def _frozen_parts(world_model: VeoRLWorldModel | None, trainable: tuple[str, ...
             p.requires_grad_(True)
 
 
-class VeoRLTrainer:
+class VeoRLTrainer(TorchRLContract):
     """Runs ``schedule`` (a list of :class:`~veorl_torchrl.trainers.stages.Phase`) over ``stages``.
 
     Args:
@@ -115,6 +106,11 @@ class VeoRLTrainer:
         annotate: ``(member, sample) -> sample`` applied to each member's replay-buffer sample while it still
             holds the buffer's ``index`` (e.g. :meth:`~veorl_torchrl.trainers.label_cache.BanLabelCache.attach`,
             which adds the cached BAN labels), or None.
+        frame_skip: TorchRL's frames per update (``collected_frames`` grows by it each update; see the contract).
+        replay_buffer: TorchRL's ``trainer.replay_buffer`` (what ``UTDRHook`` reads); default: the ``target``
+            buffer, or the only buffer.
+        target_net_updater: a TorchRL ``SoftUpdate``/``HardUpdate`` whose state (``HardUpdate``'s counter) is
+            checkpointed; stepping it is ``TargetNetUpdaterHook``'s job, as in TorchRL.
     """
 
     def __init__(
@@ -137,6 +133,9 @@ class VeoRLTrainer:
         progress: bool = True,
         device: str | torch.device = "cpu",
         annotate: Callable[[str, TensorDictBase], TensorDictBase] | None = None,
+        frame_skip: int = 1,
+        replay_buffer: Any = None,
+        target_net_updater: Any = None,
     ) -> None:
         for phase in schedule:
             if phase.stage not in stages:
@@ -163,7 +162,7 @@ class VeoRLTrainer:
         self.checkpoint_interval, self.config, self.stop_after = checkpoint_interval, config, stop_after
         self.progress, self.device, self.annotate = progress, torch.device(device), annotate
         self.modules: dict[str, nn.Module] = {}
-        self._ops: dict[str, list[tuple[Callable, dict]]] = {name: [] for name in HOOK_POINTS}
+        self._ops: dict[str, list[tuple[Callable, dict]]] = {name: [] for name in OP_LISTS}
         # position and history (checkpointed)
         self.phase_index, self.phase_update, self.update = 0, 0, 0
         self.stage_updates: dict[str, int] = {name: 0 for name in stages}
@@ -176,27 +175,7 @@ class VeoRLTrainer:
         self._in_update = False
         self._stop_reason: str | None = None
         self.stopped_because: str | None = None
-
-    # ------------------------------------------------------------------ TorchRL-style registration
-    def register_op(self, dest: str, op: Callable, **kwargs) -> None:
-        """Add ``op`` at hook point ``dest`` (one of :data:`HOOK_POINTS`, or a TorchRL name in
-        :data:`TORCHRL_ALIASES`)."""
-        dest = TORCHRL_ALIASES.get(dest, dest)
-        if dest not in self._ops:
-            raise ValueError(
-                f"register_op: dest={dest!r}; expected one of {list(HOOK_POINTS)} (or TorchRL's "
-                f"{list(TORCHRL_ALIASES)})."
-            )
-        self._ops[dest].append((op, kwargs))
-
-    register_hook = register_op
-
-    def register_module(self, name: str, module: nn.Module) -> None:
-        """Include ``module``'s state dict in checkpoints under ``name`` (anything with ``state_dict`` and
-        ``load_state_dict``, as TorchRL's stateful hooks)."""
-        if name in self.modules:
-            raise ValueError(f"register_module: a module named {name!r} is already registered.")
-        self.modules[name] = module
+        self._init_torchrl(frame_skip=frame_skip, replay_buffer=replay_buffer, target_net_updater=target_net_updater)
 
     def _call(self, dest: str, *args) -> list:
         return [op(*args, **kwargs) for op, kwargs in self._ops[dest]]
@@ -224,6 +203,7 @@ class VeoRLTrainer:
             "handovers_done": list(self.handovers_done),
             "pending": json.dumps(self._pending),
             "train_time_s": float(self.train_time_s),
+            "torchrl": self.torchrl_state(),
         }
 
     def load_state_dict(self, state: dict[str, Any]) -> None:
@@ -244,6 +224,7 @@ class VeoRLTrainer:
         self.handovers_done = list(state["handovers_done"])
         self._pending = json.loads(state["pending"])
         self.train_time_s = state["train_time_s"]
+        self.load_torchrl_state(state.get("torchrl"))  # absent in checkpoints written before it
 
     def save(self) -> Path | None:
         """Write a checkpoint now (if a path was given)."""
@@ -326,7 +307,7 @@ class VeoRLTrainer:
                     started = time.perf_counter()
                     # An update is in progress (not checkpointable) until its hooks and logging are done.
                     self._in_update = True
-                    scalars = self._update(stage)
+                    scalars, batch, optim_batch = self._update(stage)
                     self.phase_update += 1
                     self.update += 1
                     self.stage_updates[phase.stage] += 1
@@ -335,12 +316,16 @@ class VeoRLTrainer:
                     for extra in self._call("post_optim_log", scalars):
                         if extra:
                             scalars.update(extra)
+                    self._after_optim(batch, optim_batch, scalars)
                     self._accumulate(scalars, phase.stage)
                     self._in_update = False
                     bar.update(1)
                     shown = {k.split("/", 1)[1]: scalars[k] for k in _SHOWN.get(phase.stage, ()) if k in scalars}
+                    shown.update(self._pbar_str)
                     bar.set_postfix({k: f"{v:.3g}" for k, v in shown.items()}, refresh=False)
-                    if self.checkpoint_interval and self.update % self.checkpoint_interval == 0:
+                    due = self.checkpoint_interval and self.update % self.checkpoint_interval == 0
+                    if due or self._save_requested:
+                        self._save_requested = False
                         self.save()
             self._flush(phase.stage)
             self._call("post_stage", phase)
@@ -356,22 +341,26 @@ class VeoRLTrainer:
         members = {m: sample.exclude(*_BOOKKEEPING) for m, sample in members.items()}
         return TensorDict(members, batch_size=[]).to(self.device)
 
-    def _update(self, stage: Stage) -> dict[str, float]:
-        batch = self._sample(stage)
-        for op, kwargs in self._ops["batch_process"]:
-            batch = op(batch, **kwargs)
-        data = stage.prepare(batch) if stage.prepare is not None else batch
+    def _update(self, stage: Stage) -> tuple[dict[str, float], TensorDictBase, TensorDictBase]:
+        """One update; returns its scalars, its (collected) batch and its optimisation batch."""
+        batch = self._before_optim(self._sample(stage), collected=bool(stage.members))
+        optim_batch = self._optim_batch(batch)
+        data = stage.prepare(optim_batch) if stage.prepare is not None else optim_batch
         outputs: dict[str, TensorDictBase] = {}
         scalars: dict[str, float] = {}
         with _frozen_parts(self.world_model, stage.trainable):
-            for step in stage.steps:
+            for index, step in enumerate(stage.steps):
                 source = data if step.reads == "batch" else outputs[step.reads]
                 out = step.loss(source)
                 self._call("post_loss", step.name, out)
-                terms = [out[k] for k in out.keys() if isinstance(k, str) and k.startswith("loss_")]
+                if index == len(stage.steps) - 1:
+                    self._torchrl_post_loss(data)
+                out = self._pipe("process_loss", out, source)
+                # TorchRL's rule (DefaultOptimizationStepper): the entries whose names start with "loss"
+                terms = [out[k] for k in out.keys() if isinstance(k, str) and k.startswith("loss")]
                 if not terms:
                     raise ValueError(
-                        f"loss step {step.name!r}: {type(step.loss).__name__} returned no 'loss_*' entry "
+                        f"loss step {step.name!r}: {type(step.loss).__name__} returned no 'loss*' entry "
                         f"(keys: {list(out.keys())}); a stage's losses must return their terms as loss_<name>."
                     )
                 loss = sum(terms)
@@ -395,7 +384,7 @@ class VeoRLTrainer:
                 scalars[f"{step.name}/grad_norm"] = float(grad_norm)
         for _, fn in stage.after_update:
             fn()
-        return scalars
+        return scalars, batch, optim_batch
 
     # ------------------------------------------------------------------ logging
     def _accumulate(self, scalars: dict[str, float], stage: str) -> None:
@@ -405,13 +394,16 @@ class VeoRLTrainer:
             self._flush(stage)
 
     def _flush(self, stage: str) -> None:
-        if not self._pending:
+        if not self._pending and not self._pending_last:
             return
         row: dict[str, Any] = {"update": self.update, "stage": stage, "stage_update": self.stage_updates[stage]}
         for key, values in self._pending.items():
             finite = [v for v in values if math.isfinite(v)]
             row[key] = sum(finite) / len(finite) if finite else float("nan")
+        for key, value in self._row_extras().items():  # the last values of TorchRL's _log
+            row.setdefault(key, value)
         row["train_time_s"] = self.train_time_s
+        self._logged(k for k in row if k != "stage")
         self._pending = {}
         self.history.append(row)
         if self.logger is not None:

@@ -18,7 +18,7 @@ import torch
 
 from veorl_torchrl.atomic_files import atomic_path
 
-__all__ = ["as_video_array", "stack_rows", "tile_frames", "write_video"]
+__all__ = ["as_video_array", "log_video", "logger_video", "stack_rows", "tile_frames", "write_video"]
 
 _WHITE = 255
 _LABEL_PAD = 2  # pixels around each label line in a header band
@@ -113,6 +113,32 @@ def write_video(frames: Any, path: str | os.PathLike, *, fps: int = 20) -> Path:
                 container.mux(stream.encode(frame))
             container.mux(stream.encode(None))
     return path
+
+
+def logger_video(frames: Any, *, name: str = "frames") -> torch.Tensor:
+    """``frames`` as the video tensor of TorchRL's loggers: uint8 ``[1, T, 3, H, W]`` (``Logger.log_video`` takes
+    ``[N, T, C, H, W]``; the CSV logger saves it as a ``.pt`` file, TensorBoard and W&B encode it).
+
+    Args:
+        frames: uint8 ``[T, H, W, 3]`` or ``[T, 3, H, W]`` (numpy or torch).
+        name: the argument name used in error messages.
+
+    Raises:
+        ValueError: bad ``frames`` (see :func:`as_video_array`).
+    """
+    video = as_video_array(frames, name=name)
+    return torch.from_numpy(video).permute(0, 3, 1, 2).unsqueeze(0).contiguous()
+
+
+def log_video(logger: Any, tag: str, frames: Any, *, step: int, fps: int = 20) -> None:
+    """Send ``frames`` to a TorchRL logger as video ``tag`` at ``step`` (nothing when ``logger`` is None).
+
+    Raises:
+        ValueError: bad ``frames`` (see :func:`as_video_array`).
+    """
+    if logger is None:
+        return
+    logger.log_video(tag, logger_video(frames, name=tag), step=step, fps=fps)
 
 
 def _check_gap(gap: int) -> None:
