@@ -55,7 +55,11 @@ behavior:
   # null: truncated_normal (continuous) or onehot (discrete); normal is the reference code's
   actor_dist: null
   use_latent: true
+  # the slow critic (TorchRL target parameters): hard (HardUpdate, a copy every slow_interval updates: the paper's,
+  # the reference code's) | soft (SoftUpdate, target += target_tau * (online - target) every update; ours)
+  target_update: hard
   slow_interval: 100
+  target_tau: 0.02
   # next: r_hat(s_{t+1}), our correction (the reward head is trained on the DreamerV2 layout, where row t holds
   # the reward of arriving at o_t) | current: r_hat(s_t), the paper's Eq. 6 as written and the reference code
   reward_alignment: next

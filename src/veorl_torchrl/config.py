@@ -168,7 +168,12 @@ class BehaviorConfig:
     entropy_coef: float = 1e-4
     actor_dist: str | None = None  # None: truncated_normal (continuous) or onehot (discrete); normal = reference
     use_latent: bool = True
+    # the slow critic (TorchRL target parameters of the actor loss): hard (HardUpdate: a copy every slow_interval
+    # updates, the paper's and the reference code's) | soft (SoftUpdate: target += target_tau * (online - target)
+    # every update; ours, an option)
+    target_update: str = "hard"
     slow_interval: int = 100
+    target_tau: float = 0.02  # used by target_update=soft (0.02: DreamerV3's slow-critic rate, a mean lag of 50)
     # next: r_hat(s_{t+1}), our correction (the reward head learns the DreamerV2 layout, reward on arrival) |
     # current: r_hat(s_t), the paper's Eq. 6 as written and the reference code
     reward_alignment: str = "next"
@@ -307,6 +312,7 @@ _CHOICES = {
     "algorithm.behavior.reward_alignment": ("next", "current"),
     "algorithm.behavior.return_norm": ("none", "percentile"),
     "algorithm.behavior.entropy_scale": ("none", "return_scale"),
+    "algorithm.behavior.target_update": ("hard", "soft"),
     "schedule.kind": ("sequential", "alternating"),
     "logger.backend": ("csv", "tensorboard", "wandb", "none"),
 }
@@ -455,6 +461,11 @@ def validate(cfg: DictConfig) -> None:
             raise ConfigError(f"algorithm.behavior.{name}={value} must be in [0, 1].")
     if behavior.rho is not None and not 0.0 <= behavior.rho <= 1.0:
         raise ConfigError(f"algorithm.behavior.rho={behavior.rho} must be in [0, 1] (or null for the default).")
+    if not 0.0 < behavior.target_tau <= 1.0:
+        raise ConfigError(
+            f"algorithm.behavior.target_tau={behavior.target_tau} must be in (0, 1] (the share of the online critic "
+            "moved into the slow one per update with target_update=soft)."
+        )
     if behavior.omega is not None and behavior.omega < 0:
         raise ConfigError(f"algorithm.behavior.omega={behavior.omega} must be >= 0 (0 turns the intrinsic reward off).")
     for name in cfg.schedule.handover:

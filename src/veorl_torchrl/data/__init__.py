@@ -11,6 +11,7 @@ from veorl_torchrl.data.episodes import EpisodeFileError, read_episode, validate
 from veorl_torchrl.data.load_report import LoadReport
 from veorl_torchrl.data.replay import VeoRLBatchSampler, make_sequence_buffer, make_source_buffer, make_target_buffer
 from veorl_torchrl.data.torchrl_dataset import register as _register_torchrl_dataset
+from veorl_torchrl.data.torchrl_layout import FromTorchRLLayout, from_torchrl_layout, to_torchrl_layout
 
 _register_torchrl_dataset()
 
@@ -18,9 +19,11 @@ __all__ = [
     "ActionBounds",
     "DatasetCache",
     "EpisodeFileError",
+    "FromTorchRLLayout",
     "LoadReport",
     "VeoRLBatchSampler",
     "episode_path",
+    "from_torchrl_layout",
     "keys",
     "list_episode_files",
     "load_cache",
@@ -29,6 +32,7 @@ __all__ = [
     "make_target_buffer",
     "read_episode",
     "read_metadata",
+    "to_torchrl_layout",
     "validate_episode",
     "write_episode",
     "write_metadata",

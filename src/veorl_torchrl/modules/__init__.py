@@ -1,7 +1,13 @@
 """nn.Modules and TensorDictModules of VeoRL: the world model, the actor and critic, two-stream imagination."""
 
 from veorl_torchrl.modules.acting_policy import VeoRLActingPolicy, make_policy_env_transforms, make_policy_primer
-from veorl_torchrl.modules.actor_critic import LatentActor, LatentCritic, SlowCopy
+from veorl_torchrl.modules.actor_critic import (
+    LatentActor,
+    LatentCritic,
+    SlowCopy,
+    make_latent_actor_policy,
+    make_latent_value_operator,
+)
 from veorl_torchrl.modules.behavior import BehaviorAbstractionNet
 from veorl_torchrl.modules.encoders import (
     MLP,
@@ -60,7 +66,9 @@ __all__ = [
     "VeoRLActingPolicy",
     "VeoRLImaginedEnv",
     "VeoRLWorldModel",
+    "make_latent_actor_policy",
     "make_latent_module",
+    "make_latent_value_operator",
     "make_policy_env_transforms",
     "make_policy_primer",
     "make_rssm",

@@ -12,17 +12,31 @@ code, but truncated to the action bounds (``distribution="truncated_normal"``, t
 sample respects them; ``"normal"`` is the reference code's untruncated Normal (its imagined actions leave [-1, 1],
 a known flaw kept only for reproduction). Discrete actions use a one-hot categorical with straight-through
 samples. ``mode`` gives the evaluation action: the tanh mean, or the argmax one-hot.
+
+TorchRL views (they share the raw modules' parameters, which the losses keep calling directly for speed):
+:func:`make_latent_actor_policy` gives the actor as a ``ProbabilisticActor`` (a TensorDict with the latent state
+and the latent behaviour in; ``action`` and its log-probability out; ``set_exploration_type(DETERMINISTIC)`` gives
+``LatentActor.mode``'s action, ``RANDOM`` a sample) and :func:`make_latent_value_operator` the critic as a
+``ValueOperator`` (``state_value`` ``[*, 1]``). The slow critic is TorchRL's target parameters of the actor loss
+(:class:`~veorl_torchrl.objectives.ImaginationActorLoss`), moved by ``HardUpdate`` / ``SoftUpdate``;
+:class:`SlowCopy` is deprecated.
 """
 
 from __future__ import annotations
 
 import copy
+import warnings
+from collections.abc import Sequence
 from typing import Literal
 
 import torch
+from tensordict.nn import InteractionType, TensorDictModule
+from tensordict.utils import NestedKey
 from torch import Tensor, nn
 from torch.distributions import Distribution, Independent, Normal
 from torch.nn.functional import embedding
+from torchrl.data import Bounded, OneHot, TensorSpec
+from torchrl.modules import ProbabilisticActor, ValueOperator
 from torchrl.modules.distributions import OneHotCategorical, ReparamGradientStrategy
 
 from veorl_torchrl.modules.code_rows import code_rows
@@ -30,7 +44,7 @@ from veorl_torchrl.modules.encoders import MLP
 from veorl_torchrl.modules.row_blocks import row_blocked
 from veorl_torchrl.modules.truncated_normal import TruncatedNormal
 
-__all__ = ["LatentActor", "LatentCritic", "SlowCopy"]
+__all__ = ["LatentActor", "LatentCritic", "SlowCopy", "make_latent_actor_policy", "make_latent_value_operator"]
 
 ActorDistribution = Literal["truncated_normal", "normal", "onehot"]
 
@@ -216,12 +230,26 @@ class LatentCritic(nn.Module):
 class SlowCopy(nn.Module):
     """A frozen copy of a module, hard-updated every ``interval`` calls of :meth:`step` (the slow critic).
 
+    .. deprecated::
+        Kept for one release. The slow critic is now TorchRL's target parameters of the actor loss:
+        ``ImaginationActorLoss(imagination, critic)`` (no third argument) holds them, and
+        ``HardUpdate(loss, value_network_update_interval=100)`` (or
+        :func:`~veorl_torchrl.objectives.actor_critic.make_target_updater`) updates them with the same numerics: a
+        copy at construction and after every ``interval``-th ``step()``.
+
     The copy is taken at construction (update 0, as the reference code) and then after every ``interval``-th
     call to :meth:`step`; in between it does not change.
     """
 
     def __init__(self, module: nn.Module, interval: int = 100) -> None:
         super().__init__()
+        warnings.warn(
+            "SlowCopy is deprecated and will be removed in the next release: build ImaginationActorLoss(imagination, "
+            f"critic) without a slow critic and step HardUpdate(loss, value_network_update_interval={interval}) "
+            "(torchrl.objectives) after each update; it keeps the slow critic as TorchRL target parameters.",
+            DeprecationWarning,
+            stacklevel=2,
+        )
         if interval < 1:
             raise ValueError(f"SlowCopy: interval={interval}; expected >= 1.")
         self.interval = interval
@@ -241,3 +269,155 @@ class SlowCopy(nn.Module):
                 target.copy_(online)
             return True
         return False
+
+
+# ------------------------------------------------------------------------------------------ TorchRL views
+class _EvalTruncatedNormal(TruncatedNormal):
+    """:class:`TruncatedNormal` whose ``deterministic_sample`` is ``loc``, :meth:`LatentActor.mode`'s evaluation
+    action (the plain class gives the truncated mean there)."""
+
+    @property
+    def deterministic_sample(self) -> Tensor:
+        return self.loc
+
+
+class _EvalOneHotCategorical(OneHotCategorical):
+    """One-hot categorical whose ``deterministic_sample`` is :meth:`LatentActor.mode`'s float argmax one-hot, and
+    whose ``RANDOM`` draw is ``rsample`` (the float straight-through one-hot the rollout takes; TorchRL's class
+    says ``has_rsample=False``, so a module would draw ``sample()``'s integer one-hot)."""
+
+    has_rsample = True
+
+    @property
+    def deterministic_sample(self) -> Tensor:
+        logits = self.logits
+        return nn.functional.one_hot(logits.argmax(-1), logits.shape[-1]).to(logits.dtype)
+
+
+class LatentActionDistribution:
+    """The ``distribution_class`` of :func:`make_latent_actor_policy`: ``actor``'s action distribution from the
+    parameters the policy writes (``loc`` and ``scale``, or ``logits`` for ``"onehot"``), the same distribution
+    ``actor(features, latent)`` returns; its ``deterministic_sample`` is ``actor.mode``'s action."""
+
+    def __init__(self, actor: LatentActor) -> None:
+        self.actor = actor
+
+    def __call__(self, loc: Tensor | None = None, scale: Tensor | None = None, logits: Tensor | None = None):
+        actor = self.actor
+        if actor.discrete:
+            return _EvalOneHotCategorical(logits=logits, grad_method=ReparamGradientStrategy.PassThrough)
+        if actor.distribution == "normal":
+            return Independent(Normal(loc, scale), 1)
+        return _EvalTruncatedNormal(loc, scale, low=actor.low.to(loc.dtype), high=actor.high.to(loc.dtype))
+
+    def __repr__(self) -> str:
+        return f"{type(self).__name__}({self.actor.distribution})"
+
+
+def _split_inputs(inputs: tuple[Tensor, ...], num_state: int, use_latent: bool) -> tuple[Tensor, Tensor | None]:
+    """``(cat(state parts), latent or None)`` from a TensorDictModule's positional inputs."""
+    parts = inputs[:num_state]
+    features = parts[0] if num_state == 1 else torch.cat(parts, -1)
+    return features, (inputs[num_state] if use_latent else None)
+
+
+class _LatentActorParams(nn.Module):
+    """``(loc, scale)`` (or ``logits``) of ``actor(cat(state), latent)``'s distribution, from its own forward."""
+
+    def __init__(self, actor: LatentActor, num_state: int) -> None:
+        super().__init__()
+        self.actor, self.num_state = actor, num_state
+
+    def forward(self, *inputs: Tensor) -> Tensor | tuple[Tensor, Tensor]:
+        dist = self.actor(*_split_inputs(inputs, self.num_state, self.actor.use_latent))
+        if self.actor.discrete:
+            return dist.logits
+        base = dist.base_dist if isinstance(dist, Independent) else dist
+        return base.loc, base.scale
+
+
+class _LatentCriticValue(nn.Module):
+    """``critic(cat(state), latent)`` as a ``[*, 1]`` value (TorchRL's ``state_value`` layout)."""
+
+    def __init__(self, critic: LatentCritic, num_state: int) -> None:
+        super().__init__()
+        self.critic, self.num_state = critic, num_state
+
+    def forward(self, *inputs: Tensor) -> Tensor:
+        return self.critic(*_split_inputs(inputs, self.num_state, self.critic.use_latent)).unsqueeze(-1)
+
+
+def _module_in_keys(
+    module: nn.Module, state_keys: str | Sequence[NestedKey], latent_key: NestedKey | None, caller: str
+) -> tuple[list[NestedKey], int]:
+    """``(in_keys, number of state keys)``: the state keys, then the latent key for a ``use_latent`` module."""
+    state_keys = [state_keys] if isinstance(state_keys, str) else list(state_keys)
+    if not state_keys:
+        raise ValueError(f"{caller}: state_keys=[]; give the keys whose concatenation is the model features.")
+    if not module.use_latent:
+        return state_keys, len(state_keys)
+    if latent_key is None:
+        raise ValueError(
+            f"{caller}: latent_key=None but the module was built with use_latent=True; pass the key of the latent "
+            "behaviour (e.g. 'latent_behavior')."
+        )
+    return [*state_keys, latent_key], len(state_keys)
+
+
+def make_latent_actor_policy(
+    actor: LatentActor,
+    *,
+    state_keys: Sequence[NestedKey] = ("stoch", "deter"),
+    latent_key: NestedKey | None = "latent_behavior",
+    action_key: NestedKey = "action",
+    spec: TensorSpec | None = None,
+    return_log_prob: bool = True,
+    default_interaction_type: InteractionType = InteractionType.RANDOM,
+) -> ProbabilisticActor:
+    """``actor`` as a TorchRL ``ProbabilisticActor`` on latent states (it shares ``actor``'s parameters).
+
+    It reads the model features as the concatenation of the entries ``state_keys`` names (``("stoch", "deter")``;
+    ``"feature"`` reads them whole; a nested key goes in a list: ``[("trunk", "feature")]``) and, for an actor
+    with ``use_latent=True``, the latent behaviour under ``latent_key``; it writes the distribution's parameters
+    (``loc`` and ``scale``, or ``logits`` for ``"onehot"``), the action under
+    ``action_key`` and, with ``return_log_prob``, its log-probability (``policy.log_prob_key``,
+    ``"action_log_prob"``). ``get_dist`` gives the distribution ``actor(features, latent)`` gives.
+
+    The action follows TorchRL's exploration type: under ``set_exploration_type(ExplorationType.DETERMINISTIC)``
+    it is :meth:`LatentActor.mode`'s action (the tanh mean mapped onto the bounds, or the argmax one-hot; for the
+    truncated Normal not its truncated mean, which ``MEAN`` gives), under ``RANDOM`` a reparameterised sample
+    (straight-through for one-hot), ``MODE`` / ``MEAN`` the distribution's own. Without a set type,
+    ``default_interaction_type`` (``RANDOM``, as a collector's) decides.
+
+    ``spec``: the action spec (default: ``Bounded(actor.low, actor.high)`` or ``OneHot(action_dim)``).
+    """
+    in_keys, num_state = _module_in_keys(actor, state_keys, latent_key, "make_latent_actor_policy")
+    params = ["logits"] if actor.discrete else ["loc", "scale"]
+    if spec is None:
+        shape = (actor.action_dim,)
+        spec = OneHot(actor.action_dim) if actor.discrete else Bounded(actor.low, actor.high, shape=shape)
+    module = TensorDictModule(_LatentActorParams(actor, num_state), in_keys, params)
+    return ProbabilisticActor(
+        module,
+        in_keys=params,
+        out_keys=[action_key],
+        spec=spec,
+        distribution_class=LatentActionDistribution(actor),
+        return_log_prob=return_log_prob,
+        default_interaction_type=default_interaction_type,
+    )
+
+
+def make_latent_value_operator(
+    critic: LatentCritic,
+    *,
+    state_keys: Sequence[NestedKey] = ("stoch", "deter"),
+    latent_key: NestedKey | None = "latent_behavior",
+    out_key: NestedKey = "state_value",
+) -> ValueOperator:
+    """``critic`` as a TorchRL ``ValueOperator`` (it shares ``critic``'s parameters): reads ``state_keys``
+    (concatenated into the features) and ``latent_key`` (for ``use_latent=True``) and writes ``out_key``
+    ``[*, 1]``, ``critic(features, latent)`` with a trailing singleton dim as TorchRL's value modules."""
+    in_keys, num_state = _module_in_keys(critic, state_keys, latent_key, "make_latent_value_operator")
+    value = _LatentCriticValue(critic, num_state)
+    return ValueOperator(value, in_keys=in_keys, out_keys=[out_key])

@@ -2,10 +2,10 @@
 
 from veorl_torchrl.objectives import functional
 from veorl_torchrl.objectives.actor_critic import (
-    OMEGA_DEFAULTS,
     ImaginationActorLoss,
     ImaginationValueLoss,
     imagination_latents,
+    make_target_updater,
     start_states,
 )
 from veorl_torchrl.objectives.behavior_abstraction import BehaviorAbstractionLoss
@@ -16,7 +16,6 @@ from veorl_torchrl.objectives.two_stream import TwoStreamWorldModelLoss
 from veorl_torchrl.objectives.vq import VQLoss
 
 __all__ = [
-    "OMEGA_DEFAULTS",
     "BehaviorAbstractionLoss",
     "ImaginationActorLoss",
     "ImaginationValueLoss",
@@ -28,5 +27,6 @@ __all__ = [
     "build_shortcut_sequence",
     "functional",
     "imagination_latents",
+    "make_target_updater",
     "start_states",
 ]

@@ -5,7 +5,8 @@ trunk posteriors, forms the rewards ``r_t = r_hat(s_{t+1}) + omega * r_bar_{t+1}
 our correction of Eq. 6's ``r_hat(s_t) + omega * r_bar_t``, which ``"current"`` gives) with the intrinsic reward
 ``r_bar = -|| feature(s) - feature(s_bar) ||_2`` pulling trunk rollouts towards the plan net's predictions (on the
 sampled states, or on the priors' means with ``TwoStreamImagination(intrinsic_states="mean")``), the
-lambda-returns ``V_lambda`` from the slow critic, and the actor loss
+lambda-returns ``V_lambda`` from the slow critic (TorchRL's target parameters of the critic, ``target_critic_params``,
+moved by ``HardUpdate`` / ``SoftUpdate``: :func:`make_target_updater`), and the actor loss
 
     ``L_actor = -mean_t w_t [ (1 - rho) V_t + rho ln pi(a_t) sg(V_t - v(s_t)) + eta H[pi(. | s_t)] ]``
 
@@ -31,11 +32,11 @@ from dataclasses import dataclass
 from typing import Literal
 
 import torch
-from tensordict import TensorDict, TensorDictBase
+from tensordict import TensorDict, TensorDictBase, TensorDictParams
 from tensordict.utils import NestedKey
 from torch import Tensor, nn
-from torchrl.objectives import LossModule
-from torchrl.objectives.utils import ValueEstimators, dispatch_value_estimator
+from torchrl.objectives import HardUpdate, LossModule, SoftUpdate
+from torchrl.objectives.utils import TargetNetUpdater, ValueEstimators, dispatch_value_estimator
 from torchrl.objectives.value import TD0Estimator, TD1Estimator, TDLambdaEstimator
 
 from veorl_torchrl.data import keys
@@ -56,26 +57,32 @@ from veorl_torchrl.objectives.return_scale import ReturnScale, percentile_spread
 __all__ = [
     "ImaginationActorLoss",
     "ImaginationValueLoss",
-    "OMEGA_DEFAULTS",
     "ReturnScale",
     "frozen",
     "imagination_latents",
+    "make_target_updater",
     "start_states",
 ]
 
-# The paper's intrinsic-reward weights per benchmark (the reference code has no omega: weight 1); the synthetic
-# world pays a dense distance reward of Meta-World's scale per step, so it takes Meta-World's value.
-OMEGA_DEFAULTS = {
-    "metaworld": 0.05,
-    "carla": 0.1,
-    "highway": 0.1,
-    "minedojo": 1e-5,
-    "crafter": 1e-5,
-    "synthetic": 0.05,
-}
 RETURN_NORMS = ("none", "percentile")
+TARGET_UPDATES = ("hard", "soft")
 INTRINSIC_NORMS = ("none", "task")
 ENTROPY_SCALES = ("none", "return_scale")
+
+
+class _ModuleLikeParams(TensorDictParams):
+    """``TensorDictParams`` that equals itself, as a module does. torch's ``ModuleTracker`` (which
+    ``FlopCounterMode`` runs) keys the modules it meets in a ``WeakKeyDictionary``, whose lookups compare a module
+    with itself by ``==``; a TensorDict answers that elementwise and then refuses ``bool()`` (tensordict issue
+    1487), so counting the FLOPs of a loss that holds TorchRL's functional parameters failed."""
+
+    def __eq__(self, other):
+        return True if other is self else super().__eq__(other)
+
+    def __ne__(self, other):
+        return False if other is self else super().__ne__(other)
+
+    __hash__ = TensorDictParams.__hash__
 
 
 @contextlib.contextmanager
@@ -91,11 +98,53 @@ def frozen(module: nn.Module) -> Iterator[None]:
             p.requires_grad_(True)
 
 
+_START_FIELDS = {"pixels": keys.PIXELS, "action": keys.ACTION, "is_init": keys.IS_INIT}
+
+
+def _start_keys(in_keys) -> dict[str, NestedKey]:
+    """The ``pixels`` / ``action`` / ``is_init`` keys of :func:`start_states` from its ``in_keys`` argument."""
+    if in_keys is None:
+        return dict(_START_FIELDS)
+    if isinstance(in_keys, dict):
+        unknown = set(in_keys) - set(_START_FIELDS)
+        if unknown:
+            raise ValueError(
+                f"start_states: in_keys has unknown field(s) {sorted(unknown)}; expected some of "
+                f"{list(_START_FIELDS)}, e.g. in_keys={{'pixels': ('target', 'obs')}}."
+            )
+        return {**_START_FIELDS, **in_keys}
+    missing = [name for name in _START_FIELDS if not hasattr(in_keys, name)]
+    if missing:
+        raise TypeError(
+            f"start_states: in_keys={in_keys!r} has no field(s) {missing}; pass a dict with some of "
+            f"{list(_START_FIELDS)} or the tensor_keys of a loss that reads them (TrunkLoss, "
+            "TwoStreamWorldModelLoss)."
+        )
+    return {name: getattr(in_keys, name) for name in _START_FIELDS}
+
+
 @torch.no_grad()
-def start_states(world_model: VeoRLWorldModel, target: TensorDictBase) -> TensorDict:
-    """Detached trunk posteriors of a target batch ``[B, T]`` (pixels, action, is_init), flattened to ``[B * T]``."""
-    embed = world_model.encoder(target[keys.PIXELS])
-    post = world_model.trunk.observe(embed, target[keys.ACTION].to(embed.dtype), target.get(keys.IS_INIT, None))
+def start_states(world_model: VeoRLWorldModel, target: TensorDictBase, in_keys=None) -> TensorDict:
+    """Detached trunk posteriors of a target batch ``[B, T]`` (pixels, action, is_init), flattened to ``[B * T]``.
+
+    ``in_keys`` says where the three inputs are: None (``pixels``, ``action``, ``is_init`` of ``target``, the
+    row layout of :mod:`veorl_torchrl.data.keys`), a dict with some of ``"pixels"``, ``"action"``, ``"is_init"``
+    (the others keep those names), or the ``tensor_keys`` of the world-model loss the batch trained (a
+    :class:`~veorl_torchrl.objectives.trunk.TrunkLoss` or ``TwoStreamWorldModelLoss``: its keys are nested under
+    ``("target", ...)``, so pass it the whole batch), so the start states read what the loss was configured to
+    read. ``is_init`` is optional in the batch (absent: reset at ``t = 0`` only).
+    """
+    names = _start_keys(in_keys)
+    for field in ("pixels", "action"):
+        if target.get(names[field], None) is None:
+            raise KeyError(
+                f"start_states: the batch has no {names[field]!r} (the {field!r} input). Pass "
+                f"in_keys={{'{field}': <key>}} or the world-model loss's tensor_keys. Keys present: "
+                f"{sorted(map(str, target.keys(include_nested=True, leaves_only=True)))}."
+            )
+    embed = world_model.encoder(target.get(names["pixels"]))
+    action = target.get(names["action"]).to(embed.dtype)
+    post = world_model.trunk.observe(embed, action, target.get(names["is_init"], None))
     return TensorDict(
         stoch=post["stoch"].reshape(-1, post["stoch"].shape[-1]),
         deter=post["deter"].reshape(-1, post["deter"].shape[-1]),
@@ -108,8 +157,16 @@ class ImaginationActorLoss(KeyedLoss):
 
     Args:
         imagination: the two-stream rollout (holds the world model and the actor).
-        critic: the online critic (REINFORCE baseline).
-        slow_critic: its slow copy (:class:`~veorl_torchrl.modules.actor_critic.SlowCopy`): targets and bootstrap.
+        critic: the online critic (REINFORCE baseline). The loss keeps TorchRL target parameters of it
+            (``convert_to_functional(critic, "critic", create_target_params=True)``: ``critic_params`` are the
+            critic's own parameters, ``target_critic_params`` detached copies, taken now): the slow critic that
+            values the imagined states for the targets and the bootstrap. ``HardUpdate(loss,
+            value_network_update_interval=100)`` (the paper's hard copy every 100 updates) or ``SoftUpdate(loss,
+            tau=...)`` moves them, stepped after each update (:func:`make_target_updater`; VeoRL's trainer runs it
+            through TorchRL's ``TargetNetUpdaterHook``). Move the loss with the critic (``loss.to(device)``).
+        slow_critic: deprecated (one release): a :class:`~veorl_torchrl.modules.actor_critic.SlowCopy` (or any
+            module called as the critic) values the imagined states instead of the target parameters, and the
+            loss then holds none. Leave it None.
         omega: intrinsic-reward weight (paper: 0.05 Meta-World, 0.1 CARLA, 1e-5 MineDojo; 0 turns it off).
         gamma, lmbda: discount (0.99) and lambda (0.95).
         rho: 0 dynamics backpropagation (continuous), 1 REINFORCE (discrete), or a mix.
@@ -152,7 +209,8 @@ class ImaginationActorLoss(KeyedLoss):
             stays the raw ``r_bar``; ``intrinsic_scale`` logs ``std(r_hat) / (std(r_bar) + 1e-8)``. A batch of
             constant task rewards (``std(r_hat) = 0``) gets no intrinsic reward.
 
-    Keys: ``stoch`` and ``deter`` of the start states (``set_keys`` to read them elsewhere).
+    Keys: ``stoch`` and ``deter`` of the start states (``set_keys`` to read them elsewhere). ``out_keys``: the
+    entries ``forward`` returns with these options (the nested ``imagination`` ones as nested keys).
 
     Targets: :func:`~veorl_torchrl.objectives.functional.lambda_return` with ``gamma_t`` and ``lmbda`` (the default),
     or TorchRL's value estimator chosen with :meth:`make_value_estimator` (TD0, TD1 or TD(lambda)).
@@ -176,12 +234,16 @@ class ImaginationActorLoss(KeyedLoss):
 
     default_keys = _AcceptedKeys
     SUPPORTED_VALUE_ESTIMATORS = (ValueEstimators.TD0, ValueEstimators.TD1, ValueEstimators.TDLambda)
+    # convert_to_functional's names (TorchRL warns about undeclared ones)
+    critic: LatentCritic
+    critic_params: TensorDictParams
+    target_critic_params: TensorDictParams
 
     def __init__(
         self,
         imagination: TwoStreamImagination,
         critic: LatentCritic,
-        slow_critic: SlowCopy,
+        slow_critic: SlowCopy | None = None,
         *,
         omega: float = 0.05,
         gamma: float = 0.99,
@@ -236,17 +298,65 @@ class ImaginationActorLoss(KeyedLoss):
             )
         if use_discount_head and imagination.world_model.discount_head is None:
             raise ValueError("ImaginationActorLoss: use_discount_head=True but the world model has no discount head.")
-        self.imagination, self.critic, self.slow_critic = imagination, critic, slow_critic
+        self.imagination = imagination
+        if slow_critic is None:  # TorchRL's target parameters; the critic itself is not registered twice
+            self.convert_to_functional(critic, "critic", create_target_params=True)
+            for name in ("critic_params", "target_critic_params"):  # the same objects, FLOP-countable
+                self._modules[name].__class__ = _ModuleLikeParams
+            self.slow_critic = None
+        else:  # the deprecated SlowCopy path
+            self.critic, self.slow_critic = critic, slow_critic
         self.omega, self.gamma, self.lmbda, self.rho, self.entropy_coef = omega, gamma, lmbda, rho, entropy_coef
         self.use_discount_head, self.reward_alignment = use_discount_head, reward_alignment
         self.reverse_lambda_bug, self.value_stop_grad = reverse_lambda_bug, value_stop_grad
         self.return_norm, self.entropy_scale, self.intrinsic_norm = return_norm, entropy_scale, intrinsic_norm
         kept = return_norm != "none" or entropy_scale != "none"
         self.return_scale = ReturnScale(return_decay) if kept else None
+        self.out_keys = self._declared_out_keys()
 
     @property
     def world_model(self) -> VeoRLWorldModel:
         return self.imagination.world_model
+
+    def _forward_value_estimator_keys(self, **kwargs) -> None:
+        super()._forward_value_estimator_keys(**kwargs)
+        self.out_keys = self._declared_out_keys()  # KeyedLoss resets them with the in_keys
+
+    def _declared_out_keys(self) -> list[NestedKey]:
+        """What :meth:`forward` returns with these options, in its order."""
+        rollout_keys = getattr(self.imagination, "out_keys", ())
+        out: list[NestedKey] = ["loss_actor"]
+        out += [("imagination", k) for k in ("feature", "action", "target", "weight")]
+        latent = self._latent_out_keys()
+        out += [k for k in latent if k != "latent_codebook"]
+        out += ["return_mean", "return_spread", "reward_task", "reward_intrinsic", "entropy", "action_abs_max"]
+        out += ["log_prob"] if self.rho > 0.0 else []
+        out += ["return_scale"] if self.return_scale is not None else []
+        out += ["intrinsic_scale"] if self.intrinsic_norm == "task" else []
+        out += ["entropy_coef"] if self.entropy_scale != "none" else []
+        out += ["reward_disagreement"] if "reward_std" in rollout_keys else []
+        return out + [k for k in latent if k == "latent_codebook"]
+
+    def _latent_out_keys(self) -> list[NestedKey]:
+        """How the output gives the latent behaviours: ``("imagination", "latent")`` and ``latent_index``, or, for
+        a fused rollout whose latents no module here needs as vectors, ``latent_index`` and ``latent_codebook``."""
+        imagination = self.imagination
+        if type(imagination).forward is not TwoStreamImagination.forward:  # what the rollout declares it writes
+            produced = getattr(imagination, "out_keys", ())
+            return [("imagination", k) for k in ("latent", "latent_index") if k in produced]
+        if imagination.plan_stream == "none":
+            return []
+        wm, slow, actor = self.world_model, self.slow_critic, imagination.actor
+        dims = (wm.trunk.feature_dim, wm.ban.codebook.shape[-1])
+        # the critics that value imagined states (None: one without the codebook-table path)
+        critics = [self.critic if slow is None else (slow.copy if type(slow) is SlowCopy else None)]
+        critics += [self.critic] if self.rho > 0.0 else []  # the REINFORCE baseline
+        plain = [c is not None and type(c).forward is LatentCritic.forward and _splittable(c, *dims) for c in critics]
+        tables = all(plain)
+        plain_actor = isinstance(actor, LatentActor) and type(actor).forward is LatentActor.forward
+        if imagination._fused() and tables and plain_actor:  # nothing here needs the latents as vectors
+            return [("imagination", "latent_index"), "latent_codebook"]
+        return [("imagination", "latent"), ("imagination", "latent_index")]
 
     def _rewards(
         self, traj: TensorDict, extras: dict | None = None, stats: dict | None = None
@@ -305,13 +415,26 @@ class ImaginationActorLoss(KeyedLoss):
         ``lambda_return`` reads only ``v(s_1) .. v(s_H)``, so on the fused path the start states are not valued
         (their entry is 0).
         """
-        slow, detach, weights = self.slow_critic, self.value_stop_grad, extras.get("weights")
-        if weights is not None and type(slow) is SlowCopy:
-            rows, codebook = slice(1, None), self.world_model.ban.codebook
-            value = _fused_values(slow.copy, traj, weights, codebook, rows, detach, _next(traj, extras, "feature"))
-            if value is not None:
-                return nn.functional.pad(value, (1, 0))
-        return slow(traj["feature"], self._latents(traj, weights), detach_input=detach)
+        detach, weights = self.value_stop_grad, extras.get("weights")
+        with self._slow_critic() as (slow, table_path):
+            if weights is not None and table_path:
+                rows, codebook = slice(1, None), self.world_model.ban.codebook
+                value = _fused_values(slow, traj, weights, codebook, rows, detach, _next(traj, extras, "feature"))
+                if value is not None:
+                    return nn.functional.pad(value, (1, 0))
+            return slow(traj["feature"], self._latents(traj, weights), detach_input=detach)
+
+    @contextlib.contextmanager
+    def _slow_critic(self) -> Iterator[tuple[nn.Module, bool]]:
+        """``(slow critic, whether the codebook-table path may be tried on it)`` inside the block: the online
+        critic's module with ``target_critic_params`` in place of its parameters (TorchRL's
+        ``to_module``), or the deprecated slow-critic module (a :class:`SlowCopy`'s copy)."""
+        slow = self.slow_critic
+        if slow is not None:
+            yield (slow.copy, True) if type(slow) is SlowCopy else (slow, False)
+            return
+        with self.target_critic_params.to_module(self.critic, preserve_module_state=False):
+            yield self.critic, True
 
     def _latents(self, traj: TensorDict, weights: Tensor | None) -> Tensor | None:
         """``traj["latent"]``; a fused rollout leaves it out, and it is made here (once, with its gradient) for a
@@ -514,6 +637,32 @@ class ImaginationActorLoss(KeyedLoss):
         return TensorDict(out, batch_size=[])
 
 
+def make_target_updater(
+    loss: ImaginationActorLoss, update: Literal["hard", "soft"] = "hard", *, interval: int = 100, tau: float = 0.005
+) -> TargetNetUpdater:
+    """TorchRL's updater of ``loss``'s slow critic (its ``target_critic_params``); step it after every update.
+
+    ``"hard"``: ``HardUpdate(loss, value_network_update_interval=interval)``, the paper's and the reference code's
+    slow critic (``interval=100``): a copy of the online critic now (update 0) and after every ``interval``-th
+    ``step()``, nothing in between. ``"soft"``: ``SoftUpdate(loss, tau=tau)``, ``target += tau * (online -
+    target)`` at every step (ours, an option).
+    """
+    if update not in TARGET_UPDATES:
+        raise ValueError(f"make_target_updater: update={update!r}; expected one of {list(TARGET_UPDATES)}.")
+    if "target_critic_params" not in dict(loss.named_children()):
+        raise ValueError(
+            f"make_target_updater: {type(loss).__name__} holds no target_critic_params (it was built with a "
+            "deprecated slow_critic module, which updates itself); build it without slow_critic."
+        )
+    if update == "hard":
+        if interval < 1:
+            raise ValueError(f"make_target_updater: interval={interval}; expected >= 1 (updates between copies).")
+        return HardUpdate(loss, value_network_update_interval=interval)
+    if not 0.0 < tau <= 1.0:
+        raise ValueError(f"make_target_updater: tau={tau}; expected 0 < tau <= 1 (the share of the online weights).")
+    return SoftUpdate(loss, tau=tau)
+
+
 def imagination_latents(out: TensorDictBase) -> Tensor | None:
     """The latent behaviours ``[N, H, code_dim]`` of an :class:`ImaginationActorLoss` output, whichever form it gives
     them in (``("imagination", "latent")`` or ``latent_codebook[("imagination", "latent_index")]``); None for a
@@ -546,12 +695,18 @@ class ImaginationValueLoss(KeyedLoss):
 
     default_keys = _AcceptedKeys
     _optional_keys = frozenset({"latent_index", "latent_codebook"})
+    OUT_KEYS = ("loss_value", "value_mean")
 
     def __init__(self, critic: LatentCritic) -> None:
         if not getattr(critic, "use_latent", True):
             self._optional_keys = frozenset({"latent_index", "latent", "latent_codebook"})
         super().__init__()
         self.critic = critic
+        self.out_keys = list(self.OUT_KEYS)
+
+    def _forward_value_estimator_keys(self, **kwargs) -> None:
+        super()._forward_value_estimator_keys(**kwargs)
+        self.out_keys = list(self.OUT_KEYS)  # KeyedLoss resets them with the in_keys
 
     def make_value_estimator(self, value_type: ValueEstimators | str | None = None, **hyperparams):
         """The value loss computes no targets: it regresses on ``("imagination", "target")``, which

@@ -67,7 +67,8 @@ class BehaviorAbstractionLoss(KeyedLoss):
     ``source_embed_norm`` with MMD; see :func:`~veorl_torchrl.objectives.functional.embedding_stats`), and the
     codebook's health: ``restarts`` (the quantizer's restarts so far) and, when the batch has source pixels
     (with or without MMD), ``source_codes_in_use`` (distinct codes the BAN gives the source transitions,
-    labelled without gradient) and ``codes_shared`` (codes used by both the target and the source batch). If
+    labelled without gradient) and ``codes_shared`` (codes used by both the target and the source batch);
+    ``out_keys`` lists what a batch with the required keys gets. If
     ``target_is_init`` (optional) marks an episode start after the first frame, it raises: frame pairs across
     episodes are not transitions.
     """
@@ -123,6 +124,22 @@ class BehaviorAbstractionLoss(KeyedLoss):
         )
         self.kl_balance, self.free_nats, self.kl_scale = kl_balance, free_nats, kl_scale
         self.prior_image_weight = prior_image_weight
+        self.out_keys = self._declared_out_keys()
+
+    def _forward_value_estimator_keys(self, **kwargs) -> None:
+        super()._forward_value_estimator_keys(**kwargs)
+        self.out_keys = self._declared_out_keys()  # KeyedLoss resets them with the in_keys
+
+    def _declared_out_keys(self) -> list[str]:
+        """What :meth:`forward` returns, in its order. With ``mmd_weight=0`` the source is optional: a batch that
+        has source pixels also gets ``source_codes_in_use`` and ``codes_shared`` (not declared)."""
+        out = ["loss_vq_codebook", "loss_vq_commitment", "perplexity", "codes_in_use", "loss_plan_image"]
+        out += ["loss_plan_kl"] + (["loss_plan_bc"] if self.behavior_cloning else [])
+        out += ["loss_plan_prior_image"] if self.prior_image_weight > 0 else []
+        out += ["plan_kl", "plan_bc_accuracy", "embed_var", "embed_norm", "restarts"]
+        if self.mmd_weight > 0:
+            out += ["loss_mmd", "mmd", "source_embed_var", "source_embed_norm", "source_codes_in_use", "codes_shared"]
+        return out
 
     def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
         wm = self.world_model

@@ -145,7 +145,7 @@ class PlanNetLoss(KeyedLoss):
     :class:`~veorl_torchrl.trainers.label_cache.BanLabelCache`), which replace the BAN's labelling pass.
     Returns ``loss_plan_{target,source}_{image,kl,bc}`` and diagnostics ``plan_{domain}_kl``,
     ``plan_{domain}_bc_accuracy``, ``plan_{domain}_length`` (mean kept positions) and
-    ``plan_{domain}_dropped`` (mean positions cut by the length cap).
+    ``plan_{domain}_dropped`` (mean positions cut by the length cap); ``out_keys`` lists them.
     """
 
     @dataclass
@@ -186,6 +186,18 @@ class PlanNetLoss(KeyedLoss):
         self.kl_balance, self.free_nats, self.kl_scale = kl_balance, free_nats, kl_scale
         self.image_weight, self.bc_weight = image_weight, bc_weight
         self.mask_kl, self.bc_detach_input = mask_kl, bc_detach_input
+        self.out_keys = self._declared_out_keys()
+
+    def _forward_value_estimator_keys(self, **kwargs) -> None:
+        super()._forward_value_estimator_keys(**kwargs)
+        self.out_keys = self._declared_out_keys()  # KeyedLoss resets them with the in_keys
+
+    def _declared_out_keys(self) -> list[str]:
+        """What :meth:`forward` returns: :meth:`domain_terms`'s entries for the target, then the source domain."""
+        names = ("loss_plan_{}_image", "loss_plan_{}_kl", "loss_plan_{}_bc", "plan_{}_kl", "plan_{}_bc_accuracy")
+        names += ("plan_{}_length", "plan_{}_dropped")
+        domains = ("target", "source") if self.use_source else ("target",)
+        return [name.format(domain) for domain in domains for name in names]
 
     def domain_terms(self, pixels: Tensor, domain: str, labels: Tensor | None = None) -> tuple[TensorDict, Tensor]:
         """Loss terms of one domain and the embeddings of its real positions (for MMD); ``labels`` ``[B, N]``

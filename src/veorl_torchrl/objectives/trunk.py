@@ -39,7 +39,7 @@ class TrunkLoss(KeyedLoss):
     action that led to each frame), ``reward`` ``[B, T]`` and ``is_init`` ``[B, T]``. Returns
     ``loss_trunk_image``, ``loss_trunk_reward``, ``loss_trunk_kl`` (and ``loss_trunk_discount``) plus the
     unclamped ``trunk_kl`` and the encoder's health ``embed_var``, ``embed_norm`` (detached; see
-    :func:`~veorl_torchrl.objectives.functional.embedding_stats`).
+    :func:`~veorl_torchrl.objectives.functional.embedding_stats`); ``out_keys`` lists them.
     """
 
     @dataclass
@@ -75,6 +75,16 @@ class TrunkLoss(KeyedLoss):
         if world_model.discount_head is not None:
             self._optional_keys = frozenset()
             self._set_in_keys()
+        self.out_keys = self._declared_out_keys()
+
+    def _forward_value_estimator_keys(self, **kwargs) -> None:
+        super()._forward_value_estimator_keys(**kwargs)
+        self.out_keys = self._declared_out_keys()  # KeyedLoss resets them with the in_keys
+
+    def _declared_out_keys(self) -> list[str]:
+        """What :meth:`forward` returns: the loss terms, then the diagnostics."""
+        out = ["loss_trunk_image", "loss_trunk_reward", "loss_trunk_kl", "trunk_kl", "embed_var", "embed_norm"]
+        return out + (["loss_trunk_discount"] if self.world_model.discount_head is not None else [])
 
     def observe(self, tensordict: TensorDictBase) -> tuple[torch.Tensor, TensorDict]:
         """Encode and filter the target sequences; returns ``(embed [B, T, E], posterior TensorDict [B, T])``."""

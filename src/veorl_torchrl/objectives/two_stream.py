@@ -46,7 +46,7 @@ class TwoStreamWorldModelLoss(KeyedLoss):
 
     Returns the two losses' outputs (with the trunk's encoder-health ``embed_var`` and ``embed_norm``), plus
     ``source_embed_var`` and ``source_embed_norm`` of the kept source shortcut frames when the plan net reads
-    source clips, and ``loss_mmd`` / ``mmd`` with the stage-2 MMD.
+    source clips, and ``loss_mmd`` / ``mmd`` with the stage-2 MMD; ``out_keys`` lists them.
 
     Keys: the union of :class:`TrunkLoss`'s fields (``pixels``, ``action``, ``reward``, ``is_init``,
     ``discount``) and :class:`PlanNetLoss`'s (``target_pixels``, ``source_pixels``, the optional cached
@@ -99,7 +99,15 @@ class TwoStreamWorldModelLoss(KeyedLoss):
         if getattr(self, "trunk_loss", None) is None:
             return super()._set_in_keys()
         self.in_keys = list(dict.fromkeys(self.trunk_loss.in_keys + self.plan_loss.in_keys))
-        self.out_keys = []
+        self.out_keys = self._declared_out_keys()
+
+    def _declared_out_keys(self) -> list[str]:
+        """What :meth:`forward` returns: the trunk's and the plan net's entries, the source embeddings' health, MMD."""
+        out = list(self.trunk_loss.out_keys) + list(self.plan_loss.out_keys)
+        if self.use_source:  # the plan net reads source clips (whose kept frames MMD compares)
+            out += ["source_embed_var", "source_embed_norm"]
+            out += ["loss_mmd", "mmd"] if self.mmd_form != "none" and self.mmd_weight > 0 else []
+        return out
 
     def _forward_value_estimator_keys(self, **kwargs) -> None:
         if getattr(self, "trunk_loss", None) is None:

@@ -18,16 +18,18 @@ from typing import Any
 import torch
 from omegaconf import DictConfig
 from torch import nn
+from torchrl.objectives.utils import TargetNetUpdater
+from torchrl.trainers import TargetNetUpdaterHook
 
 from veorl_torchrl.atomic_files import write_text_atomic
 from veorl_torchrl.config import ConfigError
 from veorl_torchrl.data import keys
 from veorl_torchrl.data.cache import DatasetCache, load_cache
 from veorl_torchrl.data.replay import make_sequence_buffer
-from veorl_torchrl.modules import LatentActor, LatentCritic, SlowCopy, TwoStreamImagination, make_world_model
+from veorl_torchrl.envs.registry import paper_omega
+from veorl_torchrl.modules import LatentActor, LatentCritic, TwoStreamImagination, make_world_model
 from veorl_torchrl.modules.world_model import VeoRLWorldModel
 from veorl_torchrl.objectives import (
-    OMEGA_DEFAULTS,
     BehaviorAbstractionLoss,
     ImaginationActorLoss,
     ImaginationValueLoss,
@@ -36,12 +38,22 @@ from veorl_torchrl.objectives import (
     TwoStreamWorldModelLoss,
     start_states,
 )
+from veorl_torchrl.objectives.actor_critic import make_target_updater
 from veorl_torchrl.trainers.checkpoint import load_checkpoint
 from veorl_torchrl.trainers.label_cache import BanLabelCache, frame_labels
 from veorl_torchrl.trainers.optimizers import adam
 from veorl_torchrl.trainers.stages import HandOver, LossStep, Phase, Stage, StopTraining, first_phase_of, make_schedule
 
-__all__ = ["BAN_GATE", "ActionSpace", "Run", "build_run", "check_inputs", "entropy_default", "omega_default"]
+__all__ = [
+    "BAN_GATE",
+    "ActionSpace",
+    "Run",
+    "SlowCriticState",
+    "build_run",
+    "check_inputs",
+    "entropy_default",
+    "omega_default",
+]
 
 _MODEL_ONLY = ("actor_layers", "critic_layers")
 
@@ -67,6 +79,46 @@ class ActionSpace:
         return cls(dim, False, low, high)
 
 
+class SlowCriticState:
+    """The slow critic's part of a checkpoint (``Run.modules()["slow"]``): the actor loss's TorchRL target
+    parameters (``target_critic_params.<name>``) and its updater's progress (``updater.counter`` of
+    ``HardUpdate``, ``updater.initialized``), as a flat dict of tensors through ``state_dict`` /
+    ``load_state_dict`` (the trainer's ``register_module`` contract), so a run resumed mid-stage copies at the
+    same updates as one that ran straight through."""
+
+    PARAMS, UPDATER = "target_critic_params.", "updater."
+
+    def __init__(self, loss: ImaginationActorLoss, updater: TargetNetUpdater) -> None:
+        self.loss, self.updater = loss, updater
+
+    def state_dict(self) -> dict[str, torch.Tensor]:
+        params = self.loss.target_critic_params.flatten_keys(".")
+        state = {self.PARAMS + name: value.detach() for name, value in params.items()}
+        state.update({self.UPDATER + k: torch.as_tensor(v) for k, v in self.updater.state_dict().items()})
+        return state
+
+    @torch.no_grad()
+    def load_state_dict(self, state: dict[str, torch.Tensor]) -> None:
+        saved = {k[len(self.PARAMS) :]: v for k, v in state.items() if k.startswith(self.PARAMS)}
+        if not saved:
+            raise KeyError(
+                f"the checkpoint's slow critic holds {sorted(state)[:4]}..., no target_critic_params: it was written "
+                "by the SlowCopy of an older version, which this version does not resume; start a new run_dir."
+            )
+        params = self.loss.target_critic_params
+        own = set(params.flatten_keys(".").keys())
+        if set(saved) != own:
+            raise KeyError(
+                f"the checkpoint's slow critic has {sorted(set(saved) - own)} that this critic lacks and lacks "
+                f"{sorted(own - set(saved))}; build the critic with the checkpoint's model.units, model.critic_layers "
+                "and algorithm.behavior.use_latent."
+            )
+        for name, value in saved.items():
+            params.get(tuple(name.split("."))).copy_(value)
+        progress = {k[len(self.UPDATER) :]: v.item() for k, v in state.items() if k.startswith(self.UPDATER)}
+        self.updater.load_state_dict(progress)
+
+
 @dataclass
 class Run:
     """The built pieces of a training run."""
@@ -74,7 +126,7 @@ class Run:
     world_model: VeoRLWorldModel
     actor: LatentActor
     critic: LatentCritic
-    slow_critic: SlowCopy
+    slow_critic: SlowCriticState  # target params + updater (the updater steps after each policy update)
     stages: dict[str, Stage]
     schedule: list[Phase]
     handovers: list[HandOver]
@@ -93,7 +145,7 @@ class Run:
         """The BAN labels computed once when the world-model stage starts (``cached_labels``), or None."""
         return self.stateful.get("ban_labels")
 
-    def modules(self) -> dict[str, nn.Module]:
+    def modules(self) -> dict[str, Any]:
         parts = {"world_model": self.world_model, "actor": self.actor, "critic": self.critic, "slow": self.slow_critic}
         return {**parts, **self.stateful}
 
@@ -105,7 +157,7 @@ def is_baseline(cfg: DictConfig) -> bool:
 
 def omega_default(cfg: DictConfig) -> float:
     omega = cfg.algorithm.behavior.omega
-    return OMEGA_DEFAULTS[cfg.env.benchmark] if omega is None else float(omega)
+    return paper_omega(cfg.env.benchmark) if omega is None else float(omega)
 
 
 def entropy_default(cfg: DictConfig) -> float:
@@ -280,7 +332,6 @@ def build_run(cfg: DictConfig, caches: dict[str, DatasetCache], *, load_init: bo
     world_model.to(device)
     actor.to(device)
     critic.to(device)
-    slow = SlowCopy(critic, interval=behavior.slow_interval)
 
     # ---- buffers (one generator each, seeded from the run seed)
     seed = cfg.seed
@@ -346,7 +397,6 @@ def build_run(cfg: DictConfig, caches: dict[str, DatasetCache], *, load_init: bo
     actor_loss = ImaginationActorLoss(
         imagination,
         critic,
-        slow,
         omega=omega_default(cfg),
         gamma=behavior.gamma,
         lmbda=behavior.lmbda,
@@ -363,6 +413,12 @@ def build_run(cfg: DictConfig, caches: dict[str, DatasetCache], *, load_init: bo
     if actor_loss.return_scale is not None:  # the return scale's buffers, with the models
         actor_loss.return_scale.to(device)
     value_loss = ImaginationValueLoss(critic)
+    # the slow critic: the loss's target params, copied from the critic now (update 0) and then by TorchRL's updater
+    # after each policy update (a trainer-wide post_steps hook would count the BAN and world-model updates too)
+    updater = make_target_updater(
+        actor_loss, behavior.target_update, interval=behavior.slow_interval, tau=behavior.target_tau
+    )
+    slow = SlowCriticState(actor_loss, updater)
 
     # ---- stages as data
     ban_members = ("target", "source") if ban.mmd_weight > 0 else ("target",)
@@ -382,8 +438,8 @@ def build_run(cfg: DictConfig, caches: dict[str, DatasetCache], *, load_init: bo
             "policy",
             [LossStep("actor", actor_loss, "actor"), LossStep("value", value_loss, "value", reads="actor")],
             ("target",),
-            prepare=lambda batch: start_states(world_model, batch[keys.TARGET]),
-            after_update=[("slow_critic", slow.step)],
+            prepare=lambda batch: start_states(world_model, batch, in_keys=wm_loss.tensor_keys),
+            after_update=[("slow_critic", TargetNetUpdaterHook(updater))],
         ),
     }
     notes = []
