@@ -347,10 +347,17 @@ MUTATIONS: tuple[Mutation, ...] = (
         "wrong-state",
     ),
     _m(
-        "slow_copy_every_step",
-        MAC,
-        "if int(self.updates) % self.interval == 0:",
-        "if int(self.updates) % self.interval != 0:",
+        "slow_critic_online_params",
+        AC,
+        "with self.target_critic_params.to_module(self.critic, preserve_module_state=False):",
+        "with self.critic_params.to_module(self.critic, preserve_module_state=False):",
+        "wrong-state",
+    ),
+    _m(
+        "target_update_every_step",
+        AC,
+        "return HardUpdate(loss, value_network_update_interval=interval)",
+        "return HardUpdate(loss, value_network_update_interval=1)",
         "form",
     ),
     # ---------------------------------------------------------------- stage 1 and 2
@@ -367,8 +374,8 @@ MUTATIONS: tuple[Mutation, ...] = (
     _m(
         "stage1_alpha_dropped_kl",
         BA,
-        'out["loss_plan_kl"] = self.alpha * self.kl_scale * terms.kl_loss',
-        'out["loss_plan_kl"] = self.kl_scale * terms.kl_loss',
+        'scales = {"plan_image": self.alpha, "plan_kl": self.alpha * self.kl_scale}',
+        'scales = {"plan_image": self.alpha, "plan_kl": self.kl_scale}',
         "weight",
     ),
     _m(
@@ -461,10 +468,10 @@ def probe() -> dict[str, float]:
     import torch
     from tensordict import TensorDict
 
-    from veorl_torchrl.modules.actor_critic import LatentActor, LatentCritic, SlowCopy
+    from veorl_torchrl.modules.actor_critic import LatentActor, LatentCritic
     from veorl_torchrl.modules.imagination import TwoStreamImagination
     from veorl_torchrl.objectives import BehaviorAbstractionLoss, TwoStreamWorldModelLoss
-    from veorl_torchrl.objectives.actor_critic import ImaginationActorLoss, ImaginationValueLoss
+    from veorl_torchrl.objectives.actor_critic import ImaginationActorLoss, ImaginationValueLoss, make_target_updater
     from veorl_torchrl.testing.tiny_models import tiny_world_model
 
     torch.set_num_threads(1)
@@ -557,12 +564,13 @@ def probe() -> dict[str, float]:
             features, code, action_dim, distribution="onehot" if discrete else "truncated_normal", units=16, layers=2
         )
         critic = LatentCritic(features, code, units=16, layers=2)
-        slow = SlowCopy(critic)
-        perturbed(critic, 2)
         imagination = TwoStreamImagination(
             wm, actor, horizon=4, plan_stream=plan_stream, intrinsic_states=intrinsic_states
         )
-        loss = ImaginationActorLoss(imagination, critic, slow, omega=0.5, entropy_coef=0.3, **setting)
+        # the slow critic: the loss's target params, a copy of the critic now, moved by HardUpdate
+        loss = ImaginationActorLoss(imagination, critic, omega=0.5, entropy_coef=0.3, **setting)
+        updater = make_target_updater(loss, "hard", interval=100)
+        perturbed(critic, 2)  # the online critic differs from the slow one
         gen = torch.Generator().manual_seed(3)
         start = TensorDict(
             stoch=torch.randn(6, wm.trunk.stoch_size, generator=gen),
@@ -575,13 +583,11 @@ def probe() -> dict[str, float]:
         for k in range(out["imagination", "target"].shape[1]):  # each target, so a reordering shows
             results[f"stage3/{i}/target{k}"] = float(out["imagination", "target"][:, k].sum())
         record(f"stage3/{i}/value", ImaginationValueLoss(critic)(out), {"critic": critic})
-        for _ in range(3):  # the slow copy's schedule
-            slow.step()
+        for _ in range(3):  # the slow critic's schedule: no copy before the 100th step
+            updater.step()
+        targets = loss.target_critic_params.values(True, True)
         results[f"stage3/{i}/slow_copied"] = float(
-            sum(
-                float((a - b).detach().abs().sum())
-                for a, b in zip(slow.copy.parameters(), critic.parameters(), strict=True)
-            )
+            sum(float((a - b).detach().abs().sum()) for a, b in zip(targets, critic.parameters(), strict=True))
         )
     return results
 

@@ -17,6 +17,7 @@ from veorl_torchrl.data import keys
 from veorl_torchrl.modules.world_model import VeoRLWorldModel
 from veorl_torchrl.objectives.functional import embedding_stats
 from veorl_torchrl.objectives.keyed_loss import KeyedLoss
+from veorl_torchrl.objectives.loss_terms import scaled_terms
 from veorl_torchrl.objectives.mmd import _KINDS, MMDKind, mmd
 from veorl_torchrl.objectives.sequence_terms import PlanSequence, plan_sequence_terms, shift_left
 from veorl_torchrl.objectives.vq import _DISTANCES, vq_terms
@@ -126,10 +127,6 @@ class BehaviorAbstractionLoss(KeyedLoss):
         self.prior_image_weight = prior_image_weight
         self.out_keys = self._declared_out_keys()
 
-    def _forward_value_estimator_keys(self, **kwargs) -> None:
-        super()._forward_value_estimator_keys(**kwargs)
-        self.out_keys = self._declared_out_keys()  # KeyedLoss resets them with the in_keys
-
     def _declared_out_keys(self) -> list[str]:
         """What :meth:`forward` returns, in its order. With ``mmd_weight=0`` the source is optional: a batch that
         has source pixels also gets ``source_codes_in_use`` and ``codes_shared`` (not declared)."""
@@ -140,6 +137,17 @@ class BehaviorAbstractionLoss(KeyedLoss):
         if self.mmd_weight > 0:
             out += ["loss_mmd", "mmd", "source_embed_var", "source_embed_norm", "source_codes_in_use", "codes_shared"]
         return out
+
+    def scales(self) -> dict[str, float]:
+        """The scale of each plan and MMD term of the total, for the loss's options (VQ's are ``vq_terms``')."""
+        scales = {"plan_image": self.alpha, "plan_kl": self.alpha * self.kl_scale}
+        if self.behavior_cloning:
+            scales["plan_bc"] = self.alpha * self.bc_weight
+        if self.prior_image_weight > 0:
+            scales["plan_prior_image"] = self.alpha * self.prior_image_weight
+        if self.mmd_weight > 0:
+            scales["mmd"] = self.mmd_weight
+        return scales
 
     def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
         wm = self.world_model
@@ -170,16 +178,11 @@ class BehaviorAbstractionLoss(KeyedLoss):
             bc_detach_input=self.bc_detach_input,
             prior_image=self.prior_image_weight > 0,
         )
-        out["loss_plan_image"] = self.alpha * terms.image
-        out["loss_plan_kl"] = self.alpha * self.kl_scale * terms.kl_loss
+        unscaled = {"plan_image": terms.image, "plan_kl": terms.kl_loss}
         if self.behavior_cloning:
-            out["loss_plan_bc"] = self.alpha * self.bc_weight * terms.bc
+            unscaled["plan_bc"] = terms.bc
         if terms.prior_image is not None:
-            out["loss_plan_prior_image"] = self.alpha * self.prior_image_weight * terms.prior_image
-        out["plan_kl"] = terms.kl
-        out["plan_bc_accuracy"] = terms.bc_accuracy
-        out["embed_var"], out["embed_norm"] = embedding_stats(embed)
-        out["restarts"] = wm.ban.quantizer.restarts.detach().float()
+            unscaled["plan_prior_image"] = terms.prior_image
         source = None
         if self.mmd_weight > 0:
             source = wm.ban_encoder(self._read(tensordict, "source_pixels"))
@@ -187,7 +190,13 @@ class BehaviorAbstractionLoss(KeyedLoss):
                 value = mmd(source, embed, self.mmd_kind)
             else:  # the quantizer's inputs z_e of both domains (no quantizer call: no usage tracking or restarts)
                 value = mmd(wm.ban.project(wm.ban.pair_inputs(source)), ban_out["inputs"], self.mmd_kind)
-            out["loss_mmd"] = self.mmd_weight * value
+            unscaled["mmd"] = value
+        out.update(scaled_terms(unscaled, self.scales(), owner=type(self).__name__))
+        out["plan_kl"] = terms.kl
+        out["plan_bc_accuracy"] = terms.bc_accuracy
+        out["embed_var"], out["embed_norm"] = embedding_stats(embed)
+        out["restarts"] = wm.ban.quantizer.restarts.detach().float()
+        if self.mmd_weight > 0:
             out["mmd"] = value.detach()
             out["source_embed_var"], out["source_embed_norm"] = embedding_stats(source)
         elif tensordict.get(self.tensor_keys.source_pixels, None) is not None:

@@ -31,7 +31,13 @@ class KeyedLoss(LossModule):
         self.out_keys = []
 
     def _forward_value_estimator_keys(self, **kwargs) -> None:
+        """After ``set_keys``: the new ``in_keys``, and the ``out_keys`` the loss declares for them."""
         self._set_in_keys()
+        self.out_keys = self._declared_out_keys()
+
+    def _declared_out_keys(self) -> list[NestedKey]:
+        """What :meth:`forward` returns for the loss's options (each loss declares its own; none here)."""
+        return []
 
     def _read(self, tensordict: TensorDictBase, field: str) -> Tensor:
         key: NestedKey = getattr(self.tensor_keys, field)

@@ -13,6 +13,7 @@ from torch import nn
 from veorl_torchrl.data import keys
 from veorl_torchrl.objectives.functional import mmd_kernel, mmd_linear, pooled_scale_normalize
 from veorl_torchrl.objectives.keyed_loss import KeyedLoss
+from veorl_torchrl.objectives.loss_terms import scaled_terms
 
 __all__ = ["MMDKind", "MMDLoss", "mmd"]
 
@@ -62,9 +63,14 @@ class MMDLoss(KeyedLoss):
             raise ValueError(f"MMDLoss: kind={kind!r}; expected one of {sorted(_KINDS)}.")
         super().__init__()
         self.encoder, self.weight, self.kind = encoder, weight, kind
+        self.out_keys = self._declared_out_keys()
+
+    def _declared_out_keys(self) -> list[str]:
+        return ["loss_mmd", "mmd"]
 
     def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
         source = self.encoder(self._read(tensordict, "source_pixels"))
         target = self.encoder(self._read(tensordict, "target_pixels"))
         value = mmd(source, target, self.kind)
-        return TensorDict(loss_mmd=self.weight * value, mmd=value.detach())
+        scaled = scaled_terms({"mmd": value}, {"mmd": self.weight}, owner=type(self).__name__)
+        return TensorDict({**scaled, "mmd": value.detach()})

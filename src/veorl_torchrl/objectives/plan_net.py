@@ -14,6 +14,7 @@ from veorl_torchrl.data import keys
 from veorl_torchrl.modules.world_model import VeoRLWorldModel
 from veorl_torchrl.objectives.functional import RefinedShortcuts, refine_shortcuts
 from veorl_torchrl.objectives.keyed_loss import KeyedLoss
+from veorl_torchrl.objectives.loss_terms import scaled_terms
 from veorl_torchrl.objectives.sequence_terms import PlanSequence, plan_sequence_terms, shift_left
 
 __all__ = ["PlanNetLoss", "build_shortcut_sequence", "label_window"]
@@ -188,16 +189,17 @@ class PlanNetLoss(KeyedLoss):
         self.mask_kl, self.bc_detach_input = mask_kl, bc_detach_input
         self.out_keys = self._declared_out_keys()
 
-    def _forward_value_estimator_keys(self, **kwargs) -> None:
-        super()._forward_value_estimator_keys(**kwargs)
-        self.out_keys = self._declared_out_keys()  # KeyedLoss resets them with the in_keys
-
     def _declared_out_keys(self) -> list[str]:
         """What :meth:`forward` returns: :meth:`domain_terms`'s entries for the target, then the source domain."""
         names = ("loss_plan_{}_image", "loss_plan_{}_kl", "loss_plan_{}_bc", "plan_{}_kl", "plan_{}_bc_accuracy")
         names += ("plan_{}_length", "plan_{}_dropped")
         domains = ("target", "source") if self.use_source else ("target",)
         return [name.format(domain) for domain in domains for name in names]
+
+    def scales(self, domain: str) -> dict[str, float]:
+        """The scale of each of one domain's terms of the total (image, KL, behaviour cloning)."""
+        weights = {"image": self.image_weight, "kl": self.kl_scale, "bc": self.bc_weight}
+        return {f"plan_{domain}_{name}": weight for name, weight in weights.items()}
 
     def domain_terms(self, pixels: Tensor, domain: str, labels: Tensor | None = None) -> tuple[TensorDict, Tensor]:
         """Loss terms of one domain and the embeddings of its real positions (for MMD); ``labels`` ``[B, N]``
@@ -217,11 +219,12 @@ class PlanNetLoss(KeyedLoss):
             mask_kl=self.mask_kl,
             bc_detach_input=self.bc_detach_input,
         )
+        unscaled = {
+            f"plan_{domain}_{name}": v for name, v in (("image", terms.image), ("kl", terms.kl_loss), ("bc", terms.bc))
+        }
         out = TensorDict(
             {
-                f"loss_plan_{domain}_image": self.image_weight * terms.image,
-                f"loss_plan_{domain}_kl": self.kl_scale * terms.kl_loss,
-                f"loss_plan_{domain}_bc": self.bc_weight * terms.bc,
+                **scaled_terms(unscaled, self.scales(domain), owner=type(self).__name__),
                 f"plan_{domain}_kl": terms.kl,
                 f"plan_{domain}_bc_accuracy": terms.bc_accuracy,
                 f"plan_{domain}_length": refined.length.float().mean(),

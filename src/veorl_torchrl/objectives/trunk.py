@@ -14,6 +14,7 @@ from veorl_torchrl.modules.rssm import RSSM
 from veorl_torchrl.modules.world_model import VeoRLWorldModel
 from veorl_torchrl.objectives.functional import embedding_stats, gaussian_nll, kl_balanced
 from veorl_torchrl.objectives.keyed_loss import KeyedLoss
+from veorl_torchrl.objectives.loss_terms import scaled_terms
 from veorl_torchrl.objectives.sequence_terms import image_nll
 
 __all__ = ["TrunkLoss"]
@@ -77,10 +78,6 @@ class TrunkLoss(KeyedLoss):
             self._set_in_keys()
         self.out_keys = self._declared_out_keys()
 
-    def _forward_value_estimator_keys(self, **kwargs) -> None:
-        super()._forward_value_estimator_keys(**kwargs)
-        self.out_keys = self._declared_out_keys()  # KeyedLoss resets them with the in_keys
-
     def _declared_out_keys(self) -> list[str]:
         """What :meth:`forward` returns: the loss terms, then the diagnostics."""
         out = ["loss_trunk_image", "loss_trunk_reward", "loss_trunk_kl", "trunk_kl", "embed_var", "embed_norm"]
@@ -114,19 +111,25 @@ class TrunkLoss(KeyedLoss):
             free_nats=self.free_nats,
         )
         reward_nll = gaussian_nll(reward_members(wm.reward_head, features), reward, event_dims=0)  # [N, B, T]
-        out = TensorDict(
-            loss_trunk_image=self.image_weight * image_nll(wm.decoder, features, pixels),
-            loss_trunk_reward=self.reward_weight * reward_nll.mean(),
-            loss_trunk_kl=self.kl_scale * kl_loss,
-            trunk_kl=kl,
-        )
-        out["embed_var"], out["embed_norm"] = embedding_stats(embed)
+        terms = {
+            "trunk_image": image_nll(wm.decoder, features, pixels),
+            "trunk_reward": reward_nll.mean(),
+            "trunk_kl": kl_loss,
+        }
         if wm.discount_head is not None:
             target = self._read(tensordict, "discount").reshape(features.shape[:-1]).float()
             logits = wm.discount_head(features).float()
-            bce = torch.nn.functional.binary_cross_entropy_with_logits(logits, target)
-            out["loss_trunk_discount"] = self.discount_weight * bce
+            terms["trunk_discount"] = torch.nn.functional.binary_cross_entropy_with_logits(logits, target)
+        out = TensorDict({**scaled_terms(terms, self.scales(), owner=type(self).__name__), "trunk_kl": kl})
+        out["embed_var"], out["embed_norm"] = embedding_stats(embed)
         return out, embed, post
+
+    def scales(self) -> dict[str, float]:
+        """The scale of each term of the total, for this world model (the discount term only with its head)."""
+        scales = {"trunk_image": self.image_weight, "trunk_reward": self.reward_weight, "trunk_kl": self.kl_scale}
+        if self.world_model.discount_head is not None:
+            scales["trunk_discount"] = self.discount_weight
+        return scales
 
     def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
         return self.terms(tensordict)[0]

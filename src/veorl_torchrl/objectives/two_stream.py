@@ -16,6 +16,7 @@ from veorl_torchrl.data import keys
 from veorl_torchrl.modules.world_model import VeoRLWorldModel
 from veorl_torchrl.objectives.functional import embedding_stats
 from veorl_torchrl.objectives.keyed_loss import KeyedLoss
+from veorl_torchrl.objectives.loss_terms import scaled_terms
 from veorl_torchrl.objectives.mmd import _KINDS, MMDKind, mmd
 from veorl_torchrl.objectives.plan_net import PlanNetLoss
 from veorl_torchrl.objectives.trunk import TrunkLoss
@@ -127,6 +128,6 @@ class TwoStreamWorldModelLoss(KeyedLoss):
             out["source_embed_var"], out["source_embed_norm"] = embedding_stats(source_embed)
         if self.mmd_form != "none" and self.mmd_weight > 0 and source_embed is not None:
             value = mmd(source_embed, target_embed, self.mmd_kind)
-            out["loss_mmd"] = self.mmd_weight * value
+            out.update(scaled_terms({"mmd": value}, {"mmd": self.mmd_weight}, owner=type(self).__name__))
             out["mmd"] = value.detach()
         return out

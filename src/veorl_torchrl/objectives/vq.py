@@ -14,6 +14,7 @@ from veorl_torchrl.data import keys
 from veorl_torchrl.modules.behavior import BehaviorAbstractionNet
 from veorl_torchrl.objectives.functional import vq_losses
 from veorl_torchrl.objectives.keyed_loss import KeyedLoss
+from veorl_torchrl.objectives.loss_terms import scaled_terms
 
 __all__ = ["VQLoss", "vq_terms"]
 
@@ -27,12 +28,10 @@ def vq_terms(
     out = ban(embed)
     codebook, commitment = vq_losses(out["inputs"], out["codes"], distance=distance)
     usage = ban.quantizer.usage_stats(out["index"])
-    terms = TensorDict(
-        loss_vq_codebook=codebook,
-        loss_vq_commitment=beta * commitment,
-        perplexity=usage["perplexity"],
-        codes_in_use=usage["codes_in_use"].float(),
+    scaled = scaled_terms(
+        {"vq_codebook": codebook, "vq_commitment": commitment}, {"vq_codebook": 1.0, "vq_commitment": beta}, owner="VQ"
     )
+    terms = TensorDict({**scaled, "perplexity": usage["perplexity"], "codes_in_use": usage["codes_in_use"].float()})
     return out, terms
 
 
@@ -72,6 +71,10 @@ class VQLoss(KeyedLoss):
         super().__init__()
         self.encoder, self.ban = encoder, ban
         self.beta, self.distance = beta, distance
+        self.out_keys = self._declared_out_keys()
+
+    def _declared_out_keys(self) -> list[str]:
+        return ["loss_vq_codebook", "loss_vq_commitment", "perplexity", "codes_in_use"]
 
     def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
         embed = self.encoder(self._read(tensordict, "pixels"))
