@@ -54,3 +54,30 @@ def test_gym_pixels_to_tensor_image_and_resize_end_to_end():
         pixels = rollout[key]
         assert pixels.shape == (4, 3, 32, 32) and pixels.dtype == torch.float32
         assert 0.0 <= float(pixels.min()) and float(pixels.max()) <= 1.0
+
+
+def test_gym_pixels_feed_a_unit_range_world_model_through_the_layout_adapter():
+    from tensordict import TensorDict
+
+    from veorl_torchrl.data import from_torchrl_layout
+    from veorl_torchrl.modules import make_world_model
+    from veorl_torchrl.objectives import TrunkLoss
+
+    env = TransformedEnv(
+        GymEnv("Pendulum-v1", from_pixels=True, pixels_only=False),
+        Compose(ToTensorImage(), InterpolateResize(32), InitTracker()),
+    )
+    try:
+        torch.manual_seed(0)
+        rollout = env.rollout(6)
+    finally:
+        env.close()
+    rows = from_torchrl_layout(rollout.unsqueeze(0))  # one slice of 6 transitions -> 7 rows of float [0, 1] frames
+    assert rows["pixels"].shape == (1, 7, 3, 32, 32) and rows["pixels"].dtype == torch.float32
+    wm = make_world_model(action_dim=1, image_size=32, cnn_depth=4, deter_dim=8, hidden_dim=8, stoch_dim=4,
+                          units=8, num_codes=4, pixel_range="unit")  # fmt: skip
+    out = TrunkLoss(wm)(TensorDict({"target": rows}, batch_size=[]))
+    total = sum(v for k, v in out.items() if k.startswith("loss_"))
+    assert torch.isfinite(total)
+    total.backward()
+    assert next(wm.encoder.parameters()).grad.abs().sum() > 0
