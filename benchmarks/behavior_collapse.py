@@ -45,8 +45,8 @@ from tensordict import TensorDict
 from tqdm import tqdm
 
 from veorl_torchrl.data import keys
-from veorl_torchrl.modules import LatentActor, LatentCritic, SlowCopy, TwoStreamImagination, VeoRLWorldModel
-from veorl_torchrl.objectives import ImaginationActorLoss, ImaginationValueLoss
+from veorl_torchrl.modules import LatentActor, LatentCritic, TwoStreamImagination, VeoRLWorldModel
+from veorl_torchrl.objectives import ImaginationActorLoss, ImaginationValueLoss, make_target_updater
 from veorl_torchrl.objectives.actor_critic import frozen, start_states
 from veorl_torchrl.testing import target_batch, tiny_world_model
 from veorl_torchrl.testing.synthetic import TARGET_STYLE, render_frames, rollout, smooth_actions
@@ -139,7 +139,6 @@ def build_behavior(world_model: VeoRLWorldModel, algorithm: str, setting: dict, 
     units = MODEL["units"]
     actor = LatentActor(feature, code, 2, units=units, layers=4, use_latent=veorl)
     critic = LatentCritic(feature, code, units=units, layers=3, use_latent=veorl)
-    slow = SlowCopy(critic, interval=100)
     imagination = TwoStreamImagination(
         world_model,
         actor,
@@ -150,12 +149,12 @@ def build_behavior(world_model: VeoRLWorldModel, algorithm: str, setting: dict, 
     actor_loss = ImaginationActorLoss(
         imagination,
         critic,
-        slow,
         omega=0.05 if veorl else 0.0,  # the paper's Meta-World omega
         entropy_coef=args.eta,
         return_norm=setting.get("return_norm", "none"),
         entropy_scale=setting.get("entropy_scale", "none"),
     )
+    slow = make_target_updater(actor_loss, "hard", interval=100)  # the slow critic: the loss's target params
     return actor, critic, slow, imagination, actor_loss, ImaginationValueLoss(critic)
 
 

@@ -13,7 +13,7 @@ Meta-World's 4-d actions):
   ``plan_stream="rerooted"``, the default: intrinsic reward weight ``omega = 0.05``, ``rho = 0``, lambda-returns
   from the slow critic, differentiable through the imagined states) and
   :class:`~veorl_torchrl.objectives.ImaginationValueLoss` on the trajectory it returns; the slow critic's
-  ``step()`` is part of the update.
+  ``step()`` (its ``HardUpdate`` of the loss's target params) is part of the update.
 * ``veorl_persistent``: the same with ``plan_stream="persistent"``.
 * ``torchrl``: ``torchrl.objectives.DreamerActorLoss`` + ``DreamerValueLoss`` built as TorchRL's Dreamer
   example builds them: ``RSSMPrior`` and an MLP reward (2 x 400) in a ``DreamerEnv`` model-based env
@@ -103,8 +103,8 @@ def start_tensors(args, gen: torch.Generator) -> tuple[torch.Tensor, torch.Tenso
 
 def build_veorl(args, gen: torch.Generator, plan_stream: str):
     """VeoRL's stage-3 losses at the paper's sizes; returns the two update halves' pieces and the batch."""
-    from veorl_torchrl.modules import LatentActor, LatentCritic, SlowCopy, TwoStreamImagination, make_world_model
-    from veorl_torchrl.objectives import ImaginationActorLoss, ImaginationValueLoss
+    from veorl_torchrl.modules import LatentActor, LatentCritic, TwoStreamImagination, make_world_model
+    from veorl_torchrl.objectives import ImaginationActorLoss, ImaginationValueLoss, make_target_updater
 
     world_model = make_world_model(
         action_dim=ACTION_DIM,
@@ -119,9 +119,9 @@ def build_veorl(args, gen: torch.Generator, plan_stream: str):
     feature_dim, code_dim = world_model.trunk.feature_dim, world_model.ban.code_dim
     actor = LatentActor(feature_dim, code_dim, ACTION_DIM, layers=ACTOR_LAYERS, units=UNITS)
     critic = LatentCritic(feature_dim, code_dim, layers=CRITIC_LAYERS, units=UNITS)
-    slow_critic = SlowCopy(critic, interval=100)
     imagination = TwoStreamImagination(world_model, actor, horizon=args.horizon, plan_stream=plan_stream)
-    actor_loss = ImaginationActorLoss(imagination, critic, slow_critic, omega=OMEGA, gamma=GAMMA, lmbda=LMBDA)
+    actor_loss = ImaginationActorLoss(imagination, critic, omega=OMEGA, gamma=GAMMA, lmbda=LMBDA)
+    slow_critic = make_target_updater(actor_loss, "hard", interval=100)  # the loss's target params
     value_loss = ImaginationValueLoss(critic)
     stoch, deter = start_tensors(args, gen)
     data = TensorDict(stoch=stoch, deter=deter, batch_size=[stoch.shape[0]])

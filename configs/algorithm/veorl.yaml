@@ -66,6 +66,10 @@ behavior:
   reverse_lambda_bug: false
   value_stop_grad: false
   use_discount_head: false
+  # the stage-3 fast path (modules/codebook_tables.py): true computes the first layers that read a latent behaviour
+  # (plan net, actor, critics) once per codebook row instead of per imagined state, and the actor loss reuses the
+  # rollout's actor outputs; false runs the plain computation (the reference). The same values up to float rounding.
+  fused: true
 # the check after the BAN stage: stop before stage 2 when the codebook is degenerate on the target data (its
 # perplexity, or the codes' NMI with k-means clusters of the actions, below a bound); off for tests, on in the
 # benchmark protocols. Running the same run folder again goes on past it.

@@ -185,6 +185,9 @@ class BehaviorConfig:
     return_norm: str = "none"
     entropy_scale: str = "none"  # none | return_scale (eta * max(1, S) instead; not with return_norm=percentile)
     pessimism: float = 0.0  # kappa: reward mean - kappa * std over model.reward_ensemble heads (MOPO-style)
+    # the codebook-table fast path of the rollout and the stage-3 losses (TwoStreamImagination(fused=...)): true |
+    # false (the plain computation, the reference; the same values up to float rounding)
+    fused: bool = True
 
 
 @dataclass

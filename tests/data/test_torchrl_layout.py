@@ -2,8 +2,6 @@
 
 from __future__ import annotations
 
-import warnings
-
 import pytest
 import torch
 from tensordict import TensorDict
@@ -13,7 +11,7 @@ from torchrl.envs import InitTracker, TransformedEnv
 
 from veorl_torchrl.data import FromTorchRLLayout, from_torchrl_layout, keys, to_torchrl_layout
 from veorl_torchrl.envs.synthetic import make_synthetic_env
-from veorl_torchrl.modules.actor_critic import LatentActor, LatentCritic, SlowCopy
+from veorl_torchrl.modules.actor_critic import LatentActor, LatentCritic
 from veorl_torchrl.modules.imagination import TwoStreamImagination
 from veorl_torchrl.objectives import (
     BehaviorAbstractionLoss,
@@ -22,6 +20,7 @@ from veorl_torchrl.objectives import (
     PlanNetLoss,
     TrunkLoss,
     TwoStreamWorldModelLoss,
+    make_target_updater,
     start_states,
 )
 from veorl_torchrl.objectives.mmd import MMDLoss
@@ -294,10 +293,8 @@ def test_converted_batches_start_the_imagination_losses(loss_batch):
     features, code = wm.trunk.feature_dim, wm.ban.code_dim
     actor = LatentActor(features, code, 2, units=16, layers=2)
     critic = LatentCritic(features, code, units=16, layers=2)
-    with warnings.catch_warnings():  # SlowCopy is deprecated in favour of TorchRL target parameters
-        warnings.simplefilter("ignore", DeprecationWarning)
-        slow = SlowCopy(critic)
-    actor_loss = ImaginationActorLoss(TwoStreamImagination(wm, actor, horizon=3), critic, slow)
+    actor_loss = ImaginationActorLoss(TwoStreamImagination(wm, actor, horizon=3), critic)
+    make_target_updater(actor_loss)  # the slow critic: the loss's target params
     trunk = TrunkLoss(wm)
     starts = start_states(wm, loss_batch, in_keys=trunk.tensor_keys)
     assert starts.batch_size == (SLICES * (SLICE + 1),)  # one start per row: o_0 included

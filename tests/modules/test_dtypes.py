@@ -16,13 +16,18 @@ from torch.utils._python_dispatch import TorchDispatchMode
 from torchrl.data import Bounded
 
 from veorl_torchrl.modules.acting_policy import VeoRLActingPolicy
-from veorl_torchrl.modules.actor_critic import LatentActor, LatentCritic, SlowCopy
+from veorl_torchrl.modules.actor_critic import LatentActor, LatentCritic
 from veorl_torchrl.modules.encoders import preprocess_pixels
 from veorl_torchrl.modules.imagination import TwoStreamImagination
 from veorl_torchrl.modules.tensordict_modules import make_world_model_modules
 from veorl_torchrl.modules.truncated_normal import TruncatedNormal
 from veorl_torchrl.objectives import BehaviorAbstractionLoss, PlanNetLoss, TrunkLoss, TwoStreamWorldModelLoss
-from veorl_torchrl.objectives.actor_critic import ImaginationActorLoss, ImaginationValueLoss, start_states
+from veorl_torchrl.objectives.actor_critic import (
+    ImaginationActorLoss,
+    ImaginationValueLoss,
+    make_target_updater,
+    start_states,
+)
 from veorl_torchrl.testing.synthetic import target_batch, veorl_batch
 from veorl_torchrl.testing.tiny_models import tiny_world_model
 
@@ -62,7 +67,8 @@ def _behavior_stage(distribution: str):
     features, code = wm.trunk.feature_dim, wm.ban.code_dim
     actor = LatentActor(features, code, 2, distribution=distribution, units=16, layers=2)
     critic = LatentCritic(features, code, units=16, layers=2)
-    loss = ImaginationActorLoss(TwoStreamImagination(wm, actor, horizon=4), critic, SlowCopy(critic), rho=0.5)
+    loss = ImaginationActorLoss(TwoStreamImagination(wm, actor, horizon=4), critic, rho=0.5)
+    make_target_updater(loss)  # the slow critic: the loss's target params
     # a plain batch read by the cast world model (start_states runs its encoder and trunk)
     return [wm, actor, critic, loss], [loss, ImaginationValueLoss(critic)], None
 

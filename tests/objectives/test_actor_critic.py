@@ -7,12 +7,13 @@ import torch
 from tensordict import TensorDict
 from torch.utils._python_dispatch import TorchDispatchMode
 
-from veorl_torchrl.modules.actor_critic import LatentActor, LatentCritic, SlowCopy
+from veorl_torchrl.modules.actor_critic import LatentActor, LatentCritic
 from veorl_torchrl.modules.imagination import TwoStreamImagination
 from veorl_torchrl.objectives.actor_critic import (
     ImaginationActorLoss,
     ImaginationValueLoss,
     imagination_latents,
+    make_target_updater,
     start_states,
 )
 from veorl_torchrl.objectives.functional import lambda_return
@@ -35,9 +36,10 @@ def build(action_dim=2, distribution="truncated_normal", use_latent=True, plan_s
         features, code, action_dim, distribution=distribution, units=16, layers=2, use_latent=use_latent
     )
     critic = LatentCritic(features, code, units=16, layers=2, use_latent=use_latent)
-    slow = SlowCopy(critic, interval=100)
     imagination = TwoStreamImagination(wm, actor, horizon=HORIZON, plan_stream=plan_stream)
-    return wm, actor, critic, ImaginationActorLoss(imagination, critic, slow, **loss_kw)
+    loss = ImaginationActorLoss(imagination, critic, **loss_kw)
+    make_target_updater(loss, "hard", interval=100)  # the slow critic: the loss's target params
+    return wm, actor, critic, loss
 
 
 def starts(wm, seed=0):
@@ -240,7 +242,8 @@ def test_fused_rollout_and_losses_match_the_plain_computation():
     assert loss.imagination._fused()
     plain_imagination = _UnfusedImagination(wm, actor, horizon=HORIZON)
     assert not plain_imagination._fused()
-    plain = ImaginationActorLoss(plain_imagination, critic, loss.slow_critic, rho=0.5)
+    plain = ImaginationActorLoss(plain_imagination, critic, rho=0.5)  # its target params: the same copy
+    make_target_updater(plain, "hard", interval=100)
     start = starts(wm)
     results = []
     for module in (loss, plain):
@@ -291,25 +294,30 @@ def test_value_loss_refuses_latent_indices_of_the_wrong_form():
 
 
 def test_slow_critic_changes_only_every_interval_updates():
-    critic = LatentCritic(6, 2, units=8, layers=1)
-    slow = SlowCopy(critic, interval=100)
+    """The loss's target params under a trained critic: a copy of the critic after every 100th updater step,
+    unchanged in between, never a gradient into them."""
+    wm, _, critic, loss = build()
+    updater = make_target_updater(loss, "hard", interval=100)  # stepped here (build's own one is not)
     optimizer = torch.optim.SGD(critic.parameters(), lr=0.1)
-    x, z = torch.randn(4, 6), torch.randn(4, 2)
-    snapshot = [p.clone() for p in slow.copy.parameters()]
+    x, z = torch.randn(4, wm.trunk.feature_dim), torch.randn(4, wm.ban.code_dim)
+
+    def targets():
+        return [t.clone() for t in loss.target_critic_params.values(True, True)]
+
+    snapshot = targets()
     for update in range(1, 201):
         optimizer.zero_grad()
         critic(x, z).pow(2).mean().backward()
         optimizer.step()
-        copied = slow.step()
-        same = all(torch.equal(a, b) for a, b in zip(snapshot, slow.copy.parameters(), strict=True))
+        updater.step()
+        same = all(torch.equal(a, b) for a, b in zip(snapshot, targets(), strict=True))
         if update % 100 == 0:
-            assert copied and not same
-            assert all(torch.equal(a, b) for a, b in zip(slow.copy.parameters(), critic.parameters(), strict=True))
-            snapshot = [p.clone() for p in slow.copy.parameters()]
+            assert not same
+            assert all(torch.equal(a, b) for a, b in zip(targets(), critic.parameters(), strict=True))
+            snapshot = targets()
         else:
-            assert not copied and same
-    assert not any(p.requires_grad for p in slow.copy.parameters())
-    assert all(not k.startswith("source") for k in slow.state_dict())
+            assert same
+    assert not any(t.requires_grad for t in loss.target_critic_params.values(True, True))
 
 
 def test_value_stop_grad_cuts_the_bootstrap_path():
@@ -351,9 +359,9 @@ def test_ablation_without_latent_input_ignores_the_latent():
 def test_bad_arguments():
     wm, actor, critic, _ = build()
     with pytest.raises(ValueError, match="rho=2"):
-        ImaginationActorLoss(TwoStreamImagination(wm, actor), critic, SlowCopy(critic), rho=2)
+        ImaginationActorLoss(TwoStreamImagination(wm, actor), critic, rho=2)
     with pytest.raises(ValueError, match="use_discount_head=True but the world model has no discount head"):
-        ImaginationActorLoss(TwoStreamImagination(wm, actor), critic, SlowCopy(critic), use_discount_head=True)
+        ImaginationActorLoss(TwoStreamImagination(wm, actor), critic, use_discount_head=True)
     with pytest.raises(ValueError, match="distribution='beta'"):
         LatentActor(4, 2, 2, distribution="beta")
     with pytest.raises(ValueError, match="pass the latent-behaviour vector"):

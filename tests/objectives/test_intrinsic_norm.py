@@ -7,9 +7,9 @@ import pytest
 import torch
 from tensordict import TensorDict
 
-from veorl_torchrl.modules.actor_critic import LatentActor, LatentCritic, SlowCopy
+from veorl_torchrl.modules.actor_critic import LatentActor, LatentCritic
 from veorl_torchrl.modules.imagination import TwoStreamImagination
-from veorl_torchrl.objectives.actor_critic import ImaginationActorLoss, start_states
+from veorl_torchrl.objectives.actor_critic import ImaginationActorLoss, make_target_updater, start_states
 from veorl_torchrl.testing.synthetic import target_batch
 from veorl_torchrl.testing.tiny_models import tiny_world_model
 
@@ -22,7 +22,9 @@ def build(plan_stream="rerooted", **loss_kw):
     actor = LatentActor(features, code, 2, units=16, layers=2, use_latent=latent)
     critic = LatentCritic(features, code, units=16, layers=2, use_latent=latent)
     imagination = TwoStreamImagination(wm, actor, horizon=HORIZON, plan_stream=plan_stream)
-    return wm, ImaginationActorLoss(imagination, critic, SlowCopy(critic, interval=100), **loss_kw)
+    loss = ImaginationActorLoss(imagination, critic, **loss_kw)
+    make_target_updater(loss, "hard", interval=100)
+    return wm, loss
 
 
 def trajectory(requires_grad=False, seed=0):

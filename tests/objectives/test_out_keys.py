@@ -3,13 +3,11 @@ convention), for the options that change them, and keeps them through ``set_keys
 
 from __future__ import annotations
 
-import warnings
-
 import pytest
 import torch
 from tensordict import TensorDict
 
-from veorl_torchrl.modules.actor_critic import LatentActor, LatentCritic, SlowCopy
+from veorl_torchrl.modules.actor_critic import LatentActor, LatentCritic
 from veorl_torchrl.modules.imagination import TwoStreamImagination
 from veorl_torchrl.objectives import BehaviorAbstractionLoss, PlanNetLoss, TrunkLoss, TwoStreamWorldModelLoss
 from veorl_torchrl.objectives.actor_critic import ImaginationActorLoss, ImaginationValueLoss, make_target_updater
@@ -101,7 +99,6 @@ def _behavior_losses(setting: dict):
     discrete = setting.pop("discrete", False)
     plan_stream = setting.pop("plan_stream", "rerooted")
     critic_cls = setting.pop("critic_cls", LatentCritic)
-    slow_copy = setting.pop("slow_copy", False)
     torch.manual_seed(0)
     wm = tiny_world_model(ACTION_DIM, **wm_kwargs)
     features, code = wm.trunk.feature_dim, wm.ban.code_dim
@@ -114,13 +111,8 @@ def _behavior_losses(setting: dict):
     )
     if plan_stream == "none":
         setting.setdefault("omega", 0.0)
-    if slow_copy:
-        with warnings.catch_warnings():
-            warnings.simplefilter("ignore", DeprecationWarning)
-            actor_loss = ImaginationActorLoss(imagination, critic, SlowCopy(critic), **setting)
-    else:
-        actor_loss = ImaginationActorLoss(imagination, critic, **setting)
-        make_target_updater(actor_loss)
+    actor_loss = ImaginationActorLoss(imagination, critic, **setting)
+    make_target_updater(actor_loss)
     return wm, actor_loss, ImaginationValueLoss(critic)
 
 
@@ -135,7 +127,6 @@ BEHAVIOR_SETTINGS = {
     "reward_ensemble": {"pessimism": 0.5, "wm": {"reward_ensemble": 2}},
     "regression_head_not_fused": {"wm": {"behavior_head_mode": "regression"}},
     "critic_without_table_path": {"critic_cls": _ShiftedCritic, "rho": 0.5},
-    "deprecated_slow_copy": {"slow_copy": True, "rho": 0.5},
 }
 
 

@@ -13,9 +13,15 @@ import torch
 from tensordict import TensorDict
 from torch import nn
 
-from veorl_torchrl.modules.actor_critic import LatentActor, LatentCritic, SlowCopy
+from veorl_torchrl.modules.actor_critic import LatentActor, LatentCritic
 from veorl_torchrl.modules.imagination import TwoStreamImagination
-from veorl_torchrl.objectives.actor_critic import ImaginationActorLoss, ReturnScale, percentile_spread, start_states
+from veorl_torchrl.objectives.actor_critic import (
+    ImaginationActorLoss,
+    ReturnScale,
+    make_target_updater,
+    percentile_spread,
+    start_states,
+)
 from veorl_torchrl.testing.synthetic import target_batch
 from veorl_torchrl.testing.tiny_models import tiny_world_model
 
@@ -49,27 +55,38 @@ def _trajectory(feature_dim: int, seed: int, reward_scale: float) -> TensorDict:
     )
 
 
+class _SlowCritic:
+    """The actor loss's slow critic read from outside: its critic module on the loss's target params by
+    ``torch.func.functional_call`` (not the loss's own swap), and those params by name (the same tensors)."""
+
+    def __init__(self, loss):
+        self.critic, self.params = loss.critic, dict(loss.target_critic_params.flatten_keys(".").items())
+
+    def __call__(self, *args, **kwargs):
+        return torch.func.functional_call(self.critic, self.params, args, kwargs)
+
+
 def _setup(reward_scale=30.0, seeds=(5,), **loss_kw):
     torch.manual_seed(0)
     wm = tiny_world_model(ACTIONS)
     features = wm.trunk.feature_dim
     actor = LatentActor(features, 1, ACTIONS, units=16, layers=2, use_latent=False)
     critic = LatentCritic(features, 1, units=16, layers=2, use_latent=False)
-    slow = SlowCopy(critic, interval=100)
-    with torch.no_grad():  # the online critic (REINFORCE baseline) differs from the slow copy
-        for p in critic.parameters():
-            p.add_(0.3 * torch.randn_like(p))
     trajectories = [_trajectory(features, seed, reward_scale) for seed in seeds]
     rollout = FixedRollout(wm, actor, trajectories)
     loss_kw = {"omega": 0.0, "gamma": GAMMA, "lmbda": LMBDA, **loss_kw}
-    loss = ImaginationActorLoss(rollout, critic, slow, **loss_kw)
-    return loss, actor, critic, slow, trajectories
+    loss = ImaginationActorLoss(rollout, critic, **loss_kw)  # its target params: a copy of the critic now
+    make_target_updater(loss, "hard", interval=100)
+    with torch.no_grad():  # the online critic (REINFORCE baseline) differs from the slow critic
+        for p in critic.parameters():
+            p.add_(0.3 * torch.randn_like(p))
+    return loss, actor, critic, _SlowCritic(loss), trajectories
 
 
 def _hand_returns(traj, slow):
     """Lambda-returns ``[N, H]`` with the reward of arriving at ``s_{t+1}``, by the backward recursion."""
     reward = traj["reward"][:, 1:]
-    value = slow.copy.net(traj["feature"]).squeeze(-1)  # the slow critic on every state, gradient into the states
+    value = slow(traj["feature"], None, detach_input=False)  # the slow critic on every state, gradient into them
     last, out = value[:, -1], [None] * HORIZON
     for t in reversed(range(HORIZON)):
         last = reward[:, t] + GAMMA * ((1 - LMBDA) * value[:, t + 1] + LMBDA * last)
@@ -244,9 +261,8 @@ def test_both_algorithms_rollouts_train_the_actor_only(plan_stream):
     actor = LatentActor(wm.trunk.feature_dim, wm.ban.code_dim, ACTIONS, units=16, layers=2, use_latent=use_latent)
     critic = LatentCritic(wm.trunk.feature_dim, wm.ban.code_dim, units=16, layers=2, use_latent=use_latent)
     imagination = TwoStreamImagination(wm, actor, horizon=3, plan_stream=plan_stream)
-    loss = ImaginationActorLoss(
-        imagination, critic, SlowCopy(critic), omega=0.1 if use_latent else 0.0, return_norm="percentile"
-    )
+    loss = ImaginationActorLoss(imagination, critic, omega=0.1 if use_latent else 0.0, return_norm="percentile")
+    make_target_updater(loss)
     start = start_states(wm, target_batch(2, 3, image_size=32, seed=0))
     before = start.clone()
     out = loss(start)

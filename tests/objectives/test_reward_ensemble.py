@@ -13,10 +13,10 @@ import pytest
 import torch
 from tensordict import TensorDict
 
-from veorl_torchrl.modules.actor_critic import LatentActor, LatentCritic, SlowCopy
+from veorl_torchrl.modules.actor_critic import LatentActor, LatentCritic
 from veorl_torchrl.modules.heads import RewardEnsemble, RewardHead, reward_members
 from veorl_torchrl.modules.imagination import TwoStreamImagination
-from veorl_torchrl.objectives.actor_critic import ImaginationActorLoss, frozen, start_states
+from veorl_torchrl.objectives.actor_critic import ImaginationActorLoss, frozen, make_target_updater, start_states
 from veorl_torchrl.objectives.trunk import TrunkLoss
 from veorl_torchrl.testing.synthetic import target_batch
 from veorl_torchrl.testing.tiny_models import tiny_world_model
@@ -152,9 +152,8 @@ def test_pessimism_errors_name_the_field_and_the_fix():
 @pytest.mark.parametrize("plan_stream", ["rerooted", "none"])
 def test_actor_loss_reports_the_disagreement_and_uses_the_pessimistic_reward(alignment, plan_stream):
     wm, actor, critic, imagination, start = _rollout(plan_stream, 2.0)
-    loss = ImaginationActorLoss(
-        imagination, critic, SlowCopy(critic), omega=0.0, reward_alignment=alignment, entropy_coef=0.0
-    )
+    loss = ImaginationActorLoss(imagination, critic, omega=0.0, reward_alignment=alignment, entropy_coef=0.0)
+    make_target_updater(loss)
     torch.manual_seed(7)
     out = loss(start)
     torch.manual_seed(7)
@@ -167,5 +166,6 @@ def test_actor_loss_reports_the_disagreement_and_uses_the_pessimistic_reward(ali
     pessimistic = (sum(members) / HEADS - 2.0 * std)[:, rows]
     torch.testing.assert_close(out["reward_task"], pessimistic.mean(), rtol=1e-5, atol=1e-6)
     _, _, one_critic, one_head, one_start = _rollout(plan_stream, 0.0, heads=1)
-    plain = ImaginationActorLoss(one_head, one_critic, SlowCopy(one_critic), omega=0.0)
+    plain = ImaginationActorLoss(one_head, one_critic, omega=0.0)
+    make_target_updater(plain)
     assert "reward_disagreement" not in plain(one_start).keys()

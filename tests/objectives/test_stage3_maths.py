@@ -13,9 +13,14 @@ import pytest
 import torch
 from tensordict import TensorDict
 
-from veorl_torchrl.modules.actor_critic import LatentActor, LatentCritic, SlowCopy
+from veorl_torchrl.modules.actor_critic import LatentActor, LatentCritic
 from veorl_torchrl.modules.imagination import TwoStreamImagination
-from veorl_torchrl.objectives.actor_critic import ImaginationActorLoss, ImaginationValueLoss, frozen
+from veorl_torchrl.objectives.actor_critic import (
+    ImaginationActorLoss,
+    ImaginationValueLoss,
+    frozen,
+    make_target_updater,
+)
 from veorl_torchrl.testing.tiny_models import tiny_world_model
 
 HORIZON = 4
@@ -31,6 +36,17 @@ def _perturb(module: torch.nn.Module, seed: int, scale: float = 0.3) -> None:
             p.add_(scale * torch.randn(p.shape, generator=gen))
 
 
+class _SlowCritic:
+    """The actor loss's slow critic read from outside: its critic module on the loss's target params by
+    ``torch.func.functional_call`` (not the loss's own swap), and those params by name (the same tensors)."""
+
+    def __init__(self, loss):
+        self.critic, self.params = loss.critic, dict(loss.target_critic_params.flatten_keys(".").items())
+
+    def __call__(self, *args, **kwargs):
+        return torch.func.functional_call(self.critic, self.params, args, kwargs)
+
+
 def _setup(
     action_dim=2,
     distribution="truncated_normal",
@@ -44,12 +60,13 @@ def _setup(
     features, code = wm.trunk.feature_dim, wm.ban.code_dim
     actor = LatentActor(features, code, action_dim, distribution=distribution, units=16, layers=2)
     critic = LatentCritic(features, code, units=16, layers=2)
-    slow = SlowCopy(critic, interval=100)
-    _perturb(critic, 2)  # the online critic (the REINFORCE baseline) now differs from the slow copy
     imagination = TwoStreamImagination(
         wm, actor, horizon=HORIZON, plan_stream=plan_stream, intrinsic_states=intrinsic_states
     )
-    loss = ImaginationActorLoss(imagination, critic, slow, gamma=GAMMA, lmbda=LMBDA, **loss_kw)
+    loss = ImaginationActorLoss(imagination, critic, gamma=GAMMA, lmbda=LMBDA, **loss_kw)  # targets: critic now
+    make_target_updater(loss, "hard", interval=100)
+    slow = _SlowCritic(loss)
+    _perturb(critic, 2)  # the online critic (the REINFORCE baseline) now differs from the slow critic
     gen = torch.Generator().manual_seed(3)
     start = TensorDict(
         stoch=torch.randn(STARTS, wm.trunk.stoch_size, generator=gen),
@@ -109,7 +126,7 @@ def _hand_targets(wm, slow, feats, plans, latents, *, omega, alignment, discount
             discounts.append(GAMMA * torch.sigmoid(wm.discount_head(feats[t + 1])))
         else:
             discounts.append(torch.full_like(rewards[t], GAMMA))
-    values = [None] + [slow.copy(feats[t], latents[t], detach_input=False) for t in range(1, h + 1)]
+    values = [None] + [slow(feats[t], latents[t], detach_input=False) for t in range(1, h + 1)]
     targets = [None] * h
     nxt = values[h]  # V_H = v(s_H)
     for t in reversed(range(h)):
@@ -252,7 +269,7 @@ def test_value_loss_equals_the_hand_computation_and_trains_only_the_critic():
         torch.testing.assert_close(g, w, rtol=1e-4, atol=1e-6)
     # behind the stop-gradients: no actor, slow critic or world-model weight gets a gradient from the value loss
     others = list(actor.parameters()) + list(wm.parameters())
-    assert all(p.requires_grad for p in others) and not any(p.requires_grad for p in slow.copy.parameters())
+    assert all(p.requires_grad for p in others) and not any(p.requires_grad for p in slow.params.values())
     leaked = torch.autograd.grad(result["loss_value"], others, allow_unused=True)
     assert all(g is None for g in leaked)
 
@@ -265,7 +282,7 @@ def test_shifting_the_slow_critic_moves_each_target_by_its_lambda_weight():
     torch.manual_seed(7)
     base = loss(start)["imagination", "target"]
     with torch.no_grad():
-        slow.copy.net.net[-1].bias.add_(1.0)
+        slow.params[f"net.net.{len(critic.net.net) - 1}.bias"].add_(1.0)
     torch.manual_seed(7)
     shifted = loss(start)["imagination", "target"]
     c = [0.0] * HORIZON

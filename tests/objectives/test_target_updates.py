@@ -176,6 +176,7 @@ def test_loss_values_and_gradients_equal_the_slow_copy_path(setting):
         critic_grads = torch.autograd.grad(value, list(critic.parameters()))
         results.append((out, actor_grads, value, critic_grads))
     (a, ga, va, ca), (b, gb, vb, cb) = results
+    assert old.out_keys == new.out_keys and set(a.keys(True, True)) == set(b.keys(True, True))  # the same keys
     for key in ("loss_actor", "return_mean", "entropy", ("imagination", "target")):
         torch.testing.assert_close(b[key], a[key], rtol=0, atol=0)
     torch.testing.assert_close(vb, va, rtol=0, atol=0)

@@ -8,9 +8,14 @@ from tensordict import TensorDict
 from torchrl.objectives.utils import ValueEstimators
 from torchrl.objectives.value import TD0Estimator, TD1Estimator, TDLambdaEstimator
 
-from veorl_torchrl.modules.actor_critic import LatentActor, LatentCritic, SlowCopy
+from veorl_torchrl.modules.actor_critic import LatentActor, LatentCritic
 from veorl_torchrl.modules.imagination import TwoStreamImagination
-from veorl_torchrl.objectives.actor_critic import ImaginationActorLoss, ImaginationValueLoss, start_states
+from veorl_torchrl.objectives.actor_critic import (
+    ImaginationActorLoss,
+    ImaginationValueLoss,
+    make_target_updater,
+    start_states,
+)
 from veorl_torchrl.objectives.functional import lambda_return
 from veorl_torchrl.testing.synthetic import target_batch
 from veorl_torchrl.testing.tiny_models import tiny_world_model
@@ -26,7 +31,8 @@ def build(discount_head=False, **loss_kw):
     actor = LatentActor(features, code, 2, units=16, layers=2)
     critic = LatentCritic(features, code, units=16, layers=2)
     imagination = TwoStreamImagination(wm, actor, horizon=HORIZON)
-    loss = ImaginationActorLoss(imagination, critic, SlowCopy(critic, interval=100), **loss_kw)
+    loss = ImaginationActorLoss(imagination, critic, **loss_kw)
+    make_target_updater(loss, "hard", interval=100)
     return actor, loss, start_states(wm, target_batch(2, 3, image_size=32, seed=0))
 
 

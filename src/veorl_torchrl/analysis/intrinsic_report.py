@@ -26,7 +26,7 @@ from veorl_torchrl.data.replay import make_sequence_buffer
 from veorl_torchrl.modules.imagination import check_plan_steps_from_trunk
 from veorl_torchrl.modules.world_model import VeoRLWorldModel
 from veorl_torchrl.objectives.actor_critic import start_states
-from veorl_torchrl.trainers.build import ActionSpace, Run, is_baseline
+from veorl_torchrl.trainers.build import ActionSpace, Run, WorldModelRun, is_baseline
 
 __all__ = ["FIGURE_FILE", "candidate_actions", "intrinsic_report", "sequence_starts"]
 
@@ -81,7 +81,7 @@ def _json_number(value: Any) -> Any:
 
 
 def intrinsic_report(
-    run: Run,
+    run: Run | WorldModelRun,
     cfg: DictConfig,
     out_dir: str | os.PathLike,
     *,
@@ -93,7 +93,8 @@ def intrinsic_report(
     ``<out_dir>/intrinsic_action_dependence.png`` (both forms, :func:`plot_intrinsic_action_dependence`).
 
     Args:
-        run, cfg: the run (its world model, action space and target cache) and its validated config.
+        run, cfg: the run (its world model, action space and target cache: a built :class:`Run` or the
+            :class:`WorldModelRun` that ``analyze_run`` builds) and its validated config.
         seed: seeds the sequences, the random candidate actions and the draws (deterministic).
         starts: start states ``N``; samples: draws per ``(s, a)`` for ``reduce="sample"``.
 

@@ -58,7 +58,7 @@ from veorl_torchrl.config import ConfigError, to_train_config
 from veorl_torchrl.data import keys
 from veorl_torchrl.data.dataset_dir import write_json_atomic
 from veorl_torchrl.modules.world_model import VeoRLWorldModel
-from veorl_torchrl.trainers.build import build_run, check_inputs
+from veorl_torchrl.trainers.build import build_world_model_run, check_inputs
 from veorl_torchrl.trainers.checkpoint import load_checkpoint
 from veorl_torchrl.trainers.label_cache import frame_labels
 
@@ -280,7 +280,8 @@ def analyze_run(
     """:func:`analyze` the world model of a training run (``<run_dir>/checkpoint.pt``), with every instrument.
 
     The run's saved config is validated again, its caches are opened (the target dataset, and the source clips
-    when the config trains on them) and the run is rebuilt; the world model gets the checkpoint's weights. The
+    when the config trains on them) and the run's world model is rebuilt (alone:
+    :func:`~veorl_torchrl.trainers.build_models.build_world_model_run`); it gets the checkpoint's weights. The
     summary gains ``truth`` (:func:`truth_reports`), ``stage1`` and ``latent_behaviors_stage1.png`` when the
     checkpoint holds the labels cached at the stage hand-over (``ban_labels``), ``intrinsic`` (the intrinsic
     reward's action dependence, :func:`~veorl_torchrl.analysis.intrinsic_report.intrinsic_report`, and
@@ -329,7 +330,7 @@ def analyze_run(
             f"analyze_run: {err} (paths are read relative to the working directory {os.getcwd()!r}); pass "
             "target_dir=... / source_dir=... to analyze_run if the data moved."
         ) from err
-    run = build_run(cfg, caches)
+    run = build_world_model_run(cfg, caches)  # the world model alone: no actor, critic, loss or buffer
     run.world_model.load_state_dict(state["modules"]["world_model"])
     source = caches["source"].data if "source" in caches else None
     out = run_dir if out_dir is None else Path(out_dir)

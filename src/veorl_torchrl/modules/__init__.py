@@ -20,6 +20,7 @@ from veorl_torchrl.modules.encoders import (
 from veorl_torchrl.modules.heads import BehaviorCloningHead, DiscountHead, RewardHead
 from veorl_torchrl.modules.imagination import TwoStreamImagination
 from veorl_torchrl.modules.imagined_env import VeoRLImaginedEnv
+from veorl_torchrl.modules.imagined_rollout import ImaginedRollout
 from veorl_torchrl.modules.prior_step import (
     LatentBehaviorStep,
     PriorKeys,
@@ -43,6 +44,7 @@ __all__ = [
     "ConvEncoder",
     "DiscountHead",
     "FeatureHead",
+    "ImaginedRollout",
     "LatentActor",
     "LatentBehaviorModule",
     "LatentBehaviorStep",

@@ -34,14 +34,11 @@ from tensordict.nn import InteractionType, TensorDictModule
 from tensordict.utils import NestedKey
 from torch import Tensor, nn
 from torch.distributions import Distribution, Independent, Normal
-from torch.nn.functional import embedding
 from torchrl.data import Bounded, OneHot, TensorSpec
 from torchrl.modules import ProbabilisticActor, ValueOperator
 from torchrl.modules.distributions import OneHotCategorical, ReparamGradientStrategy
 
-from veorl_torchrl.modules.code_rows import code_rows
 from veorl_torchrl.modules.encoders import MLP
-from veorl_torchrl.modules.row_blocks import row_blocked
 from veorl_torchrl.modules.truncated_normal import TruncatedNormal
 
 __all__ = ["LatentActor", "LatentCritic", "SlowCopy", "make_latent_actor_policy", "make_latent_value_operator"]
@@ -57,76 +54,17 @@ def _inputs(features: Tensor, latent: Tensor | None, use_latent: bool, detach: b
     return features.detach() if detach else features
 
 
-# Fused latent input (used by TwoStreamImagination and the stage-3 losses; not public API). A latent behaviour is
-# a codebook row, ``a_bar = w @ C`` with ``w`` the straight-through one-hot, so the first layer's latent half
-# ``W_l a_bar`` equals ``w @ (C W_l^T)``: a [K, units] table per forward instead of a [*, code_dim] x [code_dim, units]
-# product per state (code_dim is 2048 with the paper's identity BAN projection).
-def _splittable(module: nn.Module, feature_dim: int, code_dim: int) -> bool:
-    """True if ``module.net`` is a plain :class:`MLP` on ``cat(features, latent)`` of these sizes."""
-    net = getattr(module, "net", None)
-    return (
-        getattr(module, "use_latent", False)
-        and type(net) is MLP
-        and isinstance(net.net[0], nn.Linear)
-        and net.in_features == feature_dim + code_dim
-    )
+# The codebook-table helpers moved to :mod:`veorl_torchrl.modules.codebook_tables`; their former private names
+# stay importable from here for now (tests/objectives/test_actor_critic.py imports them).
+_MOVED = {"_coded_forward": "coded_forward", "_latent_rows": "latent_rows"}
 
 
-def _latent_rows(module: nn.Module, codes: Tensor) -> Tensor:
-    """``codes @ W_l^T``: the first layer's latent-half pre-activation for each row of ``codes`` ([K, units])."""
-    weight = module.net.net[0].weight
-    return nn.functional.linear(codes, weight[:, weight.shape[1] - codes.shape[-1] :])
+def __getattr__(name: str):
+    if name in _MOVED:  # imported lazily: codebook_tables imports this module
+        from veorl_torchrl.modules import codebook_tables
 
-
-def _feature_weight(net: MLP, feature_dim: int) -> Tensor:
-    """The first layer's feature half ``W_f`` (a slice of its weight). A loop that calls :func:`_coded_forward`
-    at every step takes it once: each slice costs a weight-sized zero-fill and add in the backward pass."""
-    return net.net[0].weight[:, :feature_dim]
-
-
-def _coded_forward(
-    net: MLP,
-    features: Tensor,
-    index: Tensor,
-    table: Tensor,
-    weights: Tensor | None = None,
-    feature_weight: Tensor | None = None,
-) -> Tensor:
-    """``net(cat(features, latent))`` for latents that are rows of a code table: ``table`` holds the first layer's
-    latent-half pre-activation per code (``[K, units]``, :func:`_latent_rows`) and ``index`` (``[*]``) picks one
-    per row of ``features`` (``[*, F]``). With straight-through ``weights`` (``[*, K]``) the rows are gathered with
-    the gradients of ``weights @ table`` (:func:`~veorl_torchrl.modules.code_rows.code_rows`); without, it is a
-    plain gather (its gradient reaches ``table`` only). ``feature_weight``: :func:`_feature_weight`, if at hand.
-
-    The first layer is one ``addmm_`` per row block, in place (out of place under autocast):
-    ``(table + b)[index] + features @ W_f^T``. The features are flattened to rows first (on a non-contiguous
-    ``[N, T, F]`` slice that requires grad, torch's matmul would run ``N`` small GEMMs against an expanded weight),
-    and many rows on CPU run in blocks (:func:`~veorl_torchrl.modules.row_blocks.row_blocked`), as :class:`MLP` does."""
-    layers = list(net.net)
-    first = layers[0]
-    if feature_weight is None:
-        feature_weight = _feature_weight(net, features.shape[-1])
-    if first.bias is not None:
-        table = table + first.bias
-
-    def stack(rows: Tensor, codes: Tensor, *straight_through: Tensor) -> Tensor:
-        codes = codes.reshape(-1)
-        if straight_through:
-            weights = straight_through[0]
-            hidden = code_rows(weights.reshape(codes.shape[0], weights.shape[-1]), codes, table)
-        else:
-            hidden = embedding(codes, table)
-        flat = rows.reshape(-1, rows.shape[-1])
-        if torch.is_autocast_enabled(flat.device.type):  # in-place ops are not autocast
-            x = torch.addmm(hidden, flat, feature_weight.t())
-        else:  # in place on the gathered rows; addmm would first copy them into a new output
-            x = hidden.addmm_(flat, feature_weight.t())
-        for layer in layers[1:]:  # on the flat rows: an in-place activation on a view would clone in the backward
-            x = layer(x)
-        return x.view(*rows.shape[:-1], x.shape[-1])
-
-    inputs = (features, index.unsqueeze(-1)) + (() if weights is None else (weights,))
-    return row_blocked(stack, *inputs)
+        return getattr(codebook_tables, _MOVED[name])
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
 
 
 class LatentActor(nn.Module):
@@ -184,11 +122,19 @@ class LatentActor(nn.Module):
             raise ValueError(f"LatentActor: need low < high, got low={self.low.tolist()}, high={self.high.tolist()}.")
 
     def forward(self, features: Tensor, latent: Tensor | None = None) -> Distribution:
-        """The action distribution; its ``rsample`` is differentiable (straight-through for one-hot)."""
-        return self._distribution(self.net(_inputs(features, latent, self.use_latent)))
+        """The action distribution; its ``rsample`` is differentiable (straight-through for one-hot).
+        ``forward(features, latent)`` is ``dist_from_params(dist_params(features, latent))``."""
+        return self.dist_from_params(self.dist_params(features, latent))
 
-    def _distribution(self, out: Tensor) -> Distribution:
-        """The action distribution from the network's output (``forward`` is ``_distribution(net(inputs))``)."""
+    def dist_params(self, features: Tensor, latent: Tensor | None = None) -> Tensor:
+        """The network's output on the (detached) input ``cat(features, latent)``: ``[*, 2 * action_dim]`` (the
+        mean's and the std's pre-activations) or ``[*, action_dim]`` logits for ``"onehot"``. A caller that keeps
+        it (the rollout) rebuilds the same distribution later with :meth:`dist_from_params`."""
+        return self.net(_inputs(features, latent, self.use_latent))
+
+    def dist_from_params(self, out: Tensor) -> Distribution:
+        """The action distribution from the network's output ``out`` (:meth:`dist_params`), in float32 (float64
+        kept)."""
         out = out if out.dtype == torch.float64 else out.float()  # float32 distributions, float64 ones kept
         if self.discrete:
             return OneHotCategorical(logits=out, grad_method=ReparamGradientStrategy.PassThrough)

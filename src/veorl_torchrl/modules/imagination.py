@@ -21,31 +21,30 @@ Horizon ``H`` steps: ``H + 1`` states ``s_0 .. s_H``, ``H`` targets; the paper's
 The rollout keeps the graph through the world model's *activations*, so the actor gets gradients through the
 dynamics, the reward head and the plan step; the world model's *parameters* must be frozen by the caller
 (the loss modules do it) so that no world-model weight is trained here.
+
+Two computations of the same rollout, one switch: ``fused=True`` (the default) runs the codebook-table fast path
+of :mod:`~veorl_torchrl.modules.codebook_tables` (the first layers that read ``a_bar_t`` as per-code tables, the
+actor's outputs kept for the loss); ``fused=False`` runs the plain computation written out above, the reference.
 """
 
 from __future__ import annotations
 
+import warnings
 from typing import Literal
 
 import torch
 from tensordict import TensorDict, TensorDictBase
 from tensordict.nn import TensorDictModuleBase
-from torch import Tensor, nn
+from torch import Tensor
+from torch.distributions import Distribution
 
-from veorl_torchrl.modules.actor_critic import (
-    LatentActor,
-    _coded_forward,
-    _feature_weight,
-    _inputs,
-    _latent_rows,
-    _splittable,
-)
-from veorl_torchrl.modules.code_rows import code_rows
-from veorl_torchrl.modules.heads import BehaviorCloningHead, reward_members
-from veorl_torchrl.modules.rssm import RSSM
+from veorl_torchrl.modules.actor_critic import LatentActor
+from veorl_torchrl.modules.codebook_tables import CodebookSteps, FastPath, code_vectors, supports
+from veorl_torchrl.modules.heads import reward_members
+from veorl_torchrl.modules.imagined_rollout import ImaginedRollout
 from veorl_torchrl.modules.world_model import VeoRLWorldModel
 
-__all__ = ["TwoStreamImagination", "check_plan_steps_from_trunk"]
+__all__ = ["ImaginedRollout", "TwoStreamImagination", "check_plan_steps_from_trunk"]
 
 PlanStream = Literal["rerooted", "persistent", "none"]
 IntrinsicStates = Literal["sample", "mean"]
@@ -70,7 +69,8 @@ class TwoStreamImagination(TensorDictModuleBase):
 
     Args:
         world_model: the trained :class:`~veorl_torchrl.modules.world_model.VeoRLWorldModel`.
-        actor: the :class:`~veorl_torchrl.modules.actor_critic.LatentActor`.
+        actor: the :class:`~veorl_torchrl.modules.actor_critic.LatentActor` (or any module called as
+            ``actor(feature, latent) -> distribution``).
         horizon: imagination horizon ``H`` in steps (14): ``H + 1`` states ``s_0 .. s_H`` and ``H`` transitions,
             so ``H`` lambda-targets; the paper's ``L = H + 1`` (``L = 15`` states, as the reference code's 15
             imagined states with 14 targets).
@@ -84,9 +84,20 @@ class TwoStreamImagination(TensorDictModuleBase):
             given the previous state and action, so the reward depends on the action and not on the draws; the
             rollout itself still steps on the sampled states. The output then also has ``feature_mean`` and
             ``plan_feature_mean`` (row 0: ``feature(s_0)``, no prediction).
+        pessimism: ``kappa >= 0`` (0, the default: the ensemble's mean, or the one head's prediction). The
+            penalty is part of the reward, so the actor's dynamics gradient also pushes it away from states where
+            the heads disagree. Needs a world model with a :class:`~veorl_torchrl.modules.heads.RewardEnsemble` of
+            ``N >= 2`` heads (``make_world_model(reward_ensemble=N)``).
+        fused: the codebook-table fast path (True, the default; :mod:`~veorl_torchrl.modules.codebook_tables`):
+            the first layers that read a latent behaviour (the plan net's input, the actor's) run as per-code
+            tables, and the rollout keeps the actor's outputs for the loss; the same values up to float rounding,
+            the same gradients and draws. ``False``: the plain computation, the reference. With ``True``, a part the
+            fast path cannot serve (an actor other than a plain ``LatentActor``, a regression F_BC head, ...) runs
+            the plain computation; the reasons are recorded once, in :attr:`fused_fallback` and a ``UserWarning``
+            at construction. :attr:`fast_path` says what runs fused. The stage-3 losses read the same switch.
 
     A ``TensorDictModuleBase``: ``forward(start)`` takes a TensorDict ``[N]`` with ``stoch`` and ``deter`` (any
-    batch shape is flattened) and returns a TensorDict ``[N, H + 1]``:
+    batch shape is flattened) and returns a TensorDict ``[N, H + 1]``, :meth:`rollout`'s ``trajectory``:
 
     * ``stoch``, ``deter``, ``feature``: trunk states ``s_0 .. s_H``;
     * ``plan_feature``: ``feature(s_bar_t)`` for ``t >= 1``; row 0 holds ``feature(s_0)`` (no prediction);
@@ -97,10 +108,9 @@ class TwoStreamImagination(TensorDictModuleBase):
     * ``reward_std`` (a reward ensemble only): ``std_i r_i(s_t)``, the members' disagreement (``correction=1``,
       the unbiased variance's root).
 
-    ``pessimism``: ``kappa >= 0`` (0, the default: the ensemble's mean, or the one head's prediction). The
-    penalty is part of the reward, so the actor's dynamics gradient also pushes it away from states where the
-    heads disagree. Needs a world model with a :class:`~veorl_torchrl.modules.heads.RewardEnsemble` of ``N >= 2``
-    heads (``make_world_model(reward_ensemble=N)``).
+    :meth:`rollout` returns the typed record :class:`~veorl_torchrl.modules.imagined_rollout.ImaginedRollout`:
+    that trajectory and what the losses reuse (the actor's outputs, the code weights, contiguous next-state
+    stacks). Override :meth:`rollout` (``forward`` is ``rollout(start).trajectory``), not ``forward``.
     """
 
     def __init__(
@@ -113,6 +123,7 @@ class TwoStreamImagination(TensorDictModuleBase):
         sample: bool = True,
         intrinsic_states: IntrinsicStates = "sample",
         pessimism: float = 0.0,
+        fused: bool = True,
     ) -> None:
         super().__init__()
         if horizon < 1:
@@ -136,6 +147,11 @@ class TwoStreamImagination(TensorDictModuleBase):
                 "TwoStreamImagination: intrinsic_states='mean' compares the trunk with the plan net, but "
                 "plan_stream='none' has no plan net; use intrinsic_states='sample' (it is unused there)."
             )
+        if not isinstance(fused, bool):
+            raise TypeError(
+                f"TwoStreamImagination: fused={fused!r}; expected True (the codebook-table fast path) or False (the "
+                "plain computation)."
+            )
         members = getattr(world_model.reward_head, "num_heads", 1)
         if not pessimism >= 0.0:
             raise ValueError(
@@ -158,6 +174,16 @@ class TwoStreamImagination(TensorDictModuleBase):
             self.out_keys += list(MEAN_KEYS)
         if self.ensemble:
             self.out_keys.append("reward_std")
+        self.fused = fused
+        self.fast_path: FastPath = supports(self) if fused else FastPath()
+        self.fused_fallback: tuple[str, ...] = self.fast_path.reasons
+        if self.fused_fallback:
+            warnings.warn(
+                f"TwoStreamImagination(fused=True): {'; '.join(self.fused_fallback)}. These parts run the plain "
+                "computation (fused=False runs it everywhere and says nothing).",
+                UserWarning,
+                stacklevel=2,
+            )
 
     def latent_behavior(self, features: Tensor) -> tuple[Tensor, Tensor]:
         """``a_bar = quantize(F_BC(features))``: ``(vector, index)``."""
@@ -165,7 +191,7 @@ class TwoStreamImagination(TensorDictModuleBase):
         return wm.behavior_head.latent_behavior(features, wm.ban.codebook)
 
     def forward(self, start: TensorDictBase) -> TensorDict:
-        return self._rollout(start)[0]
+        return self.rollout(start).trajectory
 
     def rewards(self, features: Tensor) -> dict[str, Tensor]:
         """The rollout's task reward of ``features`` ``[*, F]``: ``{"reward": [*]}``, plus ``"reward_std"`` (the
@@ -178,58 +204,35 @@ class TwoStreamImagination(TensorDictModuleBase):
         return {"reward": mean - self.pessimism * std if self.pessimism else mean, "reward_std": std}
 
     def latent_vectors(self, weights: Tensor, dtype: torch.dtype) -> Tensor:
-        """The latent behaviours ``w @ C`` of the straight-through weights :meth:`_rollout` returns in
-        ``extras["weights"]`` (the trajectory's ``latent`` entry, with its gradient into F_BC)."""
-        return self._vectors(weights, dtype)
+        """The latent behaviours ``w @ C`` of the straight-through weights a fused rollout gives
+        (:attr:`ImaginedRollout.code_weights`): the trajectory's ``latent`` entry, with its gradient into F_BC."""
+        return code_vectors(weights, self.world_model.ban.codebook, dtype)
 
     def _fused(self) -> bool:
-        """Whether the rollout may use the codebook tables (see :meth:`_rollout`): a categorical F_BC head picks
-        exact codebook rows, and the plan net is a plain :class:`RSSM` driven by codes of the codebook's size."""
-        wm = self.world_model
-        head, plan = wm.behavior_head, wm.plan
-        return (
-            type(self).latent_behavior is TwoStreamImagination.latent_behavior
-            and type(head) is BehaviorCloningHead
-            and head.mode == "categorical"
-            and type(plan).prior_step is RSSM.prior_step
-            and plan.action_dim == wm.ban.codebook.shape[-1]
-        )
+        """Whether the rollout runs the codebook tables (``fast_path.code_tables``); kept for the tests that ask."""
+        return self.fast_path.code_tables
 
-    def _latent(self, features: Tensor, fused: bool) -> tuple[Tensor | None, Tensor, Tensor | None]:
-        """``latent_behavior(features)`` or, when ``fused``, ``(None, index, w)`` with ``w`` the straight-through
-        one-hot weights of the code (``vector = w @ C``, computed for all states at once by :meth:`_vectors`)."""
-        if not fused:
-            return (*self.latent_behavior(features), None)
-        head = self.world_model.behavior_head
-        # BehaviorCloningHead.latent_behavior (categorical mode), keeping the weights and leaving out the vector.
-        probs = head.net(features).float().softmax(-1)
-        index = probs.argmax(-1)
-        weights = nn.functional.one_hot(index, head.num_codes).to(probs.dtype) + (probs - probs.detach())
-        return None, index, weights
+    def _act(self, feature: Tensor, latent: Tensor | None) -> tuple[Distribution, Tensor | None]:
+        """``(distribution, actor network output or None)`` at ``feature``, without the codebook tables."""
+        actor = self.actor
+        if not self.fast_path.actor_outputs:
+            return actor(feature, latent), None
+        out = actor.dist_params(feature, latent)
+        return actor.dist_from_params(out), out
 
-    def _vectors(self, weights: Tensor, dtype: torch.dtype) -> Tensor:
-        """The latent-behaviour vectors ``w @ C`` (as ``BehaviorCloningHead.latent_behavior``) of stacked weights."""
-        with torch.autocast(weights.device.type, enabled=False):
-            vectors = weights @ self.world_model.ban.codebook.float()
-        return vectors.to(dtype)
-
-    def _trunk_rollout(self, start: TensorDictBase) -> tuple[TensorDict, dict[str, Tensor | None]]:
+    def _trunk_rollout(self, start: TensorDictBase) -> ImaginedRollout:
         """``plan_stream="none"``: the actor drives the trunk net alone (no F_BC, no plan step)."""
-        wm, actor = self.world_model, self.actor
+        wm = self.world_model
         trunk_state = (
             start["stoch"].reshape(-1, start["stoch"].shape[-1]),
             start["deter"].reshape(-1, start["deter"].shape[-1]),
         )
         feature = wm.trunk.feature(trunk_state)
-        keep_actor = isinstance(actor, LatentActor) and type(actor).forward is LatentActor.forward
         stochs, deters, features, actions, actor_outs = [trunk_state[0]], [trunk_state[1]], [feature], [], []
         for _ in range(self.horizon):
-            if keep_actor:
-                out = actor.net(feature.detach())
-                actor_outs.append(out)
-                dist = actor._distribution(out)
-            else:
-                dist = actor(feature, None)
+            dist, actor_out = self._act(feature, None)
+            if actor_out is not None:
+                actor_outs.append(actor_out)
             action = dist.rsample().to(feature.dtype)
             _, trunk_state = wm.trunk.prior_step(trunk_state, action, sample=self.sample)
             feature = wm.trunk.feature(trunk_state)
@@ -246,70 +249,52 @@ class TwoStreamImagination(TensorDictModuleBase):
             "action": torch.stack(actions, 1),
             **self.rewards(feature_seq),
         }
-        extras = {"actor_out": torch.stack(actor_outs, 1) if keep_actor else None, "weights": None}
-        return TensorDict(out, batch_size=[feature.shape[0], self.horizon + 1]), extras
+        n = feature.shape[0]
+        return ImaginedRollout(
+            trajectory=TensorDict(out, batch_size=[n, self.horizon + 1]),
+            actor_out=torch.stack(actor_outs, 1) if actor_outs else None,
+            batch_size=[n],
+        )
 
-    def _rollout(
-        self, start: TensorDictBase, latent_vectors: bool = True
-    ) -> tuple[TensorDict, dict[str, Tensor | None]]:
-        """``forward``'s rollout, and what the actor loss can reuse from it (not public API).
+    def rollout(self, start: TensorDictBase, *, latent_vectors: bool = True) -> ImaginedRollout:
+        """The rollout from ``start`` (``stoch``, ``deter``, any batch shape, flattened to ``N``), as a typed record.
 
-        With ``latent_vectors=False`` a fused rollout leaves ``latent`` out of the trajectory (``latent_index`` and
-        ``extras["weights"]`` describe it; :meth:`latent_vectors` makes it when needed): with the paper's identity
-        BAN projection it is a ``[N, H + 1, 2048]`` tensor that the fused losses never read.
+        Returns an :class:`~veorl_torchrl.modules.imagined_rollout.ImaginedRollout`: ``trajectory`` (what
+        ``forward`` returns), ``actor_out`` (the actor's outputs at ``s_0 .. s_{H-1}``, fused only),
+        ``code_weights`` (the straight-through weights of ``a_bar`` at every state, with the codebook tables) and
+        ``next_feature`` / ``next_plan_feature`` (/ ``next_feature_mean``, ``next_plan_feature_mean``): rows
+        ``1 .. H`` as contiguous stacks (a two-stream rollout).
 
-        Returns ``(trajectory, extras)`` with ``extras["actor_out"]`` the actor network's outputs at
-        ``s_0 .. s_{H-1}`` (``[N, H, *]``; the loss rebuilds the same distributions from them instead of
-        re-evaluating the actor) and ``extras["weights"]`` the straight-through one-hot weights of ``a_bar`` at
-        every state (``[N, H + 1, K]``), each None where not computed; a two-stream rollout also gives
-        ``extras["next_feature"]`` and ``extras["next_plan_feature"]``: ``feature`` and ``plan_feature`` at
-        ``t = 1 .. H`` (``[N, H, F]``, the same values as the trajectory's rows, contiguous and cheaper to
-        differentiate than its slices).
-
-        Speed: a latent behaviour is a codebook row ``a_bar = w @ C``, so every linear map of it is a map of the
-        ``K`` codes: the plan net's input projection is ``w @ (C W^T)`` and the actor's (detached) latent input
-        ``sg(w) @ (C W_l^T)``, one small table per rollout (rows gathered by code index,
-        :func:`~veorl_torchrl.modules.code_rows.code_rows`) instead of a ``code_dim``-wide product per state and
-        step (``code_dim`` is 2048 with the paper's identity BAN projection). Same values up to float rounding,
-        same gradients (including the straight-through path into F_BC), same random draws.
+        ``latent_vectors=False``: a rollout with the codebook tables leaves ``latent`` out of the trajectory
+        (``latent_index`` and ``code_weights`` describe it; :meth:`latent_vectors` makes it): with the paper's
+        identity BAN projection it is a ``[N, H + 1, 2048]`` tensor the fused losses never read.
         """
         if self.plan_stream == "none":
             return self._trunk_rollout(start)
-        wm, actor, plan = self.world_model, self.actor, self.world_model.plan
+        wm, plan = self.world_model, self.world_model.plan
         stoch = start["stoch"].reshape(-1, start["stoch"].shape[-1])
         deter = start["deter"].reshape(-1, start["deter"].shape[-1])
         trunk_state = (stoch, deter)
         plan_state = trunk_state
         feature = wm.trunk.feature(trunk_state)
-        fused = self._fused()
-        keep_actor = isinstance(actor, LatentActor) and type(actor).forward is LatentActor.forward
-        split_actor = fused and keep_actor and _splittable(actor, feature.shape[-1], wm.ban.code_dim)
-        if fused:
-            codebook = wm.ban.codebook
-            plan_table = nn.functional.linear(codebook, plan.input_action.weight)  # [K, hidden]
-        if split_actor:
-            actor_table = _latent_rows(actor, codebook.detach())  # the actor's input is detached
-            actor_weight = _feature_weight(actor.net, feature.shape[-1])
+        tables = CodebookSteps(self, feature.shape[-1]) if self.fast_path.code_tables else None
         stochs, deters, features, plan_features = [stoch], [deter], [feature], [feature]
         latents, indices, actions, all_weights, actor_outs = [], [], [], [], []
         means: tuple[list[Tensor], list[Tensor]] | None = ([], []) if self.intrinsic_states == "mean" else None
         for _ in range(self.horizon):
-            latent, index, weights = self._latent(feature, fused)
+            if tables is None:
+                (latent, index), weights = self.latent_behavior(feature), None
+            else:
+                latent, (index, weights) = None, tables.behavior(feature)
             source = trunk_state if self.plan_stream == "rerooted" else plan_state
-            if fused:
-                plan_input = _plan_input(weights, index, plan_table, plan)
-                plan_stats, plan_state = _prior_step_projected(plan, source, plan_input, self.sample)
-            else:
+            if tables is None:
                 plan_stats, plan_state = plan.prior_step(source, latent, sample=self.sample)
-            if keep_actor:
-                if split_actor:  # the actor's input is detached: a plain gather of its latent rows by code index
-                    out = _coded_forward(actor.net, feature.detach(), index, actor_table, feature_weight=actor_weight)
-                else:
-                    out = actor.net(_inputs(feature, latent, actor.use_latent))
-                actor_outs.append(out)
-                dist = actor._distribution(out)
+                dist, actor_out = self._act(feature, latent)
             else:
-                dist = actor(feature, latent)
+                plan_stats, plan_state = tables.plan_step(source, index, weights, self.sample)
+                dist, actor_out = tables.act(feature, index)
+            if actor_out is not None:
+                actor_outs.append(actor_out)
             action = dist.rsample()
             trunk_stats, trunk_state = wm.trunk.prior_step(trunk_state, action.to(feature.dtype), sample=self.sample)
             feature = wm.trunk.feature(trunk_state)
@@ -324,7 +309,10 @@ class TwoStreamImagination(TensorDictModuleBase):
             if means is not None:  # the priors' means, cat(E[z], h): what intrinsic_states="mean" compares
                 means[0].append(wm.trunk.feature((wm.trunk.mean_stoch(trunk_stats), trunk_state[1])))
                 means[1].append(plan.feature((plan.mean_stoch(plan_stats), plan_state[1])))
-        last_latent, last_index, last_weights = self._latent(feature, fused)
+        if tables is None:
+            (last_latent, last_index), last_weights = self.latent_behavior(feature), None
+        else:
+            last_latent, (last_index, last_weights) = None, tables.behavior(feature)
         latents.append(last_latent)
         indices.append(last_index)
         all_weights.append(last_weights)
@@ -334,7 +322,7 @@ class TwoStreamImagination(TensorDictModuleBase):
         next_feature = torch.stack(features[1:], 1)
         feature_seq = torch.cat([features[0].unsqueeze(1), next_feature], 1)
         next_plan_feature = torch.stack(plan_features[1:], 1)
-        weight_seq = torch.stack(all_weights, 1) if fused else None
+        weight_seq = torch.stack(all_weights, 1) if tables is not None else None
         out = {
             "stoch": torch.stack(stochs, 1),
             "deter": torch.stack(deters, 1),
@@ -344,35 +332,33 @@ class TwoStreamImagination(TensorDictModuleBase):
             "action": torch.stack(actions, 1),
             **self.rewards(feature_seq),
         }
-        if not fused:
+        if tables is None:
             out["latent"] = torch.stack(latents, 1)
         elif latent_vectors:
-            out["latent"] = self._vectors(weight_seq, feature.dtype)
-        extras = {
-            "actor_out": torch.stack(actor_outs, 1) if keep_actor else None,
-            "weights": weight_seq,
+            out["latent"] = self.latent_vectors(weight_seq, feature.dtype)
+        fields = {
+            "actor_out": torch.stack(actor_outs, 1) if actor_outs else None,
+            "code_weights": weight_seq,
             "next_feature": next_feature,
             "next_plan_feature": next_plan_feature,
         }
         if means is not None:
             for key, seq in zip(MEAN_KEYS, means, strict=True):
-                extras[f"next_{key}"] = torch.stack(seq, 1)
-                out[key] = torch.cat([features[0].unsqueeze(1), extras[f"next_{key}"]], 1)
-        return TensorDict(out, batch_size=[stoch.shape[0], self.horizon + 1]), extras
+                fields[f"next_{key}"] = torch.stack(seq, 1)
+                out[key] = torch.cat([features[0].unsqueeze(1), fields[f"next_{key}"]], 1)
+        n = stoch.shape[0]
+        return ImaginedRollout(trajectory=TensorDict(out, batch_size=[n, self.horizon + 1]), **fields, batch_size=[n])
 
-
-def _plan_input(weights: Tensor, index: Tensor, table: Tensor, plan: RSSM) -> Tensor:
-    """``plan.input_action(weights @ C)`` from the table ``C W^T`` (the bias, if any, outside the weights)."""
-    projected = code_rows(weights, index, table)
-    bias = plan.input_action.bias
-    return projected if bias is None else projected + bias
-
-
-def _prior_step_projected(
-    rssm: RSSM, state: tuple[Tensor, Tensor], action_proj: Tensor, sample: bool
-) -> tuple[tuple[Tensor, ...], tuple[Tensor, Tensor]]:
-    """``rssm.prior_step(state, action)`` given the input layer's action half ``input_action(action)``."""
-    stoch, deter = state
-    deter = rssm._recurrent(stoch, deter, action_proj)
-    stats = rssm.prior_stats(deter)
-    return stats, (rssm.sample(stats, sample=sample), deter)
+    def _rollout(
+        self, start: TensorDictBase, latent_vectors: bool = True
+    ) -> tuple[TensorDict, dict[str, Tensor | None]]:
+        """:meth:`rollout` in its former form ``(trajectory, extras)``, ``extras`` its other fields by name; kept
+        for the tests that still call it."""
+        record = self.rollout(start, latent_vectors=latent_vectors)
+        names = ("actor_out", "code_weights", "next_feature", "next_plan_feature")
+        extras = {name: getattr(record, name) for name in names}
+        extras["weights"] = extras.pop("code_weights")
+        for key in MEAN_KEYS:
+            if getattr(record, f"next_{key}") is not None:
+                extras[f"next_{key}"] = getattr(record, f"next_{key}")
+        return record.trajectory, extras

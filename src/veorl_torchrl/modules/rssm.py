@@ -177,9 +177,18 @@ class RSSM(nn.Module):
                 f"RSSM: expected embeddings of size {self.embed_dim} in the last dim, got shape {tuple(embed.shape)}."
             )
 
-    def _recurrent(self, stoch: Tensor, deter: Tensor, action_proj: Tensor) -> Tensor:
+    def recurrent(self, stoch: Tensor, deter: Tensor, action_proj: Tensor) -> Tensor:
+        """One deterministic step ``h_t = GRU(h_{t-1}, ELU(W_z z_{t-1} + action_proj))`` from the input layer's
+        action half ``action_proj = input_action(a_{t-1})`` (``[*, hidden_dim]``), for a caller that projects the
+        actions itself (:meth:`observe` projects a whole sequence at once; the codebook-table rollout,
+        :mod:`~veorl_torchrl.modules.codebook_tables`, gathers the projection of a code from a table)."""
         x = nn.functional.elu(self.input_stoch(stoch) + action_proj, inplace=True)
         return self.cell(x, deter)
+
+    def _recurrent(self, stoch: Tensor, deter: Tensor, action_proj: Tensor) -> Tensor:
+        """:meth:`recurrent` under its former private name: :meth:`observe` calls it by this name (a test records
+        those calls here). Override :meth:`recurrent`, not this."""
+        return self.recurrent(stoch, deter, action_proj)
 
     def prior_step(
         self, state: tuple[Tensor, Tensor], action: Tensor, *, sample: bool = True
@@ -187,7 +196,7 @@ class RSSM(nn.Module):
         """One imagination step ``(z_{t-1}, h_{t-1}), a_{t-1} -> p(z_t | h_t), (z_t, h_t)``."""
         self._check_action(action)
         stoch, deter = state
-        deter = self._recurrent(stoch, deter, self.input_action(action))
+        deter = self.recurrent(stoch, deter, self.input_action(action))
         stats = self.prior_stats(deter)
         return stats, (self.sample(stats, sample=sample), deter)
 

@@ -1,0 +1,67 @@
+"""The replay buffers of a run, from ``cfg.data``, the data caches and the run seed: one sequence buffer per batch
+member (``target``, ``source``, ``target_window``), each with its own seeded generator."""
+
+from __future__ import annotations
+
+import math
+from typing import Any
+
+import torch
+from omegaconf import DictConfig
+
+from veorl_torchrl.data.cache import DatasetCache
+from veorl_torchrl.data.replay import make_sequence_buffer
+
+__all__ = ["BUFFER_SEED_OFFSETS", "build_buffers", "sequence_buffer", "source_subset"]
+
+BUFFER_SEED_OFFSETS = {"target": 1, "source": 2, "target_window": 3}
+"""Each buffer's generator is seeded with the run seed plus its offset."""
+
+
+def sequence_buffer(cache: DatasetCache, num_slices: int, slice_len: int, seed: int) -> tuple[Any, torch.Generator]:
+    """A buffer of ``num_slices`` sequences of ``slice_len`` frames (within episodes) of ``cache``, and the
+    generator (seeded with ``seed``) it samples them with."""
+    generator = torch.Generator().manual_seed(seed)
+    return make_sequence_buffer(cache, num_slices=num_slices, slice_len=slice_len, generator=generator), generator
+
+
+def source_subset(cache: DatasetCache, fraction: float):
+    """The first ``ceil(fraction * clips)`` clips of a cache (in its file order; all of them for 1.0)."""
+    if fraction >= 1.0:
+        return cache
+    keep = max(1, math.ceil(fraction * cache.num_episodes))
+    if keep >= cache.num_episodes:
+        return cache
+    return cache.data[: cache.episode_starts[keep]]
+
+
+def build_buffers(
+    data: DictConfig, caches: dict[str, DatasetCache], seed: int, *, baseline: bool = False
+) -> tuple[dict[str, Any], dict[str, torch.Generator]]:
+    """``(buffers, generators)``, both keyed by member name.
+
+    Args:
+        data: ``cfg.data``: ``batch_size`` x ``batch_length`` target sequences; ``source_batch_size`` (or
+            ``batch_size``) x ``source_length`` source clips of the first ``source_fraction`` of them, when
+            ``caches`` holds a source; ``batch_size`` x ``window_length`` target windows when that is set.
+        caches: ``{"target": cache}`` and optionally ``"source"`` (:func:`~veorl_torchrl.trainers.build.check_inputs`).
+        seed: the run seed; see :data:`BUFFER_SEED_OFFSETS`.
+        baseline: the offline DreamerV2 baseline, which refines no shortcut windows (no ``target_window``).
+    """
+    buffers, generators = {}, {}
+    offset = BUFFER_SEED_OFFSETS
+    buffers["target"], generators["target"] = sequence_buffer(
+        caches["target"], data.batch_size, data.batch_length, seed + offset["target"]
+    )
+    if "source" in caches:
+        buffers["source"], generators["source"] = sequence_buffer(
+            source_subset(caches["source"], data.source_fraction),
+            data.source_batch_size or data.batch_size,
+            data.source_length,
+            seed + offset["source"],
+        )
+    if data.window_length is not None and not baseline:
+        buffers["target_window"], generators["target_window"] = sequence_buffer(
+            caches["target"], data.batch_size, data.window_length, seed + offset["target_window"]
+        )
+    return buffers, generators
