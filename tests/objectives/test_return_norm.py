@@ -23,6 +23,7 @@ from veorl_torchrl.objectives.actor_critic import (
     start_states,
 )
 from veorl_torchrl.testing.synthetic import target_batch
+from veorl_torchrl.testing.target_critic import TargetCritic
 from veorl_torchrl.testing.tiny_models import tiny_world_model
 
 HORIZON, STARTS, ACTIONS = 5, 7, 2
@@ -55,17 +56,6 @@ def _trajectory(feature_dim: int, seed: int, reward_scale: float) -> TensorDict:
     )
 
 
-class _SlowCritic:
-    """The actor loss's slow critic read from outside: its critic module on the loss's target params by
-    ``torch.func.functional_call`` (not the loss's own swap), and those params by name (the same tensors)."""
-
-    def __init__(self, loss):
-        self.critic, self.params = loss.critic, dict(loss.target_critic_params.flatten_keys(".").items())
-
-    def __call__(self, *args, **kwargs):
-        return torch.func.functional_call(self.critic, self.params, args, kwargs)
-
-
 def _setup(reward_scale=30.0, seeds=(5,), **loss_kw):
     torch.manual_seed(0)
     wm = tiny_world_model(ACTIONS)
@@ -80,7 +70,7 @@ def _setup(reward_scale=30.0, seeds=(5,), **loss_kw):
     with torch.no_grad():  # the online critic (REINFORCE baseline) differs from the slow critic
         for p in critic.parameters():
             p.add_(0.3 * torch.randn_like(p))
-    return loss, actor, critic, _SlowCritic(loss), trajectories
+    return loss, actor, critic, TargetCritic(loss), trajectories
 
 
 def _hand_returns(traj, slow):

@@ -21,6 +21,7 @@ from veorl_torchrl.objectives.actor_critic import (
     frozen,
     make_target_updater,
 )
+from veorl_torchrl.testing.target_critic import TargetCritic
 from veorl_torchrl.testing.tiny_models import tiny_world_model
 
 HORIZON = 4
@@ -34,17 +35,6 @@ def _perturb(module: torch.nn.Module, seed: int, scale: float = 0.3) -> None:
     with torch.no_grad():
         for p in module.parameters():
             p.add_(scale * torch.randn(p.shape, generator=gen))
-
-
-class _SlowCritic:
-    """The actor loss's slow critic read from outside: its critic module on the loss's target params by
-    ``torch.func.functional_call`` (not the loss's own swap), and those params by name (the same tensors)."""
-
-    def __init__(self, loss):
-        self.critic, self.params = loss.critic, dict(loss.target_critic_params.flatten_keys(".").items())
-
-    def __call__(self, *args, **kwargs):
-        return torch.func.functional_call(self.critic, self.params, args, kwargs)
 
 
 def _setup(
@@ -65,7 +55,7 @@ def _setup(
     )
     loss = ImaginationActorLoss(imagination, critic, gamma=GAMMA, lmbda=LMBDA, **loss_kw)  # targets: critic now
     make_target_updater(loss, "hard", interval=100)
-    slow = _SlowCritic(loss)
+    slow = TargetCritic(loss)
     _perturb(critic, 2)  # the online critic (the REINFORCE baseline) now differs from the slow critic
     gen = torch.Generator().manual_seed(3)
     start = TensorDict(
