@@ -18,6 +18,7 @@ from omegaconf import OmegaConf
 from veorl_torchrl import commands
 from veorl_torchrl.config import ConfigError, config_dir, register_configs
 from veorl_torchrl.trainers.checkpoint import CheckpointMismatch
+from veorl_torchrl.trainers.run_lock import RunFolderBusy
 
 __all__ = ["main"]
 
@@ -253,7 +254,7 @@ def main(argv: list[str] | None = None) -> int:
             commands.reference_run(cfg, policy)
         else:
             commands.evaluate_run(cfg, checkpoint=checkpoint, out=out)
-    except (ConfigError, CheckpointMismatch, HydraException, FileNotFoundError, FileExistsError) as err:
+    except (ConfigError, CheckpointMismatch, RunFolderBusy, HydraException, FileNotFoundError, FileExistsError) as err:
         print(f"veorl {command}: {err}", file=sys.stderr)
         return 1
     return 0

@@ -39,6 +39,7 @@ from veorl_torchrl.trainers.checkpoint import load_checkpoint
 from veorl_torchrl.trainers.evaluation import EPISODE_LISTS, imagined_rollout_frames
 from veorl_torchrl.trainers.hooks import EvaluationHook
 from veorl_torchrl.trainers.report import log_config, plot_evaluations, plot_history, write_history_csv, write_metrics
+from veorl_torchrl.trainers.run_lock import hold_run_folder
 from veorl_torchrl.trainers.trainer import VeoRLTrainer
 from veorl_torchrl.trainers.video import log_video, write_video
 
@@ -238,7 +239,16 @@ def train(cfg: DictConfig | dict, *, progress: bool | None = None) -> dict[str, 
     """Train a run to the end (or to ``stop_after``), evaluate it and write its report; returns the metrics.
 
     A run folder with a checkpoint is resumed (``checkpoint.resume=true``, the default) if its config matches.
+    One training at a time per run folder: a second one on the same ``run_dir`` fails at once
+    (:class:`~veorl_torchrl.trainers.run_lock.RunFolderBusy`, naming the process that holds it).
     """
+    cfg = to_train_config(cfg)
+    Path(cfg.run_dir).mkdir(parents=True, exist_ok=True)
+    with hold_run_folder(cfg.run_dir):  # before the checkpoint is read: two runs never both start or resume
+        return _train(cfg, progress=progress)
+
+
+def _train(cfg: DictConfig, *, progress: bool | None) -> dict[str, Any]:
     started = time.perf_counter()
     cfg, run, make_env, action_spec, resume_state = prepare_run(cfg, progress=progress)
     progress = cfg.logger.progress if progress is None else progress
