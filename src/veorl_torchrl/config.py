@@ -411,6 +411,17 @@ def _get(cfg: DictConfig, path: str) -> Any:
     return OmegaConf.select(cfg, path, throw_on_missing=True)
 
 
+def _validate_device(device: str) -> None:
+    import torch
+
+    try:
+        torch.device(device)
+    except (RuntimeError, TypeError):
+        raise ConfigError(
+            f"device={device!r} is not a torch device; use device=cpu, device=cuda or device=cuda:<index>."
+        ) from None
+
+
 def validate(cfg: DictConfig) -> None:
     """Check the values of a :class:`TrainConfig`; raise :class:`ConfigError` naming the field and the fix."""
     for path, allowed in _CHOICES.items():
@@ -425,6 +436,7 @@ def validate(cfg: DictConfig) -> None:
         value = _get(cfg, path)
         if value < 0:
             raise ConfigError(f"{path}={value} must be >= 0.")
+    _validate_device(cfg.device)
     for path in ("data.batch_length", "data.source_length", "model.num_codes"):
         if _get(cfg, path) < 2:
             raise ConfigError(f"{path}={_get(cfg, path)} must be >= 2 (frame pairs / more than one latent behaviour).")

@@ -566,3 +566,9 @@ def test_config_diff_of_composed_configs(compose):
     assert diff["env.image_size"] == (64, 32)
     assert diff["model.cnn_depth"] == (32, 4)
     assert not any(k.startswith("logger.") or k == "threads" for k in diff)
+
+
+def test_an_unknown_device_is_a_config_error_naming_the_choices(compose):
+    with pytest.raises(ConfigError, match=r"device='banana' is not a torch device; use device=cpu, device=cuda"):
+        compose("device=banana")
+    assert compose("device=cuda:1").device == "cuda:1"  # a valid device string passes the check (no GPU needed)
