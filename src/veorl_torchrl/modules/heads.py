@@ -73,6 +73,14 @@ def reward_members(head: nn.Module, features: Tensor) -> Tensor:
     return members(features) if callable(members) else head(features).unsqueeze(0)
 
 
+def ensemble_reward(head: nn.Module, features: Tensor, pessimism: float = 0.0) -> tuple[Tensor, Tensor]:
+    """A reward ensemble's prediction ``[*]`` and its members' std ``[*]``: the members' mean, less ``pessimism``
+    times their std when ``pessimism`` is non-zero (the MOPO-style penalty of the imagined rewards)."""
+    members = reward_members(head, features)
+    mean, std = members.mean(0), members.std(0)
+    return (mean - pessimism * std if pessimism else mean), std
+
+
 class DiscountHead(MLP):
     """Bernoulli logits of the discount (continuation) flag: ``[*, F] -> [*]`` (3 x 400 ELU layers)."""
 

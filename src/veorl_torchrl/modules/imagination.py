@@ -40,7 +40,7 @@ from torch.distributions import Distribution
 
 from veorl_torchrl.modules.actor_critic import LatentActor
 from veorl_torchrl.modules.codebook_tables import CodebookSteps, FastPath, code_vectors, supports
-from veorl_torchrl.modules.heads import reward_members
+from veorl_torchrl.modules.heads import ensemble_reward
 from veorl_torchrl.modules.imagined_rollout import ImaginedRollout
 from veorl_torchrl.modules.world_model import VeoRLWorldModel
 
@@ -199,9 +199,8 @@ class TwoStreamImagination(TensorDictModuleBase):
         head = self.world_model.reward_head
         if not self.ensemble:
             return {"reward": head(features)}
-        members = reward_members(head, features)
-        mean, std = members.mean(0), members.std(0)
-        return {"reward": mean - self.pessimism * std if self.pessimism else mean, "reward_std": std}
+        reward, std = ensemble_reward(head, features, self.pessimism)
+        return {"reward": reward, "reward_std": std}
 
     def latent_vectors(self, weights: Tensor, dtype: torch.dtype) -> Tensor:
         """The latent behaviours ``w @ C`` of the straight-through weights a fused rollout gives

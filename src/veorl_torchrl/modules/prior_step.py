@@ -33,7 +33,7 @@ from tensordict.utils import NestedKey
 from torch import Tensor, nn
 from torchrl.modules import WorldModelWrapper
 
-from veorl_torchrl.modules.heads import BehaviorCloningHead, reward_members
+from veorl_torchrl.modules.heads import BehaviorCloningHead, ensemble_reward
 from veorl_torchrl.modules.imagination import check_plan_steps_from_trunk
 from veorl_torchrl.modules.quantizer import VectorQuantizer
 from veorl_torchrl.modules.rssm import RSSM
@@ -137,8 +137,7 @@ class StateReward(nn.Module):
         """The head's (pessimistic) prediction ``[*]`` for features ``[*, F]``."""
         if not self.pessimism:
             return self.reward_head(feature)
-        members = reward_members(self.reward_head, feature)
-        return members.mean(0) - self.pessimism * members.std(0)
+        return ensemble_reward(self.reward_head, feature, self.pessimism)[0]
 
     def forward(self, state: Tensor, belief: Tensor) -> Tensor:
         return self.task_reward(torch.cat([state, belief], -1)).unsqueeze(-1)
