@@ -28,6 +28,7 @@ data:
   target_dir: data/${env.name}/medium
   source_dir: data/source/${env.benchmark}
   cache_dir: null
+  reward_warn_bound: 10000.0  # warn, naming the episodes, when a target |reward| exceeds it (null: no check)
   batch_size: 16
   batch_length: 50
   source_batch_size: null
@@ -43,6 +44,14 @@ optim:
   value_lr: 8.0e-5
   eps: 1.0e-5
   grad_clip: 100.0
+  # the divergence guard: a loss step whose |loss term| or gradient norm (before clipping) crosses a bound, or
+  # whose gradient norm is `growth` x the median of its last `window`, stops the run before that update is
+  # stepped (null: that bound off; non-finite always stops). Learning rates and the guard may change on resume.
+  guard:
+    max_loss: 1.0e6
+    max_grad_norm: 1.0e6
+    growth: 1.0e3
+    window: 200
 
 schedule:
   # sequential: BAN, then world model, then policy (reference code; the paper gives no round sizes) |
@@ -66,6 +75,8 @@ eval:
 checkpoint:
   interval: 1000
   resume: true
+  keep_previous: true  # the checkpoint before the latest stays as checkpoint.prev.pt (a fallback)
+  allow_data_change: false  # resume although the target/source files changed since the checkpoint (noted)
 
 # cross-task codebook transfer: load the BAN (and codebook) of another run, e.g. init.ban_from=runs/<task A>/seed0
 init:

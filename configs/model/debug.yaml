@@ -1,5 +1,6 @@
 # Tiny sizes for tests and smoke runs (32 px frames).
 cnn_depth: 4
+decoder_kernels: null  # the image decoder's stride-2 kernels, e.g. [4, 4, 4, 6] for 48 px (null: for env.image_size)
 deter_dim: 16
 hidden_dim: 16
 stoch_dim: 4

@@ -5,6 +5,7 @@
 # algorithm.ban.prior_image_weight=1 in preset=mechanism_small).
 cnn_depth: 8
 encoder_kernel: 4
+decoder_kernels: null  # the image decoder's stride-2 kernels, e.g. [4, 4, 4, 6] for 48 px (null: for env.image_size)
 deter_dim: 64
 hidden_dim: 64
 stoch_dim: 16

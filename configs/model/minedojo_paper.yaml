@@ -5,6 +5,7 @@
 # plan RSSMs about 80M each).
 # The learning rates, eta, omega and rho of that column are not model sizes: preset=minedojo_paper sets them.
 cnn_depth: 96
+decoder_kernels: null  # the image decoder's stride-2 kernels, e.g. [4, 4, 4, 6] for 48 px (null: for env.image_size)
 deter_dim: 4096
 hidden_dim: 1024
 stoch_dim: 32

@@ -1,5 +1,6 @@
 # The paper's sizes (Meta-World/CARLA): GRU 200, hidden 200, 50 Gaussian latents, K = 50 codes, MLPs of 400.
 cnn_depth: 32
+decoder_kernels: null  # the image decoder's stride-2 kernels, e.g. [4, 4, 4, 6] for 48 px (null: for env.image_size)
 deter_dim: 200
 hidden_dim: 200
 stoch_dim: 50

@@ -1,5 +1,6 @@
 # A CPU size: about a tenth of the paper's compute per update. Dead-code restarts keep the smaller codebook in use.
 cnn_depth: 16
+decoder_kernels: null  # the image decoder's stride-2 kernels, e.g. [4, 4, 4, 6] for 48 px (null: for env.image_size)
 deter_dim: 128
 hidden_dim: 128
 stoch_dim: 32

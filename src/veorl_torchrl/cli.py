@@ -4,23 +4,31 @@ Commands: ``collect``, ``make-source``, ``train``, ``evaluate``, ``reference``, 
 ``analyze``. Overrides use hydra's syntax (``key=value``, ``group=option``, ``+new_key=value``) on the command's
 config in the package's ``configs/`` folder (or ``--config-dir DIR``). ``--print-config`` prints the composed
 config and exits.
+
+Every error of a command ends in one message on stderr, ``veorl <command>: <message>``, and exit status 1 (130 on
+Ctrl-C); ``--debug`` (or ``HYDRA_FULL_ERROR=1``) prints the traceback too.
 """
 
 from __future__ import annotations
 
+import difflib
+import os
+import re
 import sys
+import traceback
 from pathlib import Path
 
 from hydra import compose, initialize_config_dir
-from hydra.errors import HydraException
+from hydra.errors import HydraException, MissingConfigException
 from omegaconf import OmegaConf
 
 from veorl_torchrl import commands
-from veorl_torchrl.config import ConfigError, config_dir, register_configs
+from veorl_torchrl.config import ConfigError, config_dir, override_error_message, register_configs
 from veorl_torchrl.trainers.checkpoint import CheckpointMismatch
+from veorl_torchrl.trainers.divergence import TrainingDiverged
 from veorl_torchrl.trainers.run_lock import RunFolderBusy
 
-__all__ = ["main"]
+__all__ = ["describe_error", "main"]
 
 COMMANDS = {
     "collect": ("collect", "collect an offline target dataset with a scripted behaviour policy"),
@@ -32,8 +40,11 @@ COMMANDS = {
     "benchmark": ("", "run a protocol's algorithms x tasks x seeds (resumable) and aggregate (--help for options)"),
     "analyze": ("", "latent-behaviour analysis of a run: codebook usage, t-SNE of action chunks, NMI (--help)"),
 }
-USAGE = "usage: veorl <command> [--config-dir DIR] [--print-config] [overrides ...]\n\ncommands:\n" + "\n".join(
-    f"  {name:<12} {help_}" for name, (_, help_) in COMMANDS.items()
+USAGE = (
+    "usage: veorl <command> [--config-dir DIR] [--print-config] [--debug] [overrides ...]\n\ncommands:\n"
+    + "\n".join(f"  {name:<12} {help_}" for name, (_, help_) in COMMANDS.items())
+    + "\n\nAn error ends in one line, 'veorl <command>: <message>', and exit status 1; --debug (any command) or "
+    "HYDRA_FULL_ERROR=1 also prints the traceback."
 )
 
 
@@ -55,7 +66,7 @@ def _split_options(args: list[str]) -> tuple[Path, bool, bool, list[str]]:
         arg = args[i]
         if arg == "--config-dir":
             if i + 1 >= len(args):
-                raise SystemExit("--config-dir needs a folder")
+                raise ConfigError("--config-dir needs a folder")
             directory = Path(args[i + 1]).resolve()
             i += 2
             continue
@@ -69,7 +80,7 @@ def _split_options(args: list[str]) -> tuple[Path, bool, bool, list[str]]:
             rest.append(arg)
         i += 1
     if not (directory / "train.yaml").is_file():
-        raise SystemExit(f"--config-dir {directory}: no train.yaml there; copy the package's configs/ folder first.")
+        raise ConfigError(f"--config-dir {directory}: no train.yaml there; copy the package's configs/ folder first.")
     return directory, show, wants_help, rest
 
 
@@ -78,13 +89,14 @@ def command_help(command: str, directory: Path) -> str:
     name = COMMANDS[command][0]
     root = directory / "commands" if name in COMMAND_CONFIGS else directory
     lines = [
-        f"usage: veorl {command} [--config-dir DIR] [--print-config] [overrides ...]",
+        f"usage: veorl {command} [--config-dir DIR] [--print-config] [--debug] [overrides ...]",
         "",
         COMMANDS[command][1] + ".",
         "",
         "options:",
         "  -h, --help        this help",
         "  --print-config    print the composed config (with the overrides) and exit",
+        "  --debug           on an error, print the traceback too (also: HYDRA_FULL_ERROR=1)",
         f"  --config-dir DIR  read the configs from DIR (default: {directory})",
         "",
         f"overrides: hydra syntax on {root / (name + '.yaml')}: key=value, group=option, +new_key=value.",
@@ -148,18 +160,14 @@ def _analyze(args: list[str]) -> int:
     options = parser.parse_args(args)
     from veorl_torchrl.analysis.latent_behaviors import analyze_run
 
-    try:
-        summary = analyze_run(
-            options.run_dir,
-            out_dir=options.out,
-            seed=options.seed,
-            target_dir=options.target_dir,
-            source_dir=options.source_dir,
-            chunk_length=options.chunk_length,
-        )
-    except (ConfigError, FileNotFoundError, ValueError, ModuleNotFoundError) as err:
-        print(f"veorl analyze: {err}", file=sys.stderr)
-        return 1
+    summary = analyze_run(  # an error: one line from main
+        options.run_dir,
+        out_dir=options.out,
+        seed=options.seed,
+        target_dir=options.target_dir,
+        source_dir=options.source_dir,
+        chunk_length=options.chunk_length,
+    )
     target = summary["target"]
     print(
         f"target: {target['codes_in_use']} codes in use, perplexity {target['perplexity']:.2f}; "
@@ -207,6 +215,9 @@ def instrument_lines(summary: dict) -> list[str]:
 
 
 def main(argv: list[str] | None = None) -> int:
+    """``veorl <command> [options] [overrides ...]``; returns the exit status (0, 1 on an error, 2 for an unknown
+    command, 130 on Ctrl-C). An error is one line on stderr (:func:`describe_error`), with the traceback only for
+    ``--debug`` or ``HYDRA_FULL_ERROR=1``."""
     args = list(sys.argv[1:] if argv is None else argv)
     if not args or args[0] in ("-h", "--help", "help"):
         print(USAGE)
@@ -215,6 +226,22 @@ def main(argv: list[str] | None = None) -> int:
     if command not in COMMANDS:
         print(f"veorl: unknown command {command!r}.\n{USAGE}", file=sys.stderr)
         return 2
+    debug = "--debug" in rest or os.environ.get("HYDRA_FULL_ERROR") == "1"
+    rest = [arg for arg in rest if arg != "--debug"]
+    try:
+        return _run(command, rest)
+    except KeyboardInterrupt:
+        print(f"veorl {command}: interrupted", file=sys.stderr)
+        return 130
+    except Exception as err:
+        if debug:
+            traceback.print_exception(err, file=sys.stderr)
+        print(f"veorl {command}: {describe_error(err)}", file=sys.stderr)
+        return 1
+
+
+def _run(command: str, rest: list[str]) -> int:
+    """Run ``command`` with its arguments (``--debug`` removed); errors propagate to :func:`main`."""
     if command == "benchmark":  # its own options (not hydra overrides)
         from veorl_torchrl.benchmarking.harness import main as benchmark_main
 
@@ -226,38 +253,104 @@ def main(argv: list[str] | None = None) -> int:
         print(command_help(command, directory))
         return 0
     register_configs()
-    try:
-        if command == "demo":
-            demo_cfg, train_cfg = _demo_configs(directory, overrides)
-            if show:
-                print(OmegaConf.to_yaml(demo_cfg) + "---\n" + OmegaConf.to_yaml(train_cfg))
-                return 0
-            commands.demo(demo_cfg.collect, demo_cfg.source, train_cfg)
-            return 0
-        checkpoint = out = policy = None
-        if command == "evaluate":
-            checkpoint, overrides = _pop(overrides, "checkpoint")
-            out, overrides = _pop(overrides, "out")
-        if command == "reference":
-            policy, overrides = _pop(overrides, "policy")
-        cfg = _compose(directory, COMMANDS[command][0], overrides)
+    if command == "demo":
+        demo_cfg, train_cfg = _demo_configs(directory, overrides)
         if show:
-            print(OmegaConf.to_yaml(cfg))
+            print(OmegaConf.to_yaml(demo_cfg) + "---\n" + OmegaConf.to_yaml(train_cfg))
             return 0
-        if command == "collect":
-            commands.collect(cfg)
-        elif command == "make-source":
-            commands.make_source(cfg)
-        elif command == "train":
-            commands.train_run(cfg)
-        elif command == "reference":
-            commands.reference_run(cfg, policy)
-        else:
-            commands.evaluate_run(cfg, checkpoint=checkpoint, out=out)
-    except (ConfigError, CheckpointMismatch, RunFolderBusy, HydraException, FileNotFoundError, FileExistsError) as err:
-        print(f"veorl {command}: {err}", file=sys.stderr)
-        return 1
+        commands.demo(demo_cfg.collect, demo_cfg.source, train_cfg)
+        return 0
+    checkpoint = out = policy = None
+    if command == "evaluate":
+        checkpoint, overrides = _pop(overrides, "checkpoint")
+        out, overrides = _pop(overrides, "out")
+    if command == "reference":
+        policy, overrides = _pop(overrides, "policy")
+    cfg = _compose(directory, COMMANDS[command][0], overrides)
+    if show:
+        print(OmegaConf.to_yaml(cfg))
+        return 0
+    if command == "collect":
+        commands.collect(cfg)
+    elif command == "make-source":
+        commands.make_source(cfg)
+    elif command == "train":
+        commands.train_run(cfg)
+    elif command == "reference":
+        commands.reference_run(cfg, policy)
+    else:
+        commands.evaluate_run(cfg, checkpoint=checkpoint, out=out)
     return 0
+
+
+# Errors that are the user's to fix (a config, a path, a missing package): their message alone is the line.
+USER_ERRORS = (
+    ConfigError,
+    CheckpointMismatch,
+    ValueError,
+    OSError,
+    HydraException,
+    RunFolderBusy,
+    ModuleNotFoundError,
+    TrainingDiverged,  # the guard's message names the step, the term, the update and the fix
+)
+# What a permission error suggests (the run folder and the cache are the folders a run writes).
+PERMISSION_HINT = "check the folder's permissions, or choose another run_dir / data.cache_dir"
+
+
+def describe_error(err: BaseException) -> str:
+    """The message of ``veorl <command>: <message>`` for an error: the message of a user error
+    (:data:`USER_ERRORS`: a :class:`ConfigError`, a :class:`CheckpointMismatch`, an OSError naming its path ...),
+    whole even when it lists several lines; a wrong-type override names the key, the value and the expected type;
+    any other error is prefixed with its type and points to ``--debug``."""
+    if isinstance(err, MissingConfigException):
+        return _missing_option(err)
+    if isinstance(err, HydraException):
+        return override_error_message(err) or _hydra_message(err)
+    if isinstance(err, OSError) and err.filename is not None:
+        return _os_message(err)
+    message = str(err).strip()
+    if isinstance(err, USER_ERRORS):
+        return message or type(err).__name__
+    kind = f"{type(err).__name__}: {message}" if message else type(err).__name__
+    return f"{kind} (run with --debug for the traceback)"
+
+
+def _missing_option(err: MissingConfigException) -> str:
+    """``env=nope``: the group's options (and close matches) instead of hydra's search-path listing."""
+    message = str(err).split("\nConfig search path:")[0]
+    found = re.search(r"Could not find '(?:(.+)/)?([^'/]+)'", message)
+    options = re.findall(r"^\t(\S+)$", message, flags=re.MULTILINE)
+    if not found or not found.group(1) or not options:
+        return message.strip().replace("\n\t", ", ").replace("\n\n", "; ")
+    group, option = found.groups()
+    close = difflib.get_close_matches(option, options, n=3)
+    hint = f"did you mean {', '.join(close)}? " if close else ""
+    return f"{group}={option}: no such option in the config group {group!r}; {hint}choose one of {', '.join(options)}."
+
+
+def _hydra_message(err: HydraException) -> str:
+    """Hydra's message, with the first line of the OmegaConf error behind it when that says more."""
+    message = str(err).strip()
+    cause = err.__cause__
+    detail = str(getattr(cause, "msg", "") or "").strip().splitlines()
+    if detail and detail[0] not in message:
+        message = f"{message}: {detail[0]}"
+    return message
+
+
+def _os_message(err: OSError) -> str:
+    """``permission denied: /path (...)``: an OSError's reason and path, without the ``[Errno N]`` prefix; a
+    message of the project's own that names the path is kept as it is."""
+    reason = err.strerror or str(err)
+    paths = " -> ".join(str(p) for p in (err.filename, err.filename2) if p is not None)
+    standard = err.errno is not None and reason == os.strerror(err.errno)
+    if standard:
+        reason = reason[:1].lower() + reason[1:]
+    message = reason if str(err.filename) in reason else f"{reason}: {paths}"
+    if standard and isinstance(err, PermissionError):
+        message += f" ({PERMISSION_HINT})"
+    return message
 
 
 if __name__ == "__main__":

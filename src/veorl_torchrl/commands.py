@@ -52,7 +52,9 @@ def make_source(cfg: DictConfig) -> dict:
     progress = options.pop("progress", True)
     imported = options.pop("import")
     if imported["kind"] is not None:
-        loader_options = {"image_size": options["image_size"], **imported["options"]}
+        # the top-level sizes and lengths reach every loader, even when import.options is replaced whole
+        shared = {key: options[key] for key in ("image_size", "min_length", "max_length") if key in options}
+        loader_options = {**shared, **imported["options"]}
         metadata, report = import_videos(
             imported["kind"], imported["root"], options["out_dir"], progress=progress, **loader_options
         )

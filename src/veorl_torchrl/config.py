@@ -1,30 +1,56 @@
-"""Structured config schemas of a VeoRL training run, and their validation.
+"""The config of a VeoRL training run: the schema (:mod:`~veorl_torchrl.config_schema`, re-exported here), its
+validation, and what a resume may change (:mod:`~veorl_torchrl.config_resume`).
 
 The hydra yaml files under ``configs/`` (groups ``env``, ``algorithm``, ``model``, ``logger``, ``preset``) fill
 :class:`TrainConfig`; :func:`to_train_config` merges a composed config into the schema (unknown keys and wrong
 types are rejected by OmegaConf, naming the key) and :func:`validate` checks the values, raising
-:class:`ConfigError` with the field, the value and what is allowed. This is the only library module that imports
-hydra/OmegaConf.
+:class:`ConfigError` with the field, the value and what is allowed (:mod:`~veorl_torchrl.config_overrides` turns
+OmegaConf's errors on overrides into one line).
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
 from omegaconf import DictConfig, OmegaConf
 from omegaconf.errors import OmegaConfBaseException
 
+from veorl_torchrl.config_overrides import override_error_message, type_mismatch
+from veorl_torchrl.config_resume import RESUMABLE_FIELDS, config_diff
+from veorl_torchrl.config_schema import (
+    MMD_KINDS,
+    AlgorithmConfig,
+    BanConfig,
+    BanGateConfig,
+    BehaviorConfig,
+    CheckpointConfig,
+    DataConfig,
+    EnvConfig,
+    EvalConfig,
+    GuardConfig,
+    InitConfig,
+    LoggerConfig,
+    ModelConfig,
+    OptimConfig,
+    ScheduleConfig,
+    TrainConfig,
+    WorldModelLossConfig,
+)
+
 __all__ = [
     "AlgorithmConfig",
     "BanConfig",
+    "BanGateConfig",
     "BehaviorConfig",
     "CheckpointConfig",
+    "RESUMABLE_FIELDS",
     "ConfigError",
     "DataConfig",
     "EnvConfig",
     "EvalConfig",
+    "GuardConfig",
+    "InitConfig",
     "LoggerConfig",
     "ModelConfig",
     "OptimConfig",
@@ -34,6 +60,7 @@ __all__ = [
     "as_dict",
     "config_diff",
     "config_dir",
+    "override_error_message",
     "register_configs",
     "to_train_config",
     "validate",
@@ -49,250 +76,6 @@ class ConfigError(ValueError):
     """A config value that is not allowed; the message names the field, the value and the fix."""
 
 
-@dataclass
-class EnvConfig:
-    """The target environment (evaluation) and what its frames look like."""
-
-    name: str = "metaworld/button-press"  # metaworld/<task>, highway, crafter/<task>
-    benchmark: str = "metaworld"  # metaworld | highway | crafter | synthetic: picks the paper's omega and eta defaults
-    image_size: int = 64
-    kwargs: dict[str, Any] = field(default_factory=dict)  # extra arguments of the env factory
-
-
-@dataclass
-class DataConfig:
-    """Where the target dataset and the source clips are, and the batch shapes."""
-
-    target_dir: str = "data/${env.name}/medium"
-    source_dir: str | None = "data/source/${env.benchmark}"
-    cache_dir: str | None = None
-    batch_size: int = 16  # sequences per batch
-    batch_length: int = 50  # target sequence length
-    source_batch_size: int | None = None  # None: batch_size
-    source_length: int = 25  # source clip length
-    window_length: int | None = 200  # stage-2 target window the shortcut sequences are refined from
-    source_fraction: float = 1.0  # use the first fraction of the source clips (an ablation: 0.25, 0.5, 1)
-
-
-@dataclass
-class ModelConfig:
-    """Sizes of the world model, the actor and the critic (``make_world_model`` arguments and the MLPs)."""
-
-    cnn_depth: int = 32
-    encoder_kernel: int = 4  # 4, stride 2 (reference code); 3 is one reading of the paper's "Conv3-32"
-    # floating pixels in [-0.5, 0.5] (centered) or [0, 1] (unit: TorchRL's ToTensorImage); uint8 is [0, 255] always
-    pixel_range: str = "centered"
-    deter_dim: int = 200
-    hidden_dim: int = 200
-    stoch_dim: int = 50
-    stoch_type: str = "gaussian"  # gaussian | categorical
-    num_classes: int = 32
-    num_codes: int = 50
-    ban_projection: str = "identity"  # identity (paper) | mlp (reference code)
-    code_dim: int = 8
-    ban_hidden: int = 128
-    dead_code_steps: int = 0  # code_restart=steps: restart a code unused this many updates (0: no restarts)
-    ban_input: str = "pair"  # pair [e_{t-1}, e_t] (paper, reference code) | difference [e_{t-1}, e_t - e_{t-1}]
-    code_restart: str = "steps"  # steps (dead_code_steps) | ema (usage average, at most every interval updates)
-    code_usage_decay: float = 0.99  # code_restart=ema: decay of the usage average per update, in [0, 1)
-    code_usage_threshold: float = 0.05  # code_restart=ema: dead below this share of the uniform usage 1/K
-    code_restart_interval: int = 50  # code_restart=ema: restart at most every this many updates
-    codebook_kmeans_init: bool = False  # codebook = k-means centres of the first BAN batch's inputs
-    behavior_head_mode: str = "categorical"  # categorical (paper) | regression (reference code)
-    units: int = 400
-    reward_layers: int = 2
-    reward_ensemble: int = 1  # reward heads N (1: the paper's one head); N >= 2 for algorithm.behavior.pessimism
-    discount_head: bool = False
-    actor_layers: int = 4
-    critic_layers: int = 3
-    separate_ban_encoder: bool = False
-    separate_plan_decoder: bool = False
-
-
-# linear (paper) | kernel, each also on pooled-scale-normalised embeddings (ours: shrinking cannot satisfy it)
-_MMD_KINDS = ("linear", "kernel", "linear_normalized", "kernel_normalized")
-
-# DreamerV2's (and the reference code's) KL settings, the default of every stage
-_KL_DEFAULTS = {"free_nats": 1.0, "kl_balance": 0.8}
-
-
-@dataclass
-class BanConfig:
-    """Stage 1: ``BehaviorAbstractionLoss`` arguments."""
-
-    alpha: float = 1.0
-    beta: float = 1.0
-    vq_distance: str = "l2"  # l2 (paper) | squared (reference code)
-    mmd_weight: float = 5.0
-    mmd_kind: str = "linear"  # linear (paper) | kernel | linear_normalized | kernel_normalized
-    mmd_on: str = "embedding"  # embedding (paper) | behavior_input (ours: the BAN's projected pair inputs z_e)
-    behavior_cloning: bool = True  # the paper's l_plan has BC; the reference code has none in stage 1
-    # ours: also decode the plan prior reached with the code before its frame is seen (0: the paper's l_plan)
-    prior_image_weight: float = 0.0
-    # the one-step plan-net KL (DreamerV2's and the reference code's values): its batch-mean floor, prior share
-    free_nats: float = _KL_DEFAULTS["free_nats"]
-    kl_balance: float = _KL_DEFAULTS["kl_balance"]
-
-
-@dataclass
-class WorldModelLossConfig:
-    """Stage 2: ``TwoStreamWorldModelLoss`` arguments."""
-
-    mmd_weight: float = 5.0
-    mmd_kind: str = "linear"
-    # none: MMD in the BAN stage only (the paper's Algorithm 1) | shortcut: MMD here too, kept source shortcut
-    # frames vs target trunk frames (ours; the reference code has a padded-frame MMD here)
-    mmd_form: str = "none"
-    use_source: bool = True
-    # label the data once with the BAN when this stage starts (labels cached, checkpointed) instead of labelling
-    # each sampled window with the BAN on every update: no labelling pass, and no label drift with a shared
-    # encoder that keeps training here
-    cached_labels: bool = False
-    # TrunkLoss / PlanNetLoss keyword arguments; the KL settings are spelled out (DreamerV2's values)
-    trunk: dict[str, Any] = field(default_factory=lambda: dict(_KL_DEFAULTS))
-    plan: dict[str, Any] = field(default_factory=lambda: dict(_KL_DEFAULTS))
-
-
-@dataclass
-class BehaviorConfig:
-    """Stage 3: imagination, actor and critic (``ImaginationActorLoss`` / ``LatentActor`` arguments)."""
-
-    horizon: int = 14  # H steps: H + 1 states s_0 .. s_H, H targets; the paper's L = H + 1 = 15
-    plan_stream: str = "rerooted"  # rerooted (reference code) | persistent | none (trunk only: dreamerv2)
-    intrinsic_states: str = "sample"  # sample (paper, reference code) | mean (the priors' means: action-dependent)
-    intrinsic_norm: str = "none"  # none (paper) | task (ours: r_bar to zero mean and the task reward's std)
-    omega: float | None = None  # None: the paper's value for env.benchmark
-    gamma: float = 0.99
-    lmbda: float = 0.95
-    rho: float | None = None  # None: 0 for continuous actions, 1 for discrete
-    entropy_coef: float = 1e-4
-    actor_dist: str | None = None  # None: truncated_normal (continuous) or onehot (discrete); normal = reference
-    use_latent: bool = True
-    # the slow critic (TorchRL target parameters of the actor loss): hard (HardUpdate: a copy every slow_interval
-    # updates, the paper's and the reference code's) | soft (SoftUpdate: target += target_tau * (online - target)
-    # every update; ours, an option)
-    target_update: str = "hard"
-    slow_interval: int = 100
-    target_tau: float = 0.02  # used by target_update=soft (0.02: DreamerV3's slow-critic rate, a mean lag of 50)
-    # next: r_hat(s_{t+1}), our correction (the reward head learns the DreamerV2 layout, reward on arrival) |
-    # current: r_hat(s_t), the paper's Eq. 6 as written and the reference code
-    reward_alignment: str = "next"
-    reverse_lambda_bug: bool = False
-    value_stop_grad: bool = False
-    use_discount_head: bool = False
-    # against model exploitation (ours; the defaults are the paper's): none | percentile (DreamerV3: the actor's
-    # returns over max(1, S), S the EMA of their P95 - P5)
-    return_norm: str = "none"
-    entropy_scale: str = "none"  # none | return_scale (eta * max(1, S) instead; not with return_norm=percentile)
-    pessimism: float = 0.0  # kappa: reward mean - kappa * std over model.reward_ensemble heads (MOPO-style)
-    # the codebook-table fast path of the rollout and the stage-3 losses (TwoStreamImagination(fused=...)): true |
-    # false (the plain computation, the reference; the same values up to float rounding)
-    fused: bool = True
-
-
-@dataclass
-class BanGateConfig:
-    """The check after the BAN stage (``analysis.ban_gate``): stop before stage 2 when, on the target data's
-    labels, the codebook's perplexity or the codes' NMI with k-means clusters of the actions is below a bound.
-    Running the same run folder again goes on past the gate."""
-
-    enabled: bool = False
-    min_perplexity: float = 3.0  # chosen on mechanism_small's tuning seed (configs/algorithm/veorl.yaml)
-    min_action_nmi: float = 0.015
-    clusters: int = 8  # k of the k-means over continuous actions (discrete actions are their own clusters)
-
-
-@dataclass
-class AlgorithmConfig:
-    """``name``: ``veorl`` (BAN, two-stream world model, latent-conditioned behaviour) or ``dreamerv2`` (the
-    paper's offline DreamerV2 baseline: the same trunk net, actor and critic; no BAN, plan net, source videos,
-    latent input or intrinsic reward)."""
-
-    name: str = "veorl"
-    ban: BanConfig = field(default_factory=BanConfig)
-    world_model: WorldModelLossConfig = field(default_factory=WorldModelLossConfig)
-    behavior: BehaviorConfig = field(default_factory=BehaviorConfig)
-    ban_gate: BanGateConfig = field(default_factory=BanGateConfig)
-
-
-@dataclass
-class OptimConfig:
-    model_lr: float = 3e-4
-    model_eps: float = 1e-5
-    actor_lr: float = 8e-5
-    value_lr: float = 8e-5
-    eps: float = 1e-5
-    grad_clip: float = 100.0
-
-
-@dataclass
-class ScheduleConfig:
-    """How many updates each stage gets, and in what order.
-
-    ``sequential``: ``ban_updates`` BAN updates, then ``world_model_updates``, then ``policy_updates`` (the
-    reference code: 40k / 40k / 50k). ``alternating`` (the paper's Algorithm 1): ``rounds`` rounds of
-    ``ban_updates / rounds`` BAN and ``world_model_updates / rounds`` world-model updates, then the policy.
-    """
-
-    kind: str = "sequential"  # sequential | alternating
-    ban_updates: int = 40000
-    world_model_updates: int = 40000
-    policy_updates: int = 50000
-    rounds: int = 4
-    handover: list[str] = field(default_factory=lambda: ["warm_start_encoder", "warm_start_decoder"])
-
-
-@dataclass
-class EvalConfig:
-    episodes: int = 50
-    interval: int = 3000  # policy updates between evaluations (0: only at the end)
-    at_start: bool = False  # also evaluate the untrained actor before the first policy update
-    record: int = 3  # episodes of each evaluation written as a video
-    max_steps: int | None = None  # None: the env's own limit
-    imagined_video: bool = True
-
-
-@dataclass
-class LoggerConfig:
-    backend: str = "csv"  # csv | tensorboard | wandb | none
-    interval: int = 10  # updates between logged rows
-    progress: bool = True
-    project: str = "veorl"  # W&B project
-
-
-@dataclass
-class CheckpointConfig:
-    interval: int = 1000  # updates between checkpoints (0: only at stage ends, the end and on interrupt)
-    resume: bool = True  # continue from <run_dir>/checkpoint.pt when it exists
-
-
-@dataclass
-class InitConfig:
-    """Start from trained parts of another run (the paper's cross-task codebook transfer)."""
-
-    ban_from: str | None = None  # a run folder or checkpoint.pt whose BAN (and codebook) is loaded
-    freeze_ban: bool = True  # keep the loaded BAN fixed: no BAN stage, frozen in the world-model stage
-
-
-@dataclass
-class TrainConfig:
-    seed: int = 0
-    device: str = "cpu"
-    threads: int | None = 2  # torch intra-op threads (None: leave torch's default)
-    run_dir: str = "runs/${env.name}/seed${seed}"
-    env: EnvConfig = field(default_factory=EnvConfig)
-    data: DataConfig = field(default_factory=DataConfig)
-    model: ModelConfig = field(default_factory=ModelConfig)
-    algorithm: AlgorithmConfig = field(default_factory=AlgorithmConfig)
-    optim: OptimConfig = field(default_factory=OptimConfig)
-    schedule: ScheduleConfig = field(default_factory=ScheduleConfig)
-    eval: EvalConfig = field(default_factory=EvalConfig)
-    logger: LoggerConfig = field(default_factory=LoggerConfig)
-    checkpoint: CheckpointConfig = field(default_factory=CheckpointConfig)
-    init: InitConfig = field(default_factory=InitConfig)
-    stop_after: int | None = None  # stop (checkpointed, resumable) after this many updates in all; for tests
-
-
 BENCHMARKS = ("metaworld", "highway", "crafter", "synthetic")
 _CHOICES = {
     "env.benchmark": BENCHMARKS,
@@ -304,9 +87,9 @@ _CHOICES = {
     "model.behavior_head_mode": ("categorical", "regression"),
     "algorithm.name": ("veorl", "dreamerv2"),
     "algorithm.ban.vq_distance": ("l2", "squared"),
-    "algorithm.ban.mmd_kind": _MMD_KINDS,
+    "algorithm.ban.mmd_kind": MMD_KINDS,
     "algorithm.ban.mmd_on": ("embedding", "behavior_input"),
-    "algorithm.world_model.mmd_kind": _MMD_KINDS,
+    "algorithm.world_model.mmd_kind": MMD_KINDS,
     "algorithm.world_model.mmd_form": ("shortcut", "none"),
     "algorithm.behavior.plan_stream": ("rerooted", "persistent", "none"),
     "algorithm.behavior.intrinsic_states": ("sample", "mean"),
@@ -321,6 +104,7 @@ _CHOICES = {
 }
 HANDOVERS = ("warm_start_encoder", "warm_start_decoder")
 _POSITIVE = (
+    "optim.guard.window",
     "env.image_size",
     "data.batch_size",
     "data.batch_length",
@@ -370,6 +154,7 @@ _KL_SETTINGS = (
     ("algorithm.world_model.trunk.free_nats", "algorithm.world_model.trunk.kl_balance"),
     ("algorithm.world_model.plan.free_nats", "algorithm.world_model.plan.kl_balance"),
 )
+_OPTIONAL_BOUNDS = ("optim.guard.max_loss", "optim.guard.max_grad_norm", "optim.guard.growth", "data.reward_warn_bound")
 _RATES = ("optim.model_lr", "optim.actor_lr", "optim.value_lr", "optim.model_eps", "optim.eps", "optim.grad_clip")
 
 
@@ -395,6 +180,9 @@ def to_train_config(cfg: DictConfig | dict) -> DictConfig:
     except OmegaConfBaseException as err:
         key = getattr(err, "full_key", None)
         message = str(getattr(err, "msg", err)).splitlines()[0]
+        mismatch = type_mismatch(err)
+        if mismatch is not None:
+            message = f"got {mismatch[1]!r}, expected {mismatch[2]}"
         raise ConfigError(
             f"config key {key!r}: {message}. "
             "See configs/train.yaml and veorl_torchrl/config.py for the allowed keys and types."
@@ -469,6 +257,10 @@ def validate(cfg: DictConfig) -> None:
         value = _get(cfg, path)
         if not value > 0:
             raise ConfigError(f"{path}={value} must be > 0.")
+    for path in _OPTIONAL_BOUNDS:
+        value = _get(cfg, path)
+        if value is not None and not value > 0:
+            raise ConfigError(f"{path}={value} must be > 0, or null to switch it off.")
     behavior = cfg.algorithm.behavior
     for name in ("gamma", "lmbda"):
         value = behavior[name]
@@ -502,6 +294,8 @@ def validate(cfg: DictConfig) -> None:
         raise ConfigError(f"data.source_fraction={cfg.data.source_fraction} must be in (0, 1].")
     _validate_algorithm(cfg)
     _validate_exploitation_guards(cfg)
+    _validate_env_name(cfg.env.name)
+    _validate_image_size(cfg.env.image_size, cfg.model.decoder_kernels)
     if cfg.eval.max_steps is not None and cfg.eval.max_steps < 1:
         raise ConfigError(f"eval.max_steps={cfg.eval.max_steps} must be >= 1 or null (the env's own limit).")
     if cfg.threads is not None and cfg.threads < 1:
@@ -524,6 +318,57 @@ def validate(cfg: DictConfig) -> None:
             "algorithm.world_model.mmd_form=none (the paper), algorithm.world_model.mmd_weight=0 or "
             "algorithm.world_model.use_source=true."
         )
+
+
+def _validate_env_name(name: str) -> None:
+    """An unknown benchmark or task in ``env.name`` is a :class:`ConfigError` listing the choices or close
+    matches (:func:`~veorl_torchrl.envs.registry.check_env_name`; nothing is built)."""
+    from veorl_torchrl.envs.registry import check_env_name
+
+    check_env_name(name, key="env.name")
+
+
+def _override_list(values: Any) -> str:
+    """``[4,4,4,6]``: a list as a hydra override writes it (no spaces, so that it pastes into a shell)."""
+    return "[" + ",".join(map(str, values)) + "]"
+
+
+def _validate_image_size(image_size: int, kernels: Any) -> None:
+    """The image decoder can make ``env.image_size`` pixels with ``model.decoder_kernels`` (null: the default
+    kernels); otherwise a :class:`ConfigError` with the sizes they make and kernels that make this one."""
+    from veorl_torchrl.modules.encoders import check_image_size
+
+    kernels = None if kernels is None else list(kernels)
+    if kernels is not None and (not kernels or min(kernels) < 1):
+        raise ConfigError(
+            f"model.decoder_kernels={kernels} must be a non-empty list of kernel sizes >= 1, or null (the default "
+            "kernels for env.image_size)."
+        )
+    try:
+        check_image_size(image_size, kernels)
+    except ValueError:
+        raise ConfigError(_image_size_message(image_size, kernels)) from None
+
+
+def _image_size_message(image_size: int, kernels: list[int] | None) -> str:
+    """Why the decoder kernels cannot make ``image_size`` pixels: the sizes they make, and the fixes."""
+    from veorl_torchrl.modules.encoders import decoder_image_sizes, suggest_decoder_kernels
+
+    suggestion = suggest_decoder_kernels(image_size)
+    fix = f"model.decoder_kernels={_override_list(suggestion)} (makes {image_size} px)" if suggestion else None
+    defaults = ", ".join(map(str, decoder_image_sizes()))
+    if kernels is None:
+        return (
+            f"env.image_size={image_size}: the image decoder's default kernels (model.decoder_kernels=null: "
+            f"stride-2 stacks of 5s and 6s) make only {defaults} px images; use one of those sizes"
+            + (f", or set {fix}." if fix else ".")
+        )
+    made = decoder_image_sizes(kernels)[0]
+    return (
+        f"env.image_size={image_size}: model.decoder_kernels={_override_list(kernels)} make {made} px images; set "
+        f"env.image_size={made}, " + (f"{fix} " if fix else "") + "or model.decoder_kernels=null (the default "
+        f"kernels, for {defaults} px)."
+    )
 
 
 def _validate_kl_settings(cfg: DictConfig) -> None:
@@ -603,42 +448,6 @@ def _validate_exploitation_guards(cfg: DictConfig) -> None:
             f"model.reward_ensemble={cfg.model.reward_ensemble}; set model.reward_ensemble=5 (any N >= 2) or "
             "algorithm.behavior.pessimism=0."
         )
-
-
-# Fields that may differ between a checkpoint and the run that resumes it (they do not change what is trained).
-# (threads and device may change float rounding, nothing else; run_dir may move.)
-RESUMABLE_FIELDS = (
-    "logger",
-    "checkpoint",
-    "stop_after",
-    "data.cache_dir",
-    "eval.record",
-    "threads",
-    "device",
-    "run_dir",
-)
-
-
-def _flatten(node: Any, prefix: str = "") -> dict[str, Any]:
-    if isinstance(node, dict) and node:
-        out: dict[str, Any] = {}
-        for key, value in node.items():
-            out.update(_flatten(value, f"{prefix}{key}."))
-        return out
-    return {prefix[:-1]: node}
-
-
-def config_diff(saved: dict, current: dict, *, ignore: tuple[str, ...] = RESUMABLE_FIELDS) -> dict[str, tuple]:
-    """``{field: (saved value, current value)}`` of the dotted fields that differ, except under ``ignore``."""
-    flat_saved, flat_current = _flatten(saved), _flatten(current)
-    diff = {}
-    for key in sorted(set(flat_saved) | set(flat_current)):
-        if any(key == i or key.startswith(i + ".") for i in ignore):
-            continue
-        a, b = flat_saved.get(key, "<absent>"), flat_current.get(key, "<absent>")
-        if a != b:
-            diff[key] = (a, b)
-    return diff
 
 
 def as_dict(cfg: DictConfig) -> dict:

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import re
+
 import numpy as np
 import pytest
 
@@ -90,6 +92,34 @@ def test_bad_fields_name_file_and_field(tmp_path, field, value, match):
         write_episode(tmp_path / "bad.npz", episode)
     assert "bad.npz" in str(info.value)
     assert not list(tmp_path.iterdir())  # nothing written
+
+
+@pytest.mark.parametrize(
+    ("low", "high", "hint", "not_hint"),
+    [
+        (0.0, 1.0, r"in \[0, 1\], within \[0, 1\]: multiply by 255 and cast to uint8", "no cast"),
+        (0.0, 255.0, r"in \[0, 255\], within \[0, 255\]: cast to uint8, x.round\(\).astype", "multiply by 255"),
+        (-1.0, 1.0, r"in \[-1, 1\], outside both \[0, 1\] and \[0, 255\]: no cast", "cast to uint8"),
+        (0.0, 300.0, r"in \[0, 300\], outside both \[0, 1\] and \[0, 255\]", "cast to uint8"),
+        (0.0, np.nan, r"1 NaN or inf value\(s\), finite values in \[0, 0\]", "cast to uint8"),
+    ],
+)
+def test_float_image_hint_follows_the_value_range(tmp_path, low, high, hint, not_hint):
+    episode = make_episode()
+    image = np.zeros((6, 8, 8, 3), np.float32)
+    image[0, 0, 0] = low
+    image[-1, -1, -1, -1] = high
+    episode["image"] = image
+    with pytest.raises(EpisodeFileError, match=r"bad.npz: field 'image' has dtype float32; expected uint8") as info:
+        write_episode(tmp_path / "bad.npz", episode)
+    assert re.search(hint, str(info.value)) and not_hint not in str(info.value)
+
+
+def test_integer_image_in_byte_range_gets_a_plain_cast_hint(tmp_path):
+    episode = make_episode()
+    episode["image"] = episode["image"].astype(np.int64)
+    with pytest.raises(EpisodeFileError, match=r"dtype int64.*within \[0, 255\]: cast to uint8, x.astype\(np.uint8\)"):
+        write_episode(tmp_path / "bad.npz", episode)
 
 
 def test_missing_fields_and_source_clips(tmp_path):

@@ -331,8 +331,9 @@ def test_npz_drops_actions_with_one_warning_and_reports_files_without_images(tmp
     assert_content(clips[1].frames, frames[:12:2], RED)
     report = loader.report
     assert report.notes == {"dropped action/reward keys": ["ep_0.npz", "ep_1.npz"]}
-    (no_image,) = report.skipped["no uint8 image key"]
-    assert no_image.startswith("ep_3.npz (keys: state float64 (20, 3), image float32 (20, 72, 96, 3);")
+    (not_uint8,) = report.skipped["frames not uint8"]  # float frames in [0, 255]: cast, do not scale
+    assert not_uint8.startswith("ep_3.npz (key 'image' float32 (20, 72, 96, 3): values in [20, 230], already in")
+    assert "x.round().astype(np.uint8)" in not_uint8 and "* 255" not in not_uint8
     assert report.skipped["corrupt"][0].startswith("ep_4.npz (")
     assert "dropped action/reward keys (2): ep_0.npz, ep_1.npz" in report.summary()
 

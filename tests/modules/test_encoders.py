@@ -7,7 +7,13 @@ import torch
 from torch import nn
 
 from veorl_torchrl.modules import MLP, ConvDecoder, ConvEncoder, MLPDecoder, MLPEncoder, preprocess_pixels
-from veorl_torchrl.modules.encoders import decoder_kernel_sizes
+from veorl_torchrl.modules.encoders import (
+    check_image_size,
+    decoder_image_sizes,
+    decoder_kernel_sizes,
+    decoder_output_size,
+    suggest_decoder_kernels,
+)
 
 
 def _images(*lead, size=32, channels=3):
@@ -151,6 +157,68 @@ def test_conv_decoder_bad_kernel_sizes_raise():
         ConvDecoder(8, image_size=64, depth=4, kernel_sizes=(5, 5))
     with pytest.raises(ValueError):
         ConvDecoder(8, image_size=7, depth=4)
+
+
+@pytest.mark.parametrize("kernels", [(5, 5, 6, 6), (5, 6, 6), (4, 4, 4, 6), (3, 5, 7)])
+def test_decoder_output_size_is_the_built_decoders(kernels):
+    size = decoder_output_size(kernels)
+    dec = ConvDecoder(6, image_size=size, depth=2, kernel_sizes=kernels)
+    assert dec(torch.randn(2, 6)).shape == (2, 3, size, size)
+
+
+def test_the_default_kernels_make_exactly_the_listed_sizes():
+    sizes = decoder_image_sizes()
+    assert {32, 64, 128} <= set(sizes) and 48 not in sizes and sizes == sorted(sizes)
+    for size in range(16, 257):
+        if size in sizes:
+            assert decoder_output_size(check_image_size(size)) == size
+        else:
+            with pytest.raises(ValueError, match=f"cannot make {size}x{size}"):
+                check_image_size(size)
+    assert check_image_size(64) == decoder_kernel_sizes(64) == (5, 5, 6, 6)
+    assert check_image_size(32) == (5, 6, 6)
+
+
+def test_an_unmakeable_size_names_the_sizes_and_kernels_that_make_it():
+    with pytest.raises(ValueError) as info:
+        check_image_size(48)
+    message = str(info.value)
+    assert "29, 30, 32, 36, 61, 62, 64" in message and "kernel_sizes=[4, 4, 4, 6] make 48" in message
+    with pytest.raises(ValueError, match=r"kernel_sizes \[5, 5, 6, 6\] make 64 pixels"):
+        check_image_size(48, [5, 5, 6, 6])
+    assert check_image_size(48, [4, 4, 4, 6]) == (4, 4, 4, 6)
+
+
+def test_suggested_kernels_make_the_size_and_stay_near_the_default_depth():
+    for size in range(16, 129):
+        kernels = suggest_decoder_kernels(size)
+        if kernels is not None:
+            assert decoder_output_size(kernels) == size and list(kernels) == sorted(kernels)
+            assert all(3 <= k <= 9 for k in kernels)
+    assert suggest_decoder_kernels(48) == (4, 4, 4, 6)  # 4 layers: the widths of the 64 px decoder
+    assert len(suggest_decoder_kernels(24)) == 3  # 3 layers near 32 px
+
+
+def test_world_model_decoder_kernels_reach_the_decoder():
+    from veorl_torchrl.modules import make_world_model
+
+    wm = make_world_model(
+        action_dim=2,
+        image_size=48,
+        decoder_kernels=(4, 4, 4, 6),
+        cnn_depth=2,
+        deter_dim=8,
+        hidden_dim=8,
+        stoch_dim=4,
+        units=8,
+        num_codes=4,
+        code_dim=2,
+        ban_hidden=8,
+    )
+    assert wm.decoder(torch.randn(1, wm.trunk.feature_dim)).shape == (1, 3, 48, 48)
+    assert [m.kernel_size[0] for m in wm.decoder.net if isinstance(m, nn.ConvTranspose2d)] == [4, 4, 6]
+    with pytest.raises(ValueError, match="kernel"):
+        make_world_model(action_dim=2, image_size=48, cnn_depth=2)  # the default kernels make no 48 px
 
 
 # ---------------------------------------------------------------------------------------------------------------

@@ -13,8 +13,10 @@ import torch
 from veorl_torchrl.trainers import checkpoint as ckpt
 from veorl_torchrl.trainers.checkpoint import (
     FORMAT,
+    CheckpointCorrupt,
     CheckpointMismatch,
     load_checkpoint,
+    previous_checkpoint,
     rng_state,
     save_checkpoint,
     set_rng_state,
@@ -90,8 +92,9 @@ def test_saved_file_loads_weights_only_and_keeps_config_as_json(tmp_path):
 def test_load_is_weights_only(tmp_path):
     """A checkpoint that holds an arbitrary object is refused on load (``weights_only=True``)."""
     path = save_checkpoint(tmp_path / "checkpoint.pt", {"obj": _NotAllowed(3)}, CONFIG)
-    with pytest.raises(pickle.UnpicklingError):
+    with pytest.raises(CheckpointCorrupt, match="objects other than tensors") as info:
         load_checkpoint(path)
+    assert isinstance(info.value.__cause__, pickle.UnpicklingError)
 
 
 def test_save_creates_the_folder_and_leaves_no_temp_file(tmp_path):
@@ -223,3 +226,56 @@ def test_rng_state_holds_only_weights_only_types():
     assert isinstance(state["numpy"]["keys"], torch.Tensor) and state["numpy"]["keys"].dtype == torch.int64
     assert state["numpy"]["keys"].min() >= 0  # uint32 values kept exactly
     assert isinstance(state["python"]["internal"], list)
+
+
+# ---------------------------------------------------------------- the previous checkpoint and damaged files
+def test_keep_previous_keeps_the_replaced_checkpoint(tmp_path):
+    path = tmp_path / "checkpoint.pt"
+    save_checkpoint(path, {"position": {"update": 1}}, CONFIG, keep_previous=True)
+    assert not previous_checkpoint(path).exists()  # nothing was replaced yet
+    save_checkpoint(path, {"position": {"update": 2}}, CONFIG, keep_previous=True)
+    save_checkpoint(path, {"position": {"update": 3}}, CONFIG, keep_previous=True)
+    assert previous_checkpoint(path).name == "checkpoint.prev.pt"
+    assert load_checkpoint(path)["position"] == {"update": 3}
+    assert load_checkpoint(previous_checkpoint(path))["position"] == {"update": 2}
+    assert _leftovers(tmp_path, keep=("checkpoint.pt", "checkpoint.prev.pt")) == []
+
+
+def test_a_failed_save_with_keep_previous_touches_neither_file(tmp_path, monkeypatch):
+    path = tmp_path / "checkpoint.pt"
+    save_checkpoint(path, {"position": {"update": 1}}, CONFIG, keep_previous=True)
+    save_checkpoint(path, {"position": {"update": 2}}, CONFIG, keep_previous=True)
+    before = path.read_bytes(), previous_checkpoint(path).read_bytes()
+
+    def broken_save(obj, f, *args, **kwargs):
+        raise OSError("disk full")
+
+    monkeypatch.setattr(ckpt.torch, "save", broken_save)
+    with pytest.raises(OSError, match="disk full"):
+        save_checkpoint(path, {"position": {"update": 3}}, CONFIG, keep_previous=True)
+    assert (path.read_bytes(), previous_checkpoint(path).read_bytes()) == before
+
+
+@pytest.mark.parametrize("damage", ["truncate", "garbage", "empty"])
+def test_a_damaged_checkpoint_is_refused_naming_the_file_and_the_choices(tmp_path, damage):
+    path = tmp_path / "checkpoint.pt"
+    save_checkpoint(path, _state(), CONFIG)
+    data = path.read_bytes()
+    path.write_bytes({"truncate": data[: len(data) // 2], "garbage": b"not a checkpoint" * 10, "empty": b""}[damage])
+    with pytest.raises(CheckpointCorrupt) as info:
+        load_checkpoint(path, CONFIG)
+    message = str(info.value)
+    assert str(path) in message and "truncated or corrupt" in message
+    assert f"start over: delete {path}" in message
+    assert "previous checkpoint" not in message  # none was kept
+    assert "\n" not in message
+
+
+def test_a_damaged_checkpoint_names_the_kept_previous_one(tmp_path):
+    path = tmp_path / "checkpoint.pt"
+    save_checkpoint(path, {"position": {"update": 1}}, CONFIG, keep_previous=True)
+    save_checkpoint(path, {"position": {"update": 2}}, CONFIG, keep_previous=True)
+    path.write_bytes(path.read_bytes()[:100])
+    with pytest.raises(CheckpointCorrupt, match="resume from the previous checkpoint: mv .*checkpoint.prev.pt"):
+        load_checkpoint(path, CONFIG)
+    assert load_checkpoint(previous_checkpoint(path), CONFIG)["position"] == {"update": 1}  # the fallback works

@@ -33,6 +33,7 @@ ENVS = {
     "synthetic_reach_sparse": ("synthetic/reach-sparse", "synthetic"),
 }
 PRESETS = ("debug", "cpu_small", "cpu_bench", "paper", "reference", "minedojo_paper", "mechanism_small", "mw_medium")
+MODELS = ("debug", "mechanism", "minedojo_paper", "paper", "small")
 
 
 @pytest.fixture(scope="module")
@@ -82,6 +83,7 @@ def _preset(name: str) -> dict:
 def test_the_yaml_groups_are_the_tested_ones():
     assert sorted(p.stem for p in (CONFIG_DIR / "env").glob("*.yaml")) == sorted(ENVS)
     assert sorted(p.stem for p in (CONFIG_DIR / "preset").glob("*.yaml")) == sorted(PRESETS)
+    assert sorted(p.stem for p in (CONFIG_DIR / "model").glob("*.yaml")) == sorted(MODELS)
 
 
 # ---------------------------------------------------------------- composition and precedence
@@ -280,8 +282,8 @@ def test_encoder_kernel_reaches_the_built_encoder(compose, built):
 
 
 def test_command_line_overrides_win_over_the_preset(compose):
-    cfg = compose("preset=debug", "env.image_size=48", "model.cnn_depth=8", "seed=3")
-    assert cfg.env.image_size == 48
+    cfg = compose("preset=debug", "env.image_size=64", "model.cnn_depth=8", "seed=3")
+    assert cfg.env.image_size == 64  # the preset's is 32
     assert cfg.model.cnn_depth == 8
     assert cfg.run_dir == "runs/metaworld/button-press/seed3"
 
@@ -572,3 +574,80 @@ def test_an_unknown_device_is_a_config_error_naming_the_choices(compose):
     with pytest.raises(ConfigError, match=r"device='banana' is not a torch device; use device=cpu, device=cuda"):
         compose("device=banana")
     assert compose("device=cuda:1").device == "cuda:1"  # a valid device string passes the check (no GPU needed)
+
+
+# ---------------------------------------------------------------- image sizes, env names, wrong types
+
+
+@pytest.mark.parametrize("model", MODELS)
+@pytest.mark.parametrize("size", [32, 64])
+def test_every_model_takes_the_image_sizes_of_the_configs(compose, model, size):
+    cfg = compose(f"model={model}", f"env.image_size={size}")
+    assert cfg.model.decoder_kernels is None and cfg.env.image_size == size
+
+
+def test_an_image_size_the_decoder_cannot_make_fails_the_config_check(check):
+    with pytest.raises(ConfigError) as info:
+        check("env.image_size=48")
+    message = str(info.value)
+    assert message.startswith("env.image_size=48: ") and "32, 36, 61, 62, 64" in message
+    assert "model.decoder_kernels=[4,4,4,6] (makes 48 px)" in message
+    with pytest.raises(ConfigError, match=r"model.decoder_kernels=\[5,5,6,6\] make 64 px.*env.image_size=64"):
+        check("env.image_size=32", "model.decoder_kernels=[5,5,6,6]")
+    with pytest.raises(ConfigError, match="model.decoder_kernels=\\[\\] must be a non-empty list"):
+        check("model.decoder_kernels=[]")
+    assert check("env.image_size=48", "model.decoder_kernels=[4,4,4,6]").model.decoder_kernels == [4, 4, 4, 6]
+
+
+def test_decoder_kernels_build_a_world_model_for_their_image_size(compose):
+    import torch
+
+    from veorl_torchrl.trainers.build import ActionSpace, build_world_model
+
+    cfg = compose("preset=debug", "env.image_size=48", "model.decoder_kernels=[4,4,4,6]")
+    world_model = build_world_model(cfg.model, ActionSpace(2, False, [-1.0] * 2, [1.0] * 2), image_size=48)
+    kernels = [m.kernel_size[0] for m in world_model.decoder.modules() if isinstance(m, torch.nn.ConvTranspose2d)]
+    assert kernels == [4, 4, 6] and world_model.decoder.first_bias.shape == (4 * cfg.model.cnn_depth,)
+    frames = world_model.decoder(torch.zeros(2, 5, world_model.trunk.feature_dim))
+    assert frames.shape == (2, 5, 3, 48, 48)
+    embed = world_model.encoder(torch.zeros(2, 3, 48, 48, dtype=torch.uint8))
+    assert embed.shape == (2, world_model.encoder.out_features)
+
+
+def test_the_default_decoder_kernels_spelled_out_build_the_same_model(compose):
+    import torch
+
+    from veorl_torchrl.trainers.build import ActionSpace, build_world_model
+
+    space = ActionSpace(2, False, [-1.0] * 2, [1.0] * 2)
+    states = []
+    for kernels in ("null", "[5,5,6,6]"):
+        cfg = compose("model=small", f"model.decoder_kernels={kernels}")
+        torch.manual_seed(0)
+        states.append(build_world_model(cfg.model, space, image_size=64).state_dict())
+    assert list(states[0]) == list(states[1])
+    assert all(torch.equal(states[0][k], states[1][k]) for k in states[0])
+
+
+@pytest.mark.parametrize(
+    ("name", "parts"),
+    [
+        ("metaworld/nope-v3", ["env.name='metaworld/nope-v3'", "unknown Meta-World task", "close matches"]),
+        ("crafter/harvest_wood", ["env.name='crafter/harvest_wood'", "harvest_log"]),
+        ("synthetic/push", ["unknown synthetic task 'push'", "reach-sparse"]),
+        ("metaworl/reach", ["unknown benchmark 'metaworl'", "did you mean 'metaworld'"]),
+        ("highway/fast", ["highway takes no task"]),
+    ],
+)
+def test_an_unknown_env_name_fails_the_config_check(check, name, parts):
+    with pytest.raises(ConfigError) as info:
+        check(f"env.name={name}")
+    assert all(part in str(info.value) for part in parts), str(info.value)
+
+
+def test_a_wrong_type_names_the_key_the_value_and_the_type():
+    with pytest.raises(ConfigError) as info:
+        to_train_config({"data": {"batch_size": "abc"}})
+    assert "'data.batch_size': got 'abc', expected an int" in str(info.value)
+    with pytest.raises(ConfigError, match=r"'model.decoder_kernels': got 5, expected a list of ints or null"):
+        to_train_config({"model": {"decoder_kernels": 5}})

@@ -127,9 +127,9 @@ def test_resume_in_the_policy_stage(data, straight):
 def test_resume_with_another_config_is_refused(data, straight, capsys):
     run_dir = data["root"] / "mismatch"
     shutil.copytree(straight, run_dir)
-    assert _train(data, run_dir, "optim.model_lr=0.5") == 1
+    assert _train(data, run_dir, "optim.grad_clip=0.5") == 1
     err = capsys.readouterr().err
-    assert "optim.model_lr" in err and "0.5" in err and "another config" in err
+    assert "optim.grad_clip" in err and "0.5" in err and "another config" in err
 
 
 def test_existing_run_without_resume_is_refused(data, straight, capsys):

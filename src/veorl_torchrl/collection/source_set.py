@@ -26,6 +26,7 @@ from veorl_torchrl.collection.collect import check_same_settings, package_versio
 from veorl_torchrl.collection.job_pool import run_jobs
 from veorl_torchrl.collection.preview import write_preview
 from veorl_torchrl.collection.rollout import episode_seeds, run_episode
+from veorl_torchrl.config import ConfigError
 from veorl_torchrl.data.dataset_dir import (
     complete_episode_indices,
     episode_path,
@@ -44,6 +45,7 @@ from veorl_torchrl.data.hidden_side_files import (
 )
 from veorl_torchrl.data.load_report import LoadReport
 from veorl_torchrl.data.video import open_video_source
+from veorl_torchrl.data.video.registry import check_video_source
 from veorl_torchrl.envs.registry import BENCHMARKS, source_scenes
 
 __all__ = ["SourceSetConfig", "build_source_set", "import_videos"]
@@ -61,6 +63,8 @@ class SourceSetConfig:
         out_dir: the clip-set directory.
         clip_length: steps per clip (a clip has ``clip_length + 1`` frames unless its episode ends first).
         min_length: clips with fewer frames (episode ended early) are skipped and counted.
+        max_length: only for imported videos (``import.kind``); must stay ``None`` here, where ``clip_length``
+            bounds every clip.
         seed: base seed; clip ``i`` uses seeds derived from ``(seed, i)``.
         workers: processes (1 runs in-process).
         image_size: frame side in pixels.
@@ -78,6 +82,7 @@ class SourceSetConfig:
     workers: int = 1
     image_size: int = 64
     scenes: list[str] | str | None = None
+    max_length: int | None = None
 
     def validate(self) -> None:
         if self.benchmark not in BENCHMARKS:
@@ -89,6 +94,11 @@ class SourceSetConfig:
             raise ValueError(
                 f"min_length={self.min_length} exceeds clip_length + 1 = {self.clip_length + 1}: every clip would be "
                 "skipped. Lower min_length or raise clip_length."
+            )
+        if self.max_length is not None:
+            raise ValueError(
+                f"max_length={self.max_length} applies to imported videos only (import.kind); a simulated clip has "
+                f"at most clip_length + 1 = {self.clip_length + 1} frames. Set clip_length instead, or max_length=null."
             )
 
 
@@ -182,6 +192,7 @@ def build_source_set(cfg: SourceSetConfig, *, progress: bool = True) -> dict[str
     out_dir = Path(cfg.out_dir)
     config = asdict(cfg)
     config.pop("workers")
+    config.pop("max_length")  # None: validate() refuses anything else
     scene_names = [s.name for s in _select_scenes(config)]
     config["scenes"] = scene_names
     existing = read_metadata(out_dir) if out_dir.is_dir() else None
@@ -260,11 +271,22 @@ def import_videos(
             ``"image_folders"``, ``"bridge"``, ``"nuscenes"``, ``"npz"``, ``"lerobot"``).
         root: where the videos are.
         out_dir: the clip-set directory to write (must not hold another set).
-        loader_kwargs: ``image_size``, ``frame_stride``, ``min_length``, ``max_length`` and loader options.
+        loader_kwargs: ``image_size``, ``frame_stride``, ``min_length``, ``max_length``, ``on_size_change`` and the
+            loader's own options; ``veorl make-source`` passes its top-level ``image_size``, ``min_length`` and
+            ``max_length`` here (through ``import.options`` in ``configs/commands/make_source.yaml``, where
+            ``import.options`` may override them).
 
     Returns:
-        ``(metadata, report)``; the report lists what was read and what was skipped and why.
+        ``(metadata, report)``; the report lists what was read, what was skipped and why, and the paths that were
+        not read at all (``report.ignored``: symlink loops, broken links).
+
+    Raises:
+        ConfigError: If ``kind`` is unknown, ``root`` is not set, or an option is not one of that loader's, has the
+            wrong type or an invalid value; checked before anything is read or written.
     """
+    check_video_source(kind, loader_kwargs, where="", kind_field="import.kind", option_prefix="import.options.")
+    if root is None or str(root) == "":
+        raise ConfigError(f"import.root is not set (import.kind={kind!r}); fix: pass import.root=<folder>")
     out_dir = Path(out_dir)
     if out_dir.exists() and any(out_dir.iterdir()):
         raise FileExistsError(f"{out_dir} is not empty; choose a new out_dir for the imported clips.")

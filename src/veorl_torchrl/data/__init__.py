@@ -5,9 +5,10 @@
 """
 
 from veorl_torchrl.data import keys
-from veorl_torchrl.data.cache import ActionBounds, DatasetCache, load_cache
+from veorl_torchrl.data.cache import ActionBounds, CacheDirError, DatasetCache, load_cache
 from veorl_torchrl.data.dataset_dir import episode_path, list_episode_files, read_metadata, write_metadata
 from veorl_torchrl.data.episodes import EpisodeFileError, read_episode, validate_episode, write_episode
+from veorl_torchrl.data.fingerprint import data_fingerprint, fingerprint_changes
 from veorl_torchrl.data.load_report import LoadReport
 from veorl_torchrl.data.replay import VeoRLBatchSampler, make_sequence_buffer, make_source_buffer, make_target_buffer
 from veorl_torchrl.data.torchrl_dataset import register as _register_torchrl_dataset
@@ -17,12 +18,15 @@ _register_torchrl_dataset()
 
 __all__ = [
     "ActionBounds",
+    "CacheDirError",
     "DatasetCache",
     "EpisodeFileError",
     "FromTorchRLLayout",
     "LoadReport",
     "VeoRLBatchSampler",
+    "data_fingerprint",
     "episode_path",
+    "fingerprint_changes",
     "from_torchrl_layout",
     "keys",
     "list_episode_files",

@@ -11,7 +11,13 @@ It is built in two passes that hold one episode in memory at a time, so datasets
 the first reads and checks every file (a corrupt one is reported by name and left out, episodes shorter
 than ``min_length`` are skipped and counted), the second writes into a preallocated memory map. The build
 goes to a temporary folder renamed into place at the end; the cache is keyed by a fingerprint of the
-files (name, size, mtime) and the options, so a changed dataset is rebuilt and a finished one reused.
+files (name, size, mtime, inode, ctime) and the options, so a changed dataset is rebuilt and a finished one
+reused. :attr:`DatasetCache.fingerprint` is the portable fingerprint (name, size, mtime) of the files the cache
+holds (:func:`~veorl_torchrl.data.fingerprint.data_fingerprint`), for a checkpoint to compare on resume.
+
+Nothing is dropped silently: skipped files are warned about and listed in :attr:`DatasetCache.report`
+(:func:`describe_skips` counts them by reason), target rewards beyond :data:`REWARD_WARN_BOUND` are warned about
+with the episode, and a cache folder that cannot be written is a :class:`CacheDirError` naming it.
 """
 
 from __future__ import annotations
@@ -35,15 +41,26 @@ from tqdm.auto import tqdm
 from veorl_torchrl.data import keys
 from veorl_torchrl.data.dataset_dir import list_episode_files, read_metadata, write_json_atomic
 from veorl_torchrl.data.episodes import EpisodeFileError, read_episode
+from veorl_torchrl.data.fingerprint import data_fingerprint, file_entries, short_digest
 from veorl_torchrl.data.load_report import LoadReport
 
-__all__ = ["ActionBounds", "DatasetCache", "load_cache"]
+__all__ = ["REWARD_WARN_BOUND", "ActionBounds", "CacheDirError", "DatasetCache", "describe_skips", "load_cache"]
 
 Kind = Literal["target", "source"]
 _CACHE_VERSION = 1
 _DONE_FILE = "cache_info.json"
 _LABELED_KEYS = ("action", "reward")
 _UNFINISHED = "unfinished (*.tmp.npz)"
+_INVALID, _UNREADABLE = "invalid", "corrupt or unreadable"
+_SHOWN = 5
+
+REWARD_WARN_BOUND = 1e4
+"""Target rewards whose absolute value exceeds this are warned about (naming the episodes): almost surely a
+unit or scaling mistake in the dataset. ``load_cache(reward_warn_bound=...)`` overrides it (None: no check)."""
+
+
+class CacheDirError(PermissionError):
+    """The cache folder cannot be created or written; the message names the folder and the fix."""
 
 
 @dataclass(frozen=True)
@@ -109,6 +126,9 @@ class DatasetCache:
     report: LoadReport
     metadata: dict | None = None
     episode_starts: list[int] = field(default_factory=list)
+    fingerprint: dict = field(default_factory=dict)
+    """:func:`~veorl_torchrl.data.fingerprint.data_fingerprint` of the files the cache holds (``files``, in the
+    dataset folder): name, size, mtime of each, and a digest; skipped files are not part of it."""
 
     @property
     def num_episodes(self) -> int:
@@ -124,14 +144,26 @@ class DatasetCache:
 
 
 def _fingerprint(files: list[Path], kind: Kind, min_length: int, bounds: ActionBounds | None) -> str:
-    digest = hashlib.sha1()
-    digest.update(f"v{_CACHE_VERSION}|{kind}|{min_length}".encode())
+    """The cache key: the options and every listed file's name, size, mtime, ctime and inode."""
+    options = {"version": _CACHE_VERSION, "kind": kind, "min_length": min_length}
     if bounds is not None:
-        digest.update(np.asarray(bounds.low).tobytes() + np.asarray(bounds.high).tobytes())
-    for path in files:
-        stat = path.stat()
-        digest.update(f"|{path.name}:{stat.st_size}:{stat.st_mtime_ns}:{stat.st_ctime_ns}:{stat.st_ino}".encode())
-    return digest.hexdigest()[:16]
+        options["bounds"] = [np.asarray(bounds.low).tolist(), np.asarray(bounds.high).tolist()]
+    return short_digest({"options": options, "files": file_entries(files, identity=True)})
+
+
+def describe_skips(report: LoadReport) -> str:
+    """``"2 of 50 episode files skipped (1 too short (<50 frames), 1 corrupt or unreadable)"``; "" if none were."""
+    if not report.num_skipped:
+        return ""
+    counts = ", ".join(f"{len(names)} {reason}" for reason, names in report.skipped.items())
+    total = report.read + report.num_skipped
+    return f"{report.num_skipped} of {total} {report.unit} files skipped ({counts})"
+
+
+def _used_fingerprint(listing_complete: list[Path], names: list[str]) -> dict:
+    """The data fingerprint of the files a cache holds, found by name among the listed ones."""
+    by_name = {path.name: path for path in listing_complete}
+    return data_fingerprint([by_name[name] for name in names])
 
 
 def _root_id(root: Path) -> str:
@@ -168,6 +200,39 @@ def _warn_skipped(report: LoadReport, root: Path, kind: Kind) -> None:
         warnings.warn(f"{kind} dataset {root}: {report.summary()}", stacklevel=3)
 
 
+def _make_build_folder(base: Path, tmp: Path) -> None:
+    """Create the (empty) temporary build folder; a folder this process may not write is a CacheDirError."""
+    try:
+        shutil.rmtree(tmp, ignore_errors=True)
+        tmp.mkdir(parents=True)
+    except PermissionError as err:
+        raise CacheDirError(
+            f"cannot write the dataset cache folder {base} ({err.strerror or err}: {err.filename or base}); make it "
+            "writable, or point cache_dir (data.cache_dir in a training config) to a writable folder, for example "
+            "a local scratch disk."
+        ) from err
+
+
+def _warn_large_rewards(cache: DatasetCache, bound: float | None, root: Path) -> None:
+    """Warn, naming the episodes (worst first), when target rewards exceed ``bound`` in absolute value."""
+    if bound is None or cache.kind != "target" or not cache.num_episodes:
+        return
+    reward, episode = cache.data[keys.REWARD].abs(), cache.data["episode"]
+    peak = torch.zeros(cache.num_episodes).scatter_reduce_(0, episode, reward, "amax", include_self=False)
+    order = torch.argsort(peak, descending=True)
+    over = order[peak[order] > bound].tolist()
+    if not over:
+        return
+    shown = ", ".join(f"{cache.files[i]} (max |reward| {peak[i].item():.4g})" for i in over[:_SHOWN])
+    more = f", ... and {len(over) - _SHOWN} more" if len(over) > _SHOWN else ""
+    warnings.warn(
+        f"target dataset {root}: {len(over)} of {cache.num_episodes} episodes have rewards beyond the sanity bound "
+        f"|reward| <= {bound:g}: {shown}{more}. Check the dataset's reward scale (a unit or scaling mistake?); "
+        "the rewards are used as they are.",
+        stacklevel=3,
+    )
+
+
 def _row_arrays(episode: dict[str, np.ndarray], kind: Kind) -> dict[str, np.ndarray]:
     """The cache fields of one episode (numpy, cache layout)."""
     image = episode["image"]
@@ -200,7 +265,7 @@ def _scan(
             if kind == "target" and bounds is not None:
                 bounds.check(episode["action"], str(path))
         except EpisodeFileError as err:
-            reason = "corrupt or unreadable" if err.__cause__ is not None else "invalid"
+            reason = err.reason or (_UNREADABLE if err.__cause__ is not None else _INVALID)
             report.skip(
                 reason, f"{path.name} ({str(err).split(': ', 1)[-1]})", fix="re-collect or delete the files named"
             )
@@ -264,6 +329,7 @@ def load_cache(
     action_bounds: ActionBounds | None | Literal["metadata"] = "metadata",
     rebuild: bool = False,
     progress: bool = True,
+    reward_warn_bound: float | None = REWARD_WARN_BOUND,
 ) -> DatasetCache:
     """Build (or reuse) the memory-mapped cache of a target dataset or a source clip set.
 
@@ -276,10 +342,14 @@ def load_cache(
             ``action_space`` from ``metadata.json`` when present; None skips the check.
         rebuild: rebuild even if a matching cache exists.
         progress: show progress bars.
+        reward_warn_bound: warn (naming the episodes) about target rewards whose absolute value exceeds it;
+            None skips the check. Non-finite rewards make an episode invalid (skipped and reported).
 
     Raises:
         FileNotFoundError / ValueError: missing or empty directory, mixed image sizes, nothing usable left
-            (the message carries the skip summary and the fix).
+            (the message carries the skip counts by reason, the names and the fix).
+        CacheDirError: the cache folder cannot be written (a PermissionError naming it).
+        PermissionError: an episode file may not be read (naming it).
     """
     if kind not in ("target", "source"):
         raise ValueError(f"kind={kind!r}; expected 'target' or 'source'.")
@@ -306,19 +376,23 @@ def load_cache(
             report.skip(_UNFINISHED, path.name)
         _warn_skipped(report, root, kind)
         data = TensorDict.load_memmap(final / "data")
-        return DatasetCache(data, final, kind, info["files"], report, metadata, info["episode_starts"])
+        used = _used_fingerprint(listing.complete, info["files"])
+        cache = DatasetCache(data, final, kind, info["files"], report, metadata, info["episode_starts"], used)
+        _warn_large_rewards(cache, reward_warn_bound, root)
+        return cache
     for path in listing.partial:
         report.skip(_UNFINISHED, path.name)
 
-    kept = _scan(listing.complete, kind, min_length, bounds, report, progress)
-    if not kept:
-        raise ValueError(
-            f"no usable {kind} episodes in {root}: {report.summary()}. Fix: {report.fix_hint() or 'see the reasons'}."
-        )
-    _check_consistent(kept, root)
     tmp = base / f".{prefix}-{fingerprint}.tmp-{os.getpid()}"
-    shutil.rmtree(tmp, ignore_errors=True)
+    _make_build_folder(base, tmp)  # before the long first pass: an unwritable cache folder fails at once
     try:
+        kept = _scan(listing.complete, kind, min_length, bounds, report, progress)
+        if not kept:
+            raise ValueError(
+                f"no usable {kind} {report.unit}s in {root}: {describe_skips(report)}; {report.summary()}. "
+                f"Fix: {report.fix_hint() or 'see the reasons'}."
+            )
+        _check_consistent(kept, root)
         data = _allocate(kept, kind, tmp / "data")
         start = 0
         starts = []
@@ -354,4 +428,7 @@ def load_cache(
     _prune(base, prefix, keep=final)
     _warn_skipped(report, root, kind)
     data = TensorDict.load_memmap(final / "data")
-    return DatasetCache(data, final, kind, info["files"], report, metadata, starts)
+    used = data_fingerprint(path for path, *_ in kept)
+    cache = DatasetCache(data, final, kind, info["files"], report, metadata, starts, used)
+    _warn_large_rewards(cache, reward_warn_bound, root)
+    return cache

@@ -64,6 +64,7 @@ def list_episode_files(root: str | os.PathLike) -> EpisodeFiles:
     Raises:
         FileNotFoundError: ``root`` does not exist or is not a directory.
         ValueError: it holds no ``*.npz`` episode (neither in ``episodes/`` nor at the top level).
+        PermissionError: the folder may not be listed (the message names it and the fix).
     """
     root = Path(root)
     if not root.is_dir():
@@ -72,9 +73,14 @@ def list_episode_files(root: str | os.PathLike) -> EpisodeFiles:
             "(examples/collect_dataset.py) or fix the path."
         )
     folder = root / EPISODES_DIR if (root / EPISODES_DIR).is_dir() else root
-    files = sorted(
-        (p for p in folder.iterdir() if p.suffix == ".npz" and p.is_file()), key=lambda p: natural_sort_key(p.name)
-    )
+    try:
+        found = [p for p in folder.iterdir() if p.suffix == ".npz" and p.is_file()]
+    except PermissionError as err:
+        raise PermissionError(
+            f"dataset directory {folder}: permission denied listing it ({err.strerror or err}); make it readable "
+            f"(chmod a+rx '{folder}', or run as its owner)."
+        ) from err
+    files = sorted(found, key=lambda p: natural_sort_key(p.name))
     partial = [p for p in files if p.name.endswith(".tmp.npz")]
     complete = [p for p in files if not p.name.endswith(".tmp.npz")]
     if not complete:

@@ -33,6 +33,7 @@ from pathlib import Path
 import numpy as np
 
 __all__ = [
+    "NOT_NPZ",
     "EpisodeFileError",
     "SOURCE_KEYS",
     "TARGET_KEYS",
@@ -49,18 +50,56 @@ _TMP_SUFFIX = ".tmp.npz"
 
 
 class EpisodeFileError(ValueError):
-    """An episode file that cannot be read or does not follow the format; names the file and the field."""
+    """An episode file that cannot be read or does not follow the format; names the file and the field.
 
-    def __init__(self, path: str | os.PathLike, message: str) -> None:
+    ``reason`` is a short category for a load report (for example ``"not an npz archive"``), None for the
+    default ones (a dataset cache counts those as corrupt or invalid).
+    """
+
+    def __init__(self, path: str | os.PathLike, message: str, *, reason: str | None = None) -> None:
         self.path = str(path)
+        self.reason = reason
         super().__init__(f"{self.path}: {message}")
+
+
+NOT_NPZ = "not an npz archive"
+"""The :attr:`EpisodeFileError.reason` of a file with an ``.npz`` name that is no zip archive at all."""
+
+_ZIP_MAGIC = b"PK"
+_NPY_MAGIC = b"\x93NUMPY"
+
+
+def _image_dtype_hint(image: np.ndarray) -> str:
+    """How to turn a non-uint8 image into uint8, from the range of its values (or the range that rules a cast out)."""
+    if image.dtype == np.bool_ or not np.issubdtype(image.dtype, np.number) or np.iscomplexobj(image):
+        return "Store RGB frames as uint8 (0-255)."
+    if image.size == 0:
+        return "Cast it with x.astype(np.uint8)."
+    finite = np.isfinite(image)
+    if not finite.all():
+        shown = f", finite values in [{image[finite].min():.4g}, {image[finite].max():.4g}]" if finite.any() else ""
+        return (
+            f"It holds {int((~finite).sum())} NaN or inf value(s){shown}: no cast makes that an image; check how the "
+            "frames were produced."
+        )
+    low, high = float(image.min()), float(image.max())
+    found = f"Its values lie in [{low:.4g}, {high:.4g}]"
+    floating = np.issubdtype(image.dtype, np.floating)
+    if floating and low >= 0 and high <= 1:
+        return f"{found}, within [0, 1]: multiply by 255 and cast to uint8, (x * 255).round().astype(np.uint8)."
+    if low >= 0 and high <= 255:
+        cast = "x.round().astype(np.uint8)" if floating else "x.astype(np.uint8)"
+        return f"{found}, within [0, 255]: cast to uint8, {cast}."
+    return (
+        f"{found}, outside both [0, 1] and [0, 255]: no cast makes that an image; map normalized or standardized "
+        "pixels back to 0-255 first, or check how the frames were produced."
+    )
 
 
 def _image_check(image: np.ndarray, origin: str) -> None:
     if image.dtype != np.uint8:
         raise EpisodeFileError(
-            origin,
-            f"field 'image' has dtype {image.dtype}; expected uint8 (0-255). Convert with (x * 255).astype(np.uint8).",
+            origin, f"field 'image' has dtype {image.dtype}; expected uint8 (0-255). {_image_dtype_hint(image)}"
         )
     if image.ndim != 4 or image.shape[-1] != 3:
         hint = " It looks channel-first: transpose to (T, H, W, 3)." if image.ndim == 4 and image.shape[1] == 3 else ""
@@ -156,11 +195,42 @@ def _unreadable(path: Path, err: BaseException) -> EpisodeFileError:
     return EpisodeFileError(path, f"not a readable npz file ({type(err).__name__}: {err}); delete or re-collect it.")
 
 
+def _permission_denied(path: Path, err: PermissionError) -> PermissionError:
+    """The error of an episode file this process may not read: names the file and the fix."""
+    return PermissionError(
+        f"{path}: permission denied reading this episode file ({err.strerror or err}); make it readable "
+        f"(chmod a+r '{path}', or run as its owner) or move it out of the dataset folder."
+    )
+
+
+def _check_magic(path: Path) -> None:
+    """Refuse a file that is no zip archive before numpy guesses at it (and suggests ``allow_pickle``)."""
+    try:
+        with open(path, "rb") as f:
+            head = f.read(len(_NPY_MAGIC))
+    except PermissionError as err:
+        raise _permission_denied(path, err) from err
+    if head.startswith(_ZIP_MAGIC):
+        return
+    if head.startswith(_NPY_MAGIC):
+        raise EpisodeFileError(path, "holds a single .npy array, not an npz archive of named arrays.")
+    shown = f"starts with {head!r}" if head else "is empty"
+    raise EpisodeFileError(
+        path,
+        f"{NOT_NPZ}: the file {shown}, not the zip signature b'PK' of an .npz. It is some other file with an "
+        ".npz name: delete it, move it out of the dataset folder, or re-collect the episode.",
+        reason=NOT_NPZ,
+    )
+
+
 def _open(path: Path) -> np.lib.npyio.NpzFile:
+    _check_magic(path)
     try:
         data = np.load(path, allow_pickle=False)
     except FileNotFoundError:
         raise
+    except PermissionError as err:
+        raise _permission_denied(path, err) from err
     except Exception as err:  # a corrupt file can raise almost anything (zlib.error, TokenError, ...)
         raise _unreadable(path, err) from err
     if not isinstance(data, np.lib.npyio.NpzFile):
@@ -200,6 +270,7 @@ def read_episode(
 def peek_episode(path: str | os.PathLike) -> dict[str, tuple[tuple[int, ...], np.dtype]]:
     """Shapes and dtypes of every array in an npz without decompressing them (reads the .npy headers only)."""
     path = Path(path)
+    _check_magic(path)
     out: dict[str, tuple[tuple[int, ...], np.dtype]] = {}
     try:
         with zipfile.ZipFile(path) as zf:
@@ -217,6 +288,8 @@ def peek_episode(path: str | os.PathLike) -> dict[str, tuple[tuple[int, ...], np
                 out[info.filename[:-4]] = (tuple(shape), np.dtype(dtype))
     except FileNotFoundError:
         raise
+    except PermissionError as err:
+        raise _permission_denied(path, err) from err
     except Exception as err:
         raise _unreadable(path, err) from err
     return out

@@ -27,6 +27,9 @@ class LoadReport:
             files whose ``action``/``reward`` keys were dropped).
         fixes: Reason -> how to fix it, used in the error raised when nothing usable is left.
         unit: What is counted, for the summary (``"clip"``; a dataset cache counts ``"episode"``).
+        ignored: Reason (for example ``"symlink loop"``) -> paths under the root that were found while listing
+            it but are not sources and were not read at all (a link back to one of its own parent folders, a
+            dangling link, a second link to a folder read elsewhere); not counted in :attr:`num_skipped`.
     """
 
     read: int = 0
@@ -35,11 +38,17 @@ class LoadReport:
     notes: dict[str, list[str]] = field(default_factory=dict)
     fixes: dict[str, str] = field(default_factory=dict)
     unit: str = "clip"
+    ignored: dict[str, list[str]] = field(default_factory=dict)
 
     @property
     def num_skipped(self) -> int:
         """Total number of skipped entries over all reasons."""
         return sum(len(names) for names in self.skipped.values())
+
+    @property
+    def num_ignored(self) -> int:
+        """Total number of ignored paths over all reasons."""
+        return sum(len(names) for names in self.ignored.values())
 
     def add_clip(self, num_frames: int) -> None:
         """Count one yielded clip of ``num_frames`` frames."""
@@ -49,6 +58,12 @@ class LoadReport:
     def skip(self, reason: str, name: str, *, fix: str | None = None) -> None:
         """Record that ``name`` was skipped for ``reason``; ``fix`` says what the user can do about it."""
         self.skipped.setdefault(reason, []).append(name)
+        if fix is not None:
+            self.fixes.setdefault(reason, fix)
+
+    def ignore(self, reason: str, name: str, *, fix: str | None = None) -> None:
+        """Record that the path ``name`` was found while listing but not read, for ``reason``; ``fix``: what to do."""
+        self.ignored.setdefault(reason, []).append(name)
         if fix is not None:
             self.fixes.setdefault(reason, fix)
 
@@ -66,10 +81,14 @@ class LoadReport:
         if self.skipped:
             reasons = "; ".join(f"{reason}: {_names(names, max_names)}" for reason, names in self.skipped.items())
             parts.append(f"skipped {self.num_skipped:,}: {reasons}")
+        if self.ignored:
+            reasons = "; ".join(f"{reason}: {_names(names, max_names)}" for reason, names in self.ignored.items())
+            parts.append(f"ignored {self.num_ignored:,}: {reasons}")
         for reason, names in self.notes.items():
             parts.append(f"{reason} ({len(names):,}): {_names(names, max_names)}")
         return "; ".join(parts)
 
     def fix_hint(self) -> str:
         """The fixes of all reasons that occurred, joined into one sentence (empty when none is known)."""
-        return "; ".join(self.fixes[reason] for reason in self.skipped if reason in self.fixes)
+        reasons = [*self.skipped, *self.ignored]
+        return "; ".join(self.fixes[reason] for reason in reasons if reason in self.fixes)

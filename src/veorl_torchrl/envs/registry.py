@@ -7,6 +7,7 @@ error naming the extra to install, not an import failure of the whole package.
 
 from __future__ import annotations
 
+import difflib
 import importlib
 import inspect
 from dataclasses import dataclass
@@ -15,12 +16,15 @@ from typing import Any
 import gymnasium as gym
 from torchrl.envs import EnvBase
 
+from veorl_torchrl.config import ConfigError
 from veorl_torchrl.envs.behavior import RECIPES, BehaviorPolicy, SourceScene
 
 __all__ = [
     "BENCHMARKS",
     "RECIPES",
+    "EnvArgumentError",
     "benchmark_of",
+    "check_env_name",
     "env_config",
     "make_behavior_policy",
     "make_gym_env",
@@ -45,6 +49,8 @@ class _Benchmark:
     # no omega, i.e. 1): 0.05 Meta-World, 0.1 CARLA (highway stands in), 1e-5 MineDojo (Crafter stands in); the
     # synthetic world pays a dense distance reward of Meta-World's scale per step, so it takes Meta-World's value.
     omega: float
+    # the function of ``module`` that checks a task name (a ValueError listing the tasks or close matches)
+    task_check: str = ""
 
 
 BENCHMARKS: dict[str, _Benchmark] = {
@@ -59,6 +65,7 @@ BENCHMARKS: dict[str, _Benchmark] = {
         "veorl_torchrl.envs.metaworld_source",
         True,
         0.05,
+        task_check="resolve_task",
     ),
     "highway": _Benchmark(
         "veorl_torchrl.envs.highway",
@@ -83,6 +90,7 @@ BENCHMARKS: dict[str, _Benchmark] = {
         "veorl_torchrl.envs.crafter_source",
         True,
         1e-5,
+        task_check="_check_task",
     ),
     "synthetic": _Benchmark(
         "veorl_torchrl.envs.synthetic",
@@ -95,23 +103,67 @@ BENCHMARKS: dict[str, _Benchmark] = {
         "veorl_torchrl.envs.synthetic_source",
         True,
         0.05,
+        task_check="resolve_task",
     ),
 }
 
 
-def _parse(name: str) -> tuple[str, _Benchmark, str | None]:
+class EnvArgumentError(ConfigError, TypeError):
+    """An env keyword argument the env's factory does not take (a :class:`ConfigError`, and a TypeError as
+    before)."""
+
+
+def _parse(name: str, key: str = "env") -> tuple[str, _Benchmark, str | None]:
+    """``(benchmark, its spec, task or None)`` of an env name; a :class:`ConfigError` naming ``key`` for an
+    unknown benchmark or task (the task is checked when the benchmark's module can be imported)."""
+    if not isinstance(name, str):
+        raise ConfigError(f"{key}={name!r}: an env name is a string, e.g. 'metaworld/button-press'.")
     benchmark, _, task = name.partition("/")
     if benchmark not in BENCHMARKS:
-        raise ValueError(
-            f"env={name!r}: unknown benchmark {benchmark!r}; expected one of "
-            f"{[b + ('/<task>' if BENCHMARKS[b].has_task else '') for b in BENCHMARKS]}, e.g. 'metaworld/button-press'."
+        choices = [b + ("/<task>" if BENCHMARKS[b].has_task else "") for b in BENCHMARKS]
+        close = difflib.get_close_matches(benchmark, list(BENCHMARKS), n=1)
+        hint = f"did you mean {close[0]!r}? " if close else ""
+        raise ConfigError(
+            f"{key}={name!r}: unknown benchmark {benchmark!r}; {hint}expected one of {choices}, e.g. "
+            "'metaworld/button-press'."
         )
     spec = BENCHMARKS[benchmark]
     if spec.has_task and not task:
-        raise ValueError(f"env={name!r}: {benchmark} needs a task, e.g. '{benchmark}/<task>'.")
+        raise ConfigError(f"{key}={name!r}: {benchmark} needs a task, e.g. '{benchmark}/<task>'.")
     if not spec.has_task and task:
-        raise ValueError(f"env={name!r}: {benchmark} takes no task; use env='{benchmark}' and scenario arguments.")
+        raise ConfigError(f"{key}={name!r}: {benchmark} takes no task; use {key}='{benchmark}' and scenario arguments.")
+    if task:
+        _check_task_name(name, spec, task, key)
     return benchmark, spec, task or None
+
+
+def _check_task_name(name: str, spec: _Benchmark, task: str, key: str) -> None:
+    """The benchmark's own task check (its message lists the tasks or close matches), as a :class:`ConfigError`;
+    skipped when the benchmark's module cannot be imported here (a missing optional dependency, a simulator
+    library that does not load): building the env then reports that, naming the extra to install."""
+    if not spec.task_check:
+        return
+    try:
+        check = getattr(importlib.import_module(spec.module), spec.task_check)
+    except (ImportError, OSError) as err:
+        if isinstance(err, ModuleNotFoundError) and err.name and err.name.startswith("veorl_torchrl"):
+            raise
+        return
+    try:
+        check(task)
+    except ValueError as err:
+        raise ConfigError(f"{key}={name!r}: {err}") from None
+
+
+def check_env_name(name: str, *, key: str = "env") -> str:
+    """Check an env name (``metaworld/<task>``, ``highway``, ``crafter/<task>``, ``synthetic/<task>``) without
+    building anything, and return its benchmark.
+
+    Raises:
+        ConfigError: an unknown benchmark or task, naming ``key`` (the config key the name came from) and the
+            choices or close matches.
+    """
+    return _parse(name, key)[0]
 
 
 def paper_omega(benchmark: str) -> float:
@@ -148,7 +200,8 @@ def env_config(name: str, *, image_size: int = 64, **kwargs: Any) -> dict[str, A
     """The full keyword configuration ``make_gym_env(name, ...)`` uses: the factory's defaults with ``kwargs``.
 
     Raises:
-        TypeError: a keyword the factory does not take (naming it and the accepted ones).
+        EnvArgumentError: (a TypeError and a ConfigError) a keyword the factory does not take (naming it and the
+            accepted ones).
     """
     _, spec, _ = _parse(name)
     factory = _load(spec.module, spec.gym_factory, spec.extra)
@@ -156,7 +209,7 @@ def env_config(name: str, *, image_size: int = 64, **kwargs: Any) -> dict[str, A
     accepted = [k for k, p in parameters.items() if p.kind is inspect.Parameter.KEYWORD_ONLY]
     unknown = sorted(set(kwargs) - set(accepted))
     if unknown:
-        raise TypeError(f"env_kwargs {unknown} are not arguments of {spec.gym_factory}; it accepts {accepted}.")
+        raise EnvArgumentError(f"env_kwargs {unknown} are not arguments of {spec.gym_factory}; it accepts {accepted}.")
     config = {k: parameters[k].default for k in accepted if parameters[k].default is not inspect.Parameter.empty}
     config.update(image_size=image_size, **kwargs)
     config.pop("seed", None)

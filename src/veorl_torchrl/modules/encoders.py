@@ -8,14 +8,26 @@ from __future__ import annotations
 
 import itertools
 import math
-from collections.abc import Sequence
+from collections.abc import Iterator, Sequence
 
 import torch
 from torch import Tensor, nn
 
 from veorl_torchrl.modules.row_blocks import row_blocked
 
-__all__ = ["ConvDecoder", "ConvEncoder", "MLP", "MLPDecoder", "MLPEncoder", "preprocess_pixels"]
+__all__ = [
+    "ConvDecoder",
+    "ConvEncoder",
+    "MLP",
+    "MLPDecoder",
+    "MLPEncoder",
+    "check_image_size",
+    "decoder_image_sizes",
+    "decoder_kernel_sizes",
+    "decoder_output_size",
+    "preprocess_pixels",
+    "suggest_decoder_kernels",
+]
 
 
 PIXEL_RANGES = ("centered", "unit")
@@ -146,17 +158,82 @@ def decoder_kernel_sizes(image_size: int) -> tuple[int, ...]:
     64 gives DreamerV2's ``(5, 5, 6, 6)``; other sizes take the fewest layers of kernels 5 and 6,
     in non-decreasing order.
     """
-    for num in range(1, 8):
-        for kernels in itertools.combinations_with_replacement((5, 6), num):
-            size = 1
-            for k in kernels:
-                size = (size - 1) * 2 + k
-            if size == image_size:
-                return kernels
+    for kernels in _default_kernel_stacks():
+        if decoder_output_size(kernels) == image_size:
+            return kernels
     raise ValueError(
         f"decoder_kernel_sizes: no stack of stride-2 transposed convs with kernels 5/6 gives {image_size} "
         "pixels; pass kernel_sizes explicitly or use an image size such as 32, 64 or 128."
     )
+
+
+def _default_kernel_stacks() -> Iterator[tuple[int, ...]]:
+    """The kernel stacks :func:`decoder_kernel_sizes` chooses from: 1 to 7 kernels of 5 and 6, non-decreasing,
+    fewest layers first."""
+    for num in range(1, 8):
+        yield from itertools.combinations_with_replacement((5, 6), num)
+
+
+def decoder_output_size(kernel_sizes: Sequence[int], stride: int = 2) -> int:
+    """The image side a stack of transposed convs of ``kernel_sizes`` and ``stride`` makes from a 1x1 map: each
+    layer takes ``s`` pixels to ``(s - 1) * stride + k``.
+
+    Examples:
+        >>> decoder_output_size((5, 5, 6, 6))
+        64
+    """
+    size = 1
+    for k in kernel_sizes:
+        size = (size - 1) * stride + k
+    return size
+
+
+def decoder_image_sizes(
+    kernel_sizes: Sequence[int] | None = None, *, min_size: int = 16, max_size: int = 256
+) -> list[int]:
+    """The image sizes (``min_size`` to ``max_size``) a :class:`ConvDecoder` can be built for: with
+    ``kernel_sizes=None`` (the default kernels, :func:`decoder_kernel_sizes`) every size a stack of 5s and 6s
+    reaches, else the one size of ``kernel_sizes``."""
+    if kernel_sizes is not None:
+        return [decoder_output_size(kernel_sizes)]
+    sizes = map(decoder_output_size, _default_kernel_stacks())
+    return sorted({s for s in sizes if min_size <= s <= max_size})
+
+
+def suggest_decoder_kernels(image_size: int) -> tuple[int, ...] | None:
+    """Non-decreasing stride-2 transposed-conv kernels (3 to 9) that make ``image_size`` pixels, as close to the
+    default 5s and 6s as possible, or None when there are none. The search keeps within one layer of the default
+    kernels' layer count for the nearest size they make (4 near 64, 3 near 32), so the widths stay alike."""
+    nearest = min(decoder_image_sizes(min_size=1), key=lambda s: (abs(s - image_size), s))
+    layers = len(decoder_kernel_sizes(nearest))
+    fits = [
+        kernels
+        for num in range(max(layers - 1, 1), layers + 2)
+        for kernels in itertools.combinations_with_replacement(range(3, 10), num)
+        if decoder_output_size(kernels) == image_size
+    ]
+    if not fits:
+        return None
+    return min(fits, key=lambda kernels: (max(abs(k - 5.5) for k in kernels), abs(len(kernels) - layers), kernels))
+
+
+def check_image_size(image_size: int, kernel_sizes: Sequence[int] | None = None) -> tuple[int, ...]:
+    """The decoder kernels for ``image_size`` pixels: ``kernel_sizes`` if they make that size, else (None) the
+    default ones (:func:`decoder_kernel_sizes`).
+
+    Raises:
+        ValueError: the kernels make another size (or, for None, no default stack makes ``image_size``); the
+            message lists the sizes they can make and kernels that make ``image_size``, if any.
+    """
+    if kernel_sizes is not None and decoder_output_size(kernel_sizes) == image_size:
+        return tuple(kernel_sizes)
+    if kernel_sizes is None and image_size in decoder_image_sizes(min_size=1, max_size=image_size):
+        return decoder_kernel_sizes(image_size)
+    made = ", ".join(map(str, decoder_image_sizes(kernel_sizes)))
+    what = f"kernel_sizes {list(kernel_sizes)} make" if kernel_sizes is not None else "the default kernels make"
+    suggestion = suggest_decoder_kernels(image_size)
+    fix = f"; kernel_sizes={list(suggestion)} make {image_size}" if suggestion else ""
+    raise ValueError(f"a ConvDecoder cannot make {image_size}x{image_size} images: {what} {made} pixels{fix}.")
 
 
 class ConvDecoder(nn.Module):
@@ -172,7 +249,8 @@ class ConvDecoder(nn.Module):
         image_size: output height and width (square).
         out_channels: image channels.
         depth: decoder width (32).
-        kernel_sizes: transposed-conv kernels; by default :func:`decoder_kernel_sizes` of ``image_size``.
+        kernel_sizes: transposed-conv kernels; by default those of an enclosing :func:`use_decoder_kernels` block,
+            else :func:`decoder_kernel_sizes` of ``image_size``.
         channels_last: run the convs in channels-last memory format.
         pixel_range: the range of floating *target* frames (``"centered"`` or ``"unit"``, as the encoder's), which
             :func:`~veorl_torchrl.objectives.sequence_terms.image_nll` maps to the model range before scoring.
@@ -196,9 +274,7 @@ class ConvDecoder(nn.Module):
             raise ValueError(f"ConvDecoder: pixel_range={pixel_range!r}; expected one of {list(PIXEL_RANGES)}.")
         self.pixel_range = pixel_range  # the range of the floating target frames its likelihood is scored on
         kernels = tuple(kernel_sizes) if kernel_sizes is not None else decoder_kernel_sizes(image_size)
-        size = 1
-        for k in kernels:
-            size = (size - 1) * 2 + k
+        size = decoder_output_size(kernels)
         if size != image_size:
             raise ValueError(f"ConvDecoder: kernel_sizes {kernels} give {size} pixels, not image_size {image_size}.")
         n = len(kernels)

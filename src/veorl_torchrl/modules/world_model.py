@@ -11,6 +11,7 @@ Reference: VeoRL paper Section 3, Eq. 2 and Figure 2.
 from __future__ import annotations
 
 import copy
+from collections.abc import Sequence
 from typing import Literal
 
 from torch import nn
@@ -104,6 +105,7 @@ def make_world_model(
     action_dim: int,
     obs_type: Literal["pixels", "vector"] = "pixels",
     image_size: int = 64,
+    decoder_kernels: Sequence[int] | None = None,
     in_channels: int = 3,
     obs_dim: int | None = None,
     cnn_depth: int = 32,
@@ -141,6 +143,8 @@ def make_world_model(
         action_dim: env action size (one-hot size for discrete actions).
         obs_type: ``"pixels"`` (conv encoder/decoder) or ``"vector"`` (MLP encoder/decoder, needs ``obs_dim``).
         image_size, in_channels, cnn_depth: conv encoder/decoder settings (64, 3, 32).
+        decoder_kernels: the image decoder's transposed-conv kernels (None: the default stack for
+            ``image_size``; see :func:`~veorl_torchrl.modules.encoders.check_image_size`).
         encoder_kernel: the encoder's conv kernel, stride 2: 4 (the reference code's, DreamerV2's) or 3 (one
             reading of the paper's table, "Conv3-32").
         deter_dim, hidden_dim, stoch_dim, stoch_type, num_classes: RSSM settings, shared by both streams.
@@ -208,6 +212,7 @@ def make_world_model(
         decoder: nn.Module = ConvDecoder(
             feature_dim,
             image_size=image_size,
+            kernel_sizes=decoder_kernels,
             out_channels=in_channels,
             depth=cnn_depth,
             channels_last=channels_last,

@@ -11,6 +11,8 @@ re-exported here.
 
 from __future__ import annotations
 
+from collections.abc import Iterator
+from contextlib import contextmanager
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -20,7 +22,9 @@ from omegaconf import DictConfig
 from torch import nn
 
 from veorl_torchrl.config import ConfigError
-from veorl_torchrl.data.cache import DatasetCache, load_cache
+from veorl_torchrl.data.cache import REWARD_WARN_BOUND, CacheDirError, DatasetCache, describe_skips, load_cache
+from veorl_torchrl.data.dataset_dir import list_episode_files
+from veorl_torchrl.data.episodes import EpisodeFileError, episode_length
 from veorl_torchrl.modules import LatentActor, LatentCritic
 from veorl_torchrl.modules.world_model import VeoRLWorldModel
 from veorl_torchrl.trainers.build_buffers import build_buffers, sequence_buffer, source_subset
@@ -69,6 +73,7 @@ __all__ = [
     "check_inputs",
     "check_loss_options",
     "copy_weights",
+    "data_notes",
     "entropy_default",
     "is_baseline",
     "load_ban",
@@ -122,12 +127,82 @@ def _path(cfg_value: str | None, field_name: str, what: str) -> Path:
     return path
 
 
+@contextmanager
+def _data_errors(key: str, folder: Path, cache_dir: str | None, hint: str = "") -> Iterator[None]:
+    """Re-raise what opening a dataset raises as one-line :class:`ConfigError` naming the config key: the folder's
+    (``key``) for its files, ``data.cache_dir`` for a cache folder that cannot be written. ``hint`` is added to
+    errors about too-short episodes (which config value set the length)."""
+    try:
+        yield
+    except ConfigError:
+        raise
+    except CacheDirError as err:
+        raise ConfigError(f"data.cache_dir={cache_dir!r}: {err}") from err
+    except (PermissionError, ValueError) as err:
+        extra = f" {hint}" if hint and "too short" in str(err) else ""
+        raise ConfigError(f"{key}={str(folder)!r}: {err}{extra}") from err
+
+
+def _episode_lengths(folder: Path) -> dict[str, int]:
+    """Frames of each episode file of a dataset folder, from the npz headers alone (no array is decompressed).
+
+    Files whose header cannot be read are left out here: the cache build reports them by name.
+    """
+    lengths = {}
+    for path in list_episode_files(folder).complete:
+        try:
+            lengths[path.name] = episode_length(path)
+        except EpisodeFileError:
+            continue
+    return lengths
+
+
+def _check_lengths_fit(lengths: dict[str, int], needed: dict[str, int | None], key: str, folder: Path) -> None:
+    """Refuse sequence lengths (``{"data.batch_length": 50, ...}``) that no episode of the folder is long enough
+    for, before any cache or buffer is allocated (TorchRL's SliceSampler cannot draw them)."""
+    if not lengths:
+        return  # nothing readable: the cache build says why, file by file
+    longest_name = max(lengths, key=lengths.__getitem__)
+    longest = lengths[longest_name]
+    over = {name: value for name, value in needed.items() if value is not None and value > longest}
+    if not over:
+        return
+    what = "clip" if key == "data.source_dir" else "episode"
+    shortest_need = min(over.values())
+    settings = ", ".join(f"{name}={value}" for name, value in over.items())
+    fixes = " and ".join(f"{name}<={longest}" for name in over)
+    raise ConfigError(
+        f"{settings} {'is' if len(over) == 1 else 'are'} longer than every {what} in {key}={str(folder)!r}: the "
+        f"longest, {longest_name}, has {longest} frames (all {len(lengths)} readable {what} files are shorter than "
+        f"{shortest_need} frames), so no such sequence can be sampled. Fix: set {fixes}, or point {key} to a set "
+        f"with longer {what}s."
+    )
+
+
+def _target_lengths(cfg: DictConfig) -> dict[str, int | None]:
+    """The target sequence lengths the run samples: ``data.batch_length`` and (but for the baseline) the stage-2
+    ``data.window_length``; the target cache keeps the episodes at least as long as the longer one."""
+    window = None if is_baseline(cfg) else cfg.data.window_length  # the baseline refines no shortcut windows
+    return {"data.batch_length": cfg.data.batch_length, "data.window_length": window}
+
+
+def _min_length_hint(needed: dict[str, int | None]) -> str:
+    name, value = max(((k, v) for k, v in needed.items() if v is not None), key=lambda item: item[1])
+    return f"(The length episodes need here is {name}={value}: lower it, or use longer episodes.)"
+
+
 def check_inputs(cfg: DictConfig, *, progress: bool = True) -> dict[str, DatasetCache]:
     """Open (build if needed) the caches of the target dataset and the source clips, and check them against the
     config and the env; returns ``{"target": cache, "source": cache}`` (source absent when unused).
 
+    Before any cache is built, the sequence lengths (``data.batch_length``, ``data.window_length``,
+    ``data.source_length``) are checked against the episode lengths in the npz headers.
+
     Raises:
-        FileNotFoundError / ValueError: a missing folder, no usable episodes, another image size or action space.
+        FileNotFoundError: a missing folder.
+        ConfigError: no usable episodes (the counts by reason), an empty folder, sequences longer than every
+            episode, an unreadable file or an unwritable ``data.cache_dir``, another image size or action space;
+            each names the config key, the value and the fix.
     """
     data = cfg.data
     target_dir = _path(
@@ -136,22 +211,32 @@ def check_inputs(cfg: DictConfig, *, progress: bool = True) -> dict[str, Dataset
         "Collect a target dataset first (veorl collect env=... out_dir=...) or point to yours.",
     )
     check_loss_options(cfg)
-    window = None if is_baseline(cfg) else data.window_length  # the baseline refines no shortcut windows
-    min_length = max(data.batch_length, window or 0)
-    caches = {
-        "target": load_cache(
-            target_dir, kind="target", min_length=min_length, cache_dir=data.cache_dir, progress=progress
-        )
-    }
+    needed = {"target": _target_lengths(cfg)}
+    dirs = {"target": target_dir}
     if _uses_source(cfg):
-        source_dir = _path(
+        dirs["source"] = _path(
             data.source_dir,
             "data.source_dir",
             "Build a source clip set first (veorl make-source benchmark=... out_dir=...) or point to yours.",
         )
-        caches["source"] = load_cache(
-            source_dir, kind="source", min_length=data.source_length, cache_dir=data.cache_dir, progress=progress
-        )
+        needed["source"] = {"data.source_length": data.source_length}
+    for name, folder in dirs.items():  # every length check before the first (long) cache build
+        key = f"data.{name}_dir"
+        with _data_errors(key, folder, data.cache_dir):
+            _check_lengths_fit(_episode_lengths(folder), needed[name], key, folder)
+    bound = data.get("reward_warn_bound", REWARD_WARN_BOUND)
+    caches = {}
+    for name, folder in dirs.items():
+        lengths = needed[name]
+        with _data_errors(f"data.{name}_dir", folder, data.cache_dir, _min_length_hint(lengths)):
+            caches[name] = load_cache(
+                folder,
+                kind=name,
+                min_length=max(v for v in lengths.values() if v is not None),
+                cache_dir=data.cache_dir,
+                progress=progress,
+                reward_warn_bound=bound,
+            )
     size = cfg.env.image_size
     for name, cache in caches.items():
         shape = cache.image_shape
@@ -162,6 +247,29 @@ def check_inputs(cfg: DictConfig, *, progress: bool = True) -> dict[str, Dataset
                 f"data of {size}x{size} frames."
             )
     return caches
+
+
+def data_notes(caches: dict[str, DatasetCache], *, max_names: int = 3) -> list[str]:
+    """One line per cache that skipped files, for ``metrics.json`` (``run.notes``), e.g. ``"target data: 2 of 50
+    episode files skipped (1 too short (<50 frames), 1 corrupt or unreadable), e.g. ep_000003.npz (7); ..."``.
+
+    Caches that skipped nothing give no line.
+    """
+    notes = []
+    for name, cache in caches.items():
+        report = cache.report
+        counts = describe_skips(report)
+        if not counts:
+            continue
+        names = [entry for entries in report.skipped.values() for entry in entries]
+        more = f", ... and {len(names) - max_names} more" if len(names) > max_names else ""
+        shown = ", ".join(names[:max_names]) + more
+        fix = report.fix_hint()
+        notes.append(
+            f"{name} data: {counts}, e.g. {shown}; every name is in the load warning and in "
+            f"{cache.path / 'cache_info.json'}{'. Fix: ' + fix if fix else ''}."
+        )
+    return notes
 
 
 def check_env_actions(env, space: ActionSpace, env_name: str) -> None:
@@ -203,7 +311,7 @@ def build_run(cfg: DictConfig, caches: dict[str, DatasetCache], *, load_init: bo
         device=device,
     )
     stages = build_stages(cfg.algorithm, cfg.data, models, losses)
-    notes = []
+    notes = data_notes(caches)
     if cfg.init.ban_from is not None and load_init:
         notes.append(load_ban(models.world_model, cfg.init.ban_from))
     schedule = build_schedule(cfg.schedule, cfg.init, baseline=baseline)

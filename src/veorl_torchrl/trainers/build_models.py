@@ -92,9 +92,14 @@ def actor_distribution(behavior: DictConfig, space: ActionSpace) -> str:
 
 def build_world_model(model: DictConfig, space: ActionSpace, *, image_size: int) -> VeoRLWorldModel:
     """The world model of ``cfg.model`` (all its keys but the actor's and critic's sizes) for ``space``'s actions
-    and ``image_size`` frames, on the CPU (weights drawn from torch's global generator)."""
-    kwargs = {k: v for k, v in model.items() if k not in _MODEL_ONLY}
-    return make_world_model(action_dim=space.dim, image_size=image_size, **kwargs)
+    and ``image_size`` frames, on the CPU (weights drawn from torch's global generator).
+
+    ``model.decoder_kernels`` (null: the decoder's default kernels for ``image_size``) are the image decoder's
+    transposed-conv kernels."""
+    kwargs = {k: v for k, v in model.items() if k not in (*_MODEL_ONLY, "decoder_kernels")}
+    kernels = model.get("decoder_kernels")
+    kernels = None if kernels is None else [int(k) for k in kernels]
+    return make_world_model(action_dim=space.dim, image_size=image_size, decoder_kernels=kernels, **kwargs)
 
 
 def build_models(

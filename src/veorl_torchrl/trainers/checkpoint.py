@@ -3,15 +3,20 @@
 A checkpoint is a plain dict of tensors, numbers, strings, lists and dicts: module and optimizer state dicts,
 the position in the schedule, the random-number states (torch, numpy, Python and each replay buffer's
 generator) and the run history as JSON text. It is written to a temporary file in the same folder, flushed to
-disk and renamed over the old one, so a crash never leaves a half-written checkpoint. Loading compares the saved
-resolved config with the current one and refuses a mismatch, naming the fields.
+disk and renamed over the old one, so a crash never leaves a half-written checkpoint; with ``keep_previous`` the
+one it replaces stays as ``<name>.prev.pt`` (a fallback if the newest is damaged later). Loading compares the
+saved resolved config with the current one and refuses a mismatch, naming the fields; a file that cannot be read
+(truncated, corrupt, not a checkpoint) is refused naming the file and the choices.
 """
 
 from __future__ import annotations
 
 import json
 import os
+import pickle
 import random
+import shutil
+import zipfile
 from pathlib import Path
 from typing import Any
 
@@ -19,15 +24,33 @@ import numpy as np
 import torch
 
 from veorl_torchrl.atomic_files import atomic_path
-from veorl_torchrl.config import RESUMABLE_FIELDS, config_diff
+from veorl_torchrl.config_resume import RESUMABLE_FIELDS, config_diff, schema_defaults
 
-__all__ = ["CheckpointMismatch", "load_checkpoint", "rng_state", "save_checkpoint", "set_rng_state"]
+__all__ = [
+    "CheckpointCorrupt",
+    "CheckpointMismatch",
+    "load_checkpoint",
+    "previous_checkpoint",
+    "rng_state",
+    "save_checkpoint",
+    "set_rng_state",
+]
 
 FORMAT = 1
 
 
 class CheckpointMismatch(ValueError):
     """The checkpoint was written by a run with another config (or format)."""
+
+
+class CheckpointCorrupt(CheckpointMismatch):
+    """The checkpoint file cannot be read: truncated, corrupt, or not a checkpoint."""
+
+
+def previous_checkpoint(path: str | os.PathLike) -> Path:
+    """Where ``save_checkpoint(..., keep_previous=True)`` keeps the checkpoint it replaced: ``<stem>.prev.pt``."""
+    path = Path(path)
+    return path.with_name(f"{path.stem}.prev{path.suffix}")
 
 
 def rng_state() -> dict[str, Any]:
@@ -62,14 +85,57 @@ def set_rng_state(state: dict[str, Any]) -> None:
         torch.cuda.set_rng_state_all(state["cuda"])
 
 
-def save_checkpoint(path: str | os.PathLike, state: dict[str, Any], config: dict) -> Path:
-    """Write ``state`` plus the resolved ``config`` to ``path`` atomically; returns the path."""
+def save_checkpoint(
+    path: str | os.PathLike, state: dict[str, Any], config: dict, *, keep_previous: bool = False
+) -> Path:
+    """Write ``state`` plus the resolved ``config`` to ``path`` atomically; returns the path.
+
+    ``keep_previous``: once the new file is complete, the one at ``path`` (if any) becomes
+    :func:`previous_checkpoint` (atomically, a hard link where the file system allows, else a copy) before the
+    new one replaces it; ``path`` itself is never missing.
+    """
+    path = Path(path)
     payload = {"format": FORMAT, "config": json.dumps(config, sort_keys=True), **state}
-    with atomic_path(path) as tmp, open(tmp, "wb") as f:
-        torch.save(payload, f)
-        f.flush()
-        os.fsync(f.fileno())
-    return Path(path)
+    with atomic_path(path) as tmp:
+        with open(tmp, "wb") as f:
+            torch.save(payload, f)
+            f.flush()
+            os.fsync(f.fileno())
+        if keep_previous and path.is_file():
+            with atomic_path(previous_checkpoint(path)) as prev_tmp:
+                try:
+                    os.link(path, prev_tmp)
+                except OSError:
+                    shutil.copy2(path, prev_tmp)
+    return path
+
+
+def _read(path: Path) -> Any:
+    try:
+        return torch.load(path, map_location="cpu", weights_only=True)
+    except pickle.UnpicklingError as err:
+        if "weights only" not in str(err).lower() or not zipfile.is_zipfile(path):  # garbage, not a refusal
+            raise _unreadable(path, err) from err
+        raise CheckpointCorrupt(
+            f"checkpoint {path} holds objects other than tensors and plain values, which a VeoRL checkpoint never "
+            "does (another program's file, or one from an untrusted source); refused. Delete it or choose "
+            "another run_dir."
+        ) from err
+    except Exception as err:  # truncated zip, not a torch file: all "cannot be read"
+        raise _unreadable(path, err) from err
+
+
+def _unreadable(path: Path, err: BaseException) -> CheckpointCorrupt:
+    """A :class:`CheckpointCorrupt` naming the file, the reason and the choices (the previous one if kept)."""
+    reason = str(err).strip().splitlines()[0] if str(err).strip() else type(err).__name__
+    previous = previous_checkpoint(path)
+    choices = [f"start over: delete {path} (or choose another run_dir)"]
+    if previous.is_file() and previous != path:
+        choices.insert(0, f"resume from the previous checkpoint: mv {previous} {path}")
+    return CheckpointCorrupt(
+        f"checkpoint {path} cannot be read ({type(err).__name__}: {reason[:200]}); it is truncated or corrupt. "
+        "Choices: " + "; or ".join(choices) + "."
+    )
 
 
 def load_checkpoint(
@@ -81,18 +147,19 @@ def load_checkpoint(
     Raises:
         FileNotFoundError: no file at ``path``.
         CheckpointMismatch: another format, or config fields that differ (listed with both values).
+        CheckpointCorrupt: the file cannot be read (the message names the previous checkpoint if one is kept).
     """
     path = Path(path)
     if not path.is_file():
         raise FileNotFoundError(f"checkpoint {path} does not exist.")
-    state = torch.load(path, map_location="cpu", weights_only=True)
+    state = _read(path)
     if not isinstance(state, dict) or state.get("format") != FORMAT:
         found = state.get("format") if isinstance(state, dict) else type(state).__name__
         raise CheckpointMismatch(f"checkpoint {path} has format {found!r}; this version reads {FORMAT}.")
     saved = json.loads(state["config"])
     state["config"] = saved
     if config is not None:
-        diff = config_diff(saved, config, ignore=ignore)
+        diff = config_diff(saved, config, ignore=ignore, defaults=schema_defaults())
         if diff:
             lines = "\n".join(f"  {k}: checkpoint {a!r}, now {b!r}" for k, (a, b) in diff.items())
             raise CheckpointMismatch(

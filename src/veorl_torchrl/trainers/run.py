@@ -14,6 +14,9 @@ The run folder (``run_dir``) holds::
     videos/eval_*.mp4    the first eval.record episodes of each evaluation
     imagined.mp4         ground truth, trunk reconstruction/prediction and plan-net prediction side by side
     metrics.json         final evaluation, every evaluation, last losses, wall times, hand-overs
+    checkpoint.prev.pt   the checkpoint before the latest (checkpoint.keep_previous=true)
+    diverged.json        only when the divergence guard stopped the run: the loss step, term, value and update
+    .train.lock          held while a training runs in the folder (.train.owner.json: which process)
 """
 
 from __future__ import annotations
@@ -35,10 +38,19 @@ from veorl_torchrl.data.replay import make_sequence_buffer
 from veorl_torchrl.envs.registry import env_config, make_torchrl_env
 from veorl_torchrl.modules.acting_policy import VeoRLActingPolicy
 from veorl_torchrl.trainers.build import BAN_GATE, Run, build_run, check_env_actions, check_inputs, is_baseline
+from veorl_torchrl.trainers.build_optimizers import LEARNING_RATES, resume_learning_rates
 from veorl_torchrl.trainers.checkpoint import load_checkpoint
+from veorl_torchrl.trainers.data_binding import DATA_RECORD, data_changes, data_record, saved_data_record
+from veorl_torchrl.trainers.divergence import DivergenceGuard, TrainingDiverged
 from veorl_torchrl.trainers.evaluation import EPISODE_LISTS, imagined_rollout_frames
 from veorl_torchrl.trainers.hooks import EvaluationHook
 from veorl_torchrl.trainers.report import log_config, plot_evaluations, plot_history, write_history_csv, write_metrics
+from veorl_torchrl.trainers.run_faults import (
+    Interrupted,
+    check_run_folder_writable,
+    demote_wrecked_checkpoint,
+    signals_interrupt,
+)
 from veorl_torchrl.trainers.run_lock import hold_run_folder
 from veorl_torchrl.trainers.trainer import VeoRLTrainer
 from veorl_torchrl.trainers.video import log_video, write_video
@@ -51,6 +63,7 @@ __all__ = [
     "evaluate_once",
     "evaluation_hook",
     "evaluation_records",
+    "evaluation_scalars",
     "make_logger",
     "prepare_run",
     "train",
@@ -58,6 +71,7 @@ __all__ = [
 
 EVAL_SEED_OFFSET = 10_000
 CHECKPOINT = "checkpoint.pt"
+DATA_NOTES = "data_notes"  # prepare_run's notes of an allowed data change, handed to the trainer's records
 
 
 def make_logger(cfg: DictConfig, run_dir: Path):
@@ -173,8 +187,13 @@ def evaluation_records(final: dict, evaluations: list[dict]) -> dict[str, Any]:
     return {
         "final_eval": {k: v for k, v in final.items() if k not in EPISODE_LISTS},
         "final_eval_episodes": {k: final[k] for k in EPISODE_LISTS if k in final},
-        "evaluations": [{k: v for k, v in e.items() if k not in EPISODE_LISTS} for e in evaluations],
+        "evaluations": evaluation_scalars(evaluations),
     }
+
+
+def evaluation_scalars(evaluations: list[dict]) -> list[dict]:
+    """Each evaluation's scalars (without the per-episode lists)."""
+    return [{k: v for k, v in e.items() if k not in EPISODE_LISTS} for e in evaluations]
 
 
 def prepare_run(
@@ -205,6 +224,10 @@ def prepare_run(
     if cfg.threads is not None:
         torch.set_num_threads(cfg.threads)
     caches = check_inputs(cfg, progress=progress)
+    if resume_state is not None:  # changed data fails here, before anything is built
+        resume_state[DATA_NOTES] = data_changes(
+            saved_data_record(resume_state), caches, allow=cfg.checkpoint.allow_data_change, checkpoint=str(checkpoint)
+        )
     _seed_everything(cfg.seed)
     run = build_run(cfg, caches, load_init=resume_state is None)
     _check_logger_backend(cfg.logger.backend, videos=cfg.eval.record > 0 or cfg.eval.imagined_video)
@@ -243,9 +266,34 @@ def train(cfg: DictConfig | dict, *, progress: bool | None = None) -> dict[str, 
     (:class:`~veorl_torchrl.trainers.run_lock.RunFolderBusy`, naming the process that holds it).
     """
     cfg = to_train_config(cfg)
-    Path(cfg.run_dir).mkdir(parents=True, exist_ok=True)
+    check_run_folder_writable(cfg.run_dir)  # before any cache is built
     with hold_run_folder(cfg.run_dir):  # before the checkpoint is read: two runs never both start or resume
         return _train(cfg, progress=progress)
+
+
+def _guard(cfg: DictConfig) -> DivergenceGuard:
+    g = cfg.optim.guard
+    fix = (
+        "Lower the learning rate (optim.model_lr, optim.actor_lr, optim.value_lr may change on resume), or raise "
+        "optim.guard.max_loss / max_grad_norm / growth (null: off) if such values are legitimate."
+    )
+    return DivergenceGuard(
+        max_loss=g.max_loss, max_grad_norm=g.max_grad_norm, growth=g.growth, window=g.window, fix=fix
+    )
+
+
+def _diverged(cfg: DictConfig, run: Run, trainer: VeoRLTrainer, err: TrainingDiverged) -> TrainingDiverged:
+    """Write what a diverged run leaves for diagnosis (its history, loss curves and ``diverged.json``); returns the
+    error with the step's learning-rate key and where a resume starts added to its message."""
+    run_dir = Path(cfg.run_dir)
+    write_history_csv(trainer.history, run_dir / "history.csv")
+    plot_history(trainer.history, run_dir / "losses.png")
+    optimizer = {s.name: s.optimizer for stage in run.stages.values() for s in stage.steps}.get(err.step)
+    keys = [f"optim.{k}={cfg.optim[k]:g}" for k, name in LEARNING_RATES.items() if name == optimizer]
+    where = demote_wrecked_checkpoint(run_dir / CHECKPOINT, trainer.saved_update, err.update)
+    message = f"{err} This step's learning rate: {', '.join(keys) or 'n/a'}; {where}. Details: {run_dir}/diverged.json"
+    write_metrics(run_dir / "diverged.json", {**err.record(), "last_checkpoint_update": trainer.saved_update})
+    return TrainingDiverged(message, **err.record())
 
 
 def _train(cfg: DictConfig, *, progress: bool | None) -> dict[str, Any]:
@@ -274,6 +322,8 @@ def _train(cfg: DictConfig, *, progress: bool | None) -> dict[str, Any]:
         progress=progress,
         device=cfg.device,
         annotate=run.label_cache.attach if run.label_cache is not None else None,
+        guard=_guard(cfg),
+        keep_previous=cfg.checkpoint.keep_previous,
     )
     log_config(trainer.logger, config)  # the resolved config, as config.yaml
     for name, module in run.modules().items():
@@ -293,9 +343,17 @@ def _train(cfg: DictConfig, *, progress: bool | None) -> dict[str, Any]:
     if resume_state is not None:
         trainer.load_state_dict(resume_state)
         resumed_at = trainer.update
+        changed = resume_learning_rates(
+            trainer.optimizers, resume_state["config"].get("optim", {}), cfg.optim, update=resumed_at
+        )
+        trainer.records.setdefault("notes", []).extend([*changed, *resume_state.get(DATA_NOTES, [])])
     if resumed_at is None:
         trainer.records["notes"] = list(run.notes)  # checkpointed: a resumed run reports them too
-    finished = trainer.train()
+    trainer.records[DATA_RECORD] = data_record(run.caches)  # what a resume compares with
+    try:
+        finished = trainer.train()
+    except TrainingDiverged as err:
+        raise _diverged(cfg, run, trainer, err) from None
     write_history_csv(trainer.history, run_dir / "history.csv")
     plot_history(trainer.history, run_dir / "losses.png")
     if not finished:
@@ -321,7 +379,23 @@ def _train(cfg: DictConfig, *, progress: bool | None) -> dict[str, Any]:
             "update": trainer.update,
             "resumed_at": resumed_at,
         }
-    final = hook.evaluate()
+    try:
+        with signals_interrupt():
+            final = hook.evaluate()
+    except Interrupted as err:
+        interrupted = {
+            "status": "interrupted",
+            "reason": f"{err} during the final evaluation (training is complete and checkpointed; run the same "
+            "command again to evaluate)",
+            "env": cfg.env.name,
+            "seed": cfg.seed,
+            "update": trainer.update,
+            "stage_updates": trainer.stage_updates,
+            "evaluations": evaluation_scalars(trainer.records.get("evaluations", [])),
+            "resumed_at": resumed_at,
+        }
+        write_metrics(run_dir / "metrics.json", interrupted)
+        return interrupted
     trainer.save()
     files = {"losses": "losses.png", "history": "history.csv", "config": "config.yaml"}
     evaluations = trainer.records.get("evaluations", [])

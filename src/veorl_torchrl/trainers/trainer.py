@@ -47,6 +47,7 @@ from tqdm import tqdm
 
 from veorl_torchrl.modules.world_model import VeoRLWorldModel
 from veorl_torchrl.trainers.checkpoint import load_checkpoint, rng_state, save_checkpoint, set_rng_state
+from veorl_torchrl.trainers.divergence import DivergenceGuard
 from veorl_torchrl.trainers.stages import HandOver, Phase, Stage, StopTraining
 from veorl_torchrl.trainers.torchrl_contract import HOOK_POINTS, OP_LISTS, TORCHRL_HOOK_POINTS, TorchRLContract
 
@@ -111,6 +112,10 @@ class VeoRLTrainer(TorchRLContract):
             buffer, or the only buffer.
         target_net_updater: a TorchRL ``SoftUpdate``/``HardUpdate`` whose state (``HardUpdate``'s counter) is
             checkpointed; stepping it is ``TargetNetUpdaterHook``'s job, as in TorchRL.
+        guard: the :class:`~veorl_torchrl.trainers.divergence.DivergenceGuard` asked about every loss step before
+            it is stepped (default: its default bounds); a diverged run raises ``TrainingDiverged`` with nothing
+            stepped and nothing saved, and a checkpoint of non-finite weights is never written.
+        keep_previous: keep the checkpoint each save replaces as ``<name>.prev.pt``.
     """
 
     def __init__(
@@ -136,6 +141,8 @@ class VeoRLTrainer(TorchRLContract):
         frame_skip: int = 1,
         replay_buffer: Any = None,
         target_net_updater: Any = None,
+        guard: DivergenceGuard | None = None,
+        keep_previous: bool = False,
     ) -> None:
         for phase in schedule:
             if phase.stage not in stages:
@@ -162,6 +169,9 @@ class VeoRLTrainer(TorchRLContract):
         self.checkpoint_interval, self.config, self.stop_after = checkpoint_interval, config, stop_after
         self.progress, self.device, self.annotate = progress, torch.device(device), annotate
         self.modules: dict[str, nn.Module] = {}
+        self.guard = guard if guard is not None else DivergenceGuard()
+        self.saved_update: int | None = None  # the update of the last checkpoint written (or loaded)
+        self.keep_previous = keep_previous
         self._ops: dict[str, list[tuple[Callable, dict]]] = {name: [] for name in OP_LISTS}
         # position and history (checkpointed)
         self.phase_index, self.phase_update, self.update = 0, 0, 0
@@ -204,6 +214,7 @@ class VeoRLTrainer(TorchRLContract):
             "pending": json.dumps(self._pending),
             "train_time_s": float(self.train_time_s),
             "torchrl": self.torchrl_state(),
+            "guard": json.dumps(self.guard.state_dict()),
         }
 
     def load_state_dict(self, state: dict[str, Any]) -> None:
@@ -225,12 +236,30 @@ class VeoRLTrainer(TorchRLContract):
         self._pending = json.loads(state["pending"])
         self.train_time_s = state["train_time_s"]
         self.load_torchrl_state(state.get("torchrl"))  # absent in checkpoints written before it
+        self.guard.load_state_dict(json.loads(state.get("guard", "{}")))
+        self.saved_update = self.update
 
     def save(self) -> Path | None:
-        """Write a checkpoint now (if a path was given)."""
+        """Write a checkpoint now (if a path was given); refuses (FloatingPointError) weights that are not
+        finite, so that a resume never picks them up."""
         if self.checkpoint_path is None:
             return None
-        return save_checkpoint(self.checkpoint_path, self.state_dict(), self.config or {})
+        self._check_finite_weights()
+        path = save_checkpoint(
+            self.checkpoint_path, self.state_dict(), self.config or {}, keep_previous=self.keep_previous
+        )
+        self.saved_update = self.update
+        return path
+
+    def _check_finite_weights(self) -> None:
+        for name, module in self.modules.items():
+            for key, value in module.state_dict().items():
+                if isinstance(value, torch.Tensor) and value.is_floating_point() and not bool(value.isfinite().all()):
+                    raise FloatingPointError(
+                        f"not writing the checkpoint at update {self.update}: {name}.{key} holds non-finite values; "
+                        f"the last checkpoint (update {self.saved_update}) is kept. Lower the learning rate and "
+                        "resume from it."
+                    )
 
     def resume(self, path: str | Path | None = None) -> bool:
         """Load the checkpoint at ``path`` (default ``checkpoint_path``) if it exists; True if one was loaded."""
@@ -369,12 +398,9 @@ class VeoRLTrainer(TorchRLContract):
                 loss.backward()
                 params = [p for group in optimizer.param_groups for p in group["params"] if p.grad is not None]
                 grad_norm = torch.nn.utils.clip_grad_norm_(params, self.grad_clip) if params else torch.zeros(())
-                if not (math.isfinite(float(loss.detach())) and math.isfinite(float(grad_norm))):
-                    # stop before the step: the parameters and the last checkpoint stay finite
-                    raise FloatingPointError(
-                        f"loss step {step.name!r} at update {self.update + 1}: loss {float(loss.detach())}, gradient "
-                        f"norm {float(grad_norm)}; nothing was stepped. Lower the learning rate or check the data."
-                    )
+                named = {k: float(out[k].detach()) for k in out.keys() if isinstance(k, str) and k.startswith("loss")}
+                # stop before the step: the parameters and the last checkpoint stay those of the last good update
+                self.guard.check(step.name, self.update + 1, {**named, "loss": float(loss.detach())}, float(grad_norm))
                 optimizer.step()
                 outputs[step.name] = out
                 for key, value in out.items():

@@ -8,7 +8,23 @@ from veorl_torchrl.data.load_report import LoadReport
 from veorl_torchrl.data.video.clip import VideoClip
 from veorl_torchrl.data.video.options import ClipOptions
 
-__all__ = ["ClipBuilder", "too_short_reason"]
+__all__ = ["MIXED_SIZES", "ClipBuilder", "format_size", "too_short_reason"]
+
+#: Report reason of a source skipped because its frames change size part-way (``on_size_change="skip"``).
+MIXED_SIZES = "mixed frame sizes"
+_MIXED_SIZES_FIX = (
+    "re-export those sources at one frame size, or set on_size_change (import.options.on_size_change) to "
+    "'split' (cut each source where the size changes) or 'resize' (resize every frame anyway; the jump then "
+    "looks like camera motion)"
+)
+_RESIZED = "frames of mixed sizes resized (on_size_change='resize')"
+_SPLIT = "split where the frame size changes (on_size_change='split')"
+_SIZES_SHOWN = 4
+
+
+def format_size(size: tuple[int, int]) -> str:
+    """``(width, height)`` as ``"80x60"`` (width x height, as image tools print it)."""
+    return f"{size[0]}x{size[1]}"
 
 
 def too_short_reason(min_length: int) -> str:
@@ -28,6 +44,12 @@ class ClipBuilder:
     was cut into several chunks gets ``#seg000``, ``#seg001``, ... appended to its origin; a source that fits
     in one clip keeps its origin unchanged. Everything that is not emitted is recorded in ``report``.
 
+    Loaders that know the raw size of each frame pass it to :meth:`feed` (``size``), and the builder applies
+    ``options.on_size_change`` when it changes part-way (see :class:`ClipOptions`): with ``"skip"`` it drops the
+    unfinished chunk, records ``"mixed frame sizes"`` and sets :attr:`stopped` (later frames are ignored, so a
+    loader may stop decoding); with ``"split"`` it finishes the current piece and starts the next one
+    (``#part001``, ...); with ``"resize"`` it goes on. Both of the latter are listed in ``report.notes``.
+
     Args:
         origin: The origin of the clips (a path, optionally with a ``#...`` suffix).
         name: How the source is named in the report (usually a path relative to the loader's root).
@@ -46,10 +68,35 @@ class ClipBuilder:
         self._full: list[np.ndarray] | None = None  # a full chunk waiting to learn whether more frames follow
         self._segment = 0
         self._emitted = 0
+        self._base = (origin, name)
+        self._part = 0
+        self._sizes: list[tuple[int, int]] = []  # distinct raw sizes in order of appearance
+        self._current: tuple[int, int] | None = None  # raw size of the previous frame
+        self._first_change: str | None = None  # "frame 3 (f3.png)": where the size first changed
+        #: ``True`` once the source was skipped for mixed frame sizes; later frames are ignored.
+        self.stopped = False
 
-    def feed(self, frame: np.ndarray) -> VideoClip | None:
-        """Add one frame; returns a finished clip when this frame starts a new chunk, else ``None``."""
+    def feed(
+        self, frame: np.ndarray, *, size: tuple[int, int] | None = None, index: int | None = None, label: str = ""
+    ) -> VideoClip | None:
+        """Add one frame; returns a finished clip when this frame starts a new chunk (or piece), else ``None``.
+
+        Args:
+            frame: The resized frame.
+            size: The frame's raw ``(width, height)`` before resizing, if known; a change applies
+                ``options.on_size_change``.
+            index: The frame's index in its source (before the frame stride), for the report.
+            label: How the frame is named in the report besides its index (e.g. its file name).
+        """
+        if self.stopped:
+            return None
         clip = None
+        if size is not None and self._size_changed(size, index, label):
+            if self.options.on_size_change == "skip":
+                self._skip_mixed_sizes()
+                return None
+            if self.options.on_size_change == "split":
+                clip = self._next_part()
         if self._full is not None:  # more frames follow, so the source is chunked
             clip = self._emit(self._full, suffix=True)
             self._full = None
@@ -58,8 +105,59 @@ class ClipBuilder:
             self._full, self._frames = self._frames, []
         return clip
 
+    def _size_changed(self, size: tuple[int, int], index: int | None, label: str) -> bool:
+        """Track the raw frame sizes; whether ``size`` differs from the previous frame's."""
+        size = (int(size[0]), int(size[1]))
+        if self._current is None:
+            self._sizes.append(size)
+            self._current = size
+            return False
+        if size == self._current:
+            return False
+        self._current = size
+        if size not in self._sizes:
+            self._sizes.append(size)
+        if self._first_change is None:
+            where = "" if index is None else f"frame {index}"
+            self._first_change = " ".join(part for part in (where, f"({label})" if label else "") if part) or "?"
+        return True
+
+    def _sizes_text(self) -> str:
+        shown = [format_size(size) for size in self._sizes[:_SIZES_SHOWN]]
+        more = f" and {len(self._sizes) - _SIZES_SHOWN} more" if len(self._sizes) > _SIZES_SHOWN else ""
+        return f"frame sizes (width x height) {' then '.join(shown)}{more}; first change at {self._first_change}"
+
+    def _skip_mixed_sizes(self) -> None:
+        self.abandon(MIXED_SIZES, self._sizes_text(), fix=_MIXED_SIZES_FIX)
+        self.stopped = True
+
+    def _next_part(self) -> VideoClip | None:
+        """Finish the current piece of a source being split at a size change and start the next one."""
+        clip = self._finish_piece()
+        self._part += 1
+        self._segment = 0
+        origin, name = self._base
+        self.origin, self.name = f"{origin}#part{self._part:03d}", f"{name}#part{self._part:03d}"
+        return clip
+
+    def _note_sizes(self) -> None:
+        if len(self._sizes) < 2 or self.stopped:
+            return
+        name = self._base[1]
+        if self.options.on_size_change == "resize":
+            self.report.note(_RESIZED, f"{name} ({self._sizes_text()})")
+        elif self.options.on_size_change == "split":
+            self.report.note(_SPLIT, f"{name} ({self._part + 1} pieces; {self._sizes_text()})")
+
     def finish(self) -> VideoClip | None:
         """Emit the last clip of the source, or record why there is none; returns it or ``None``."""
+        if self.stopped:
+            return None
+        self._note_sizes()
+        return self._finish_piece()
+
+    def _finish_piece(self) -> VideoClip | None:
+        """Emit the last clip of the current piece (the whole source unless it is split), or record why not."""
         if self._full is not None:
             full, self._full = self._full, None
             return self._emit(full, suffix=self._segment > 0)

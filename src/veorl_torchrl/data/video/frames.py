@@ -9,7 +9,15 @@ from PIL import Image
 
 from veorl_torchrl.data.video.options import ImageSize, normalize_image_size
 
-__all__ = ["center_crop_box", "read_image", "resize_frames", "resize_image", "validate_frames"]
+__all__ = [
+    "center_crop_box",
+    "read_image",
+    "read_image_and_size",
+    "resize_frames",
+    "resize_image",
+    "uint8_fix",
+    "validate_frames",
+]
 
 #: PIL's bilinear filter widens its support when shrinking, so it averages every source pixel (antialiased).
 RESAMPLE = Image.Resampling.BILINEAR
@@ -64,13 +72,58 @@ def read_image(path: str | Path, size: ImageSize) -> np.ndarray:
     Raises:
         OSError: If the file is missing, truncated or not an image (``PIL.UnidentifiedImageError``).
     """
+    return read_image_and_size(path, size)[0]
+
+
+def read_image_and_size(path: str | Path, size: ImageSize) -> tuple[np.ndarray, tuple[int, int]]:
+    """:func:`read_image`, plus the file's own ``(width, height)`` before resizing.
+
+    Raises:
+        OSError: If the file is missing, truncated or not an image (``PIL.UnidentifiedImageError``).
+    """
     height, width = normalize_image_size(size)
     with Image.open(path) as image:
+        raw = (image.width, image.height)
         left, top, right, bottom = center_crop_box(image.width, image.height, (height, width))
         scale = 2 * max(height / (bottom - top), width / (right - left))
         if scale < 1:
             image.draft("RGB", (max(1, int(image.width * scale)), max(1, int(image.height * scale))))
-        return resize_image(image, (height, width))
+        return resize_image(image, (height, width)), raw
+
+
+def uint8_fix(array: np.ndarray) -> str:
+    """What the values of a frame array that is not ``uint8`` say about converting it, with the fix.
+
+    Floats in [0, 1] need scaling by 255; values already in [0, 255] only need a cast; anything else (negative,
+    above 255, NaN or infinite) has no obvious conversion, so the range found is named instead.
+    """
+    kind = array.dtype.kind
+    if kind not in "biuf":
+        return "not numbers; fix: store the frames as a uint8 numpy array, e.g. np.asarray(frames, dtype=np.uint8)"
+    if array.size == 0:
+        return "no values; fix: store uint8 frames (0..255)"
+    if kind == "b":
+        return "values are booleans; fix: convert with x.astype(np.uint8) * 255"
+    if kind == "f":
+        bad = ~np.isfinite(array)
+        if bad.any():
+            finite = array[~bad]
+            rest = f" (finite values in [{finite.min():g}, {finite.max():g}])" if finite.size else ""
+            return (
+                f"{int(np.isnan(array).sum()):,} NaN and {int(np.isinf(array).sum()):,} infinite values{rest}; "
+                "fix: repair or drop those frames, then store uint8 (0..255)"
+            )
+    low, high = array.min(), array.max()
+    found = f"values in [{low:g}, {high:g}]"
+    if kind == "f" and low >= 0 and high <= 1:
+        return f"{found}, i.e. floats in [0, 1]; fix: scale them to 0..255, (x * 255).round().astype(np.uint8)"
+    if low >= 0 and high <= 255:
+        cast = "x.round().astype(np.uint8)" if kind == "f" else "x.astype(np.uint8)"
+        return f"{found}, already in 0..255; fix: cast them without scaling, {cast}"
+    return (
+        f"{found}, outside both [0, 1] and [0, 255]; fix: rescale the values to 0..255 as your data defines them "
+        "(e.g. undo a normalisation), then store uint8"
+    )
 
 
 def validate_frames(frames: object, origin: str) -> np.ndarray:
@@ -91,10 +144,7 @@ def validate_frames(frames: object, origin: str) -> np.ndarray:
             f"{origin}: frames must be a numpy array, got {type(frames).__name__}; fix: pass np.asarray(frames)"
         )
     if frames.dtype != np.uint8:
-        raise ValueError(
-            f"{origin}: frames must be uint8 (0..255), got dtype {frames.dtype}; fix: convert, e.g. "
-            "(np.clip(x, 0, 1) * 255).astype(np.uint8) for floats in [0, 1]"
-        )
+        raise ValueError(f"{origin}: frames must be uint8 (0..255), got dtype {frames.dtype}: {uint8_fix(frames)}")
     if frames.ndim == 4 and frames.shape[-1] == 3:
         return frames
     if frames.ndim == 4 and frames.shape[1] == 3:

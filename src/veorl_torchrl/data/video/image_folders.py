@@ -2,7 +2,9 @@
 
 All three read a trajectory's frames with PIL and treat a trajectory as all-or-nothing: if one kept frame
 cannot be read, the whole trajectory is skipped and named in the report. Dropping just the bad frame would
-leave a hole, and a hole looks like a sudden jump, i.e. fake motion, to a video model.
+leave a hole, and a hole looks like a sudden jump, i.e. fake motion, to a video model. For the same reason, a
+trajectory whose images change size part-way is skipped as ``"mixed frame sizes"`` unless ``on_size_change``
+says ``"resize"`` or ``"split"`` (see :class:`~veorl_torchrl.data.video.options.ClipOptions`).
 """
 
 from __future__ import annotations
@@ -11,6 +13,7 @@ import os
 import re
 from collections.abc import Iterator, Sequence
 from dataclasses import dataclass
+from fnmatch import fnmatchcase
 from pathlib import Path
 
 import numpy as np
@@ -18,9 +21,9 @@ from PIL import Image
 
 from veorl_torchrl.data.natural_sort import natural_sort_key
 from veorl_torchrl.data.video.clip import VideoClip
-from veorl_torchrl.data.video.frames import read_image
+from veorl_torchrl.data.video.frames import read_image_and_size
 from veorl_torchrl.data.video.loader import ClipLoader
-from veorl_torchrl.data.video.options import ImageSize
+from veorl_torchrl.data.video.options import ImageSize, SizeChangePolicy
 
 __all__ = ["IMAGE_EXTENSIONS", "BridgeRawLoader", "ImageFolderLoader", "NuScenesLoader"]
 
@@ -61,17 +64,31 @@ class _ImageSequenceLoader(ClipLoader):
                 builder.skip_too_short(len(kept))
                 continue
             frames = self._read(sequence, kept)
-            if frames is not None:
-                yield from builder.build(frames)
+            if frames is None:
+                continue
+            for i, (frame, size) in enumerate(frames):
+                clip = builder.feed(frame, size=size, index=i * self.options.frame_stride, label=kept[i].name)
+                if clip is not None:
+                    yield clip
+            last = builder.finish()
+            if last is not None:
+                yield last
 
-    def _read(self, sequence: _Sequence, paths: Sequence[Path]) -> list[np.ndarray] | None:
+    def _read(self, sequence: _Sequence, paths: Sequence[Path]) -> list[tuple[np.ndarray, tuple[int, int]]] | None:
+        """The resized frames of ``paths`` with their own sizes, or ``None`` after recording an unreadable one.
+
+        With ``on_size_change="skip"``, reading stops after the first frame of another size (the trajectory
+        will be skipped anyway).
+        """
         frames = []
         for path in paths:
             try:
-                frames.append(read_image(path, self.options.image_size))
+                frames.append(read_image_and_size(path, self.options.image_size))
             except _IMAGE_ERRORS as error:
                 self.report.skip(_UNREADABLE, f"{sequence.name} ({path.name}: {error})", fix=_UNREADABLE_FIX)
                 return None
+            if self.options.on_size_change == "skip" and frames[-1][1] != frames[0][1]:
+                break
         return frames
 
 
@@ -94,6 +111,7 @@ class ImageFolderLoader(_ImageSequenceLoader):
         frame_stride: See :class:`ClipLoader`.
         min_length: See :class:`ClipLoader`.
         max_length: See :class:`ClipLoader`.
+        on_size_change: See :class:`ClipLoader`.
     """
 
     kind = "image_folders"
@@ -111,13 +129,19 @@ class ImageFolderLoader(_ImageSequenceLoader):
         frame_stride: int = 1,
         min_length: int = 1,
         max_length: int | None = None,
+        on_size_change: SizeChangePolicy = "skip",
     ) -> None:
         super().__init__(
-            root, image_size=image_size, frame_stride=frame_stride, min_length=min_length, max_length=max_length
+            root,
+            image_size=image_size,
+            frame_stride=frame_stride,
+            min_length=min_length,
+            max_length=max_length,
+            on_size_change=on_size_change,
         )
         suffixes = {ext.lower() if ext.startswith(".") else f".{ext.lower()}" for ext in extensions}
         sequences = []
-        for folder, _, files in os.walk(self.root):
+        for folder, files in self._walk(wanted=lambda name: _is_image(name, suffixes)).folders:
             images = sorted((name for name in files if _is_image(name, suffixes)), key=natural_sort_key)
             if images:
                 folder_path = Path(folder)
@@ -150,6 +174,7 @@ class BridgeRawLoader(_ImageSequenceLoader):
         frame_stride: See :class:`ClipLoader`.
         min_length: See :class:`ClipLoader` (default 20 here).
         max_length: See :class:`ClipLoader`.
+        on_size_change: See :class:`ClipLoader`.
     """
 
     kind = "bridge"
@@ -165,33 +190,53 @@ class BridgeRawLoader(_ImageSequenceLoader):
         frame_stride: int = 1,
         min_length: int = 20,
         max_length: int | None = None,
+        on_size_change: SizeChangePolicy = "skip",
     ) -> None:
         super().__init__(
-            root, image_size=image_size, frame_stride=frame_stride, min_length=min_length, max_length=max_length
+            root,
+            image_size=image_size,
+            frame_stride=frame_stride,
+            min_length=min_length,
+            max_length=max_length,
+            on_size_change=on_size_change,
         )
         self.camera = camera
+        listing = self._walk(
+            wanted=lambda name: _BRIDGE_FRAME.match(name) is not None,
+            files_in=lambda folder: self._is_camera_folder(folder, camera),
+        ).folders
         folders = sorted(
-            (p for p in self.root.glob(f"**/traj_group*/traj*/{camera}") if p.is_dir()),
-            key=lambda p: natural_sort_key(p.relative_to(self.root)),
+            ((folder, files) for folder, files in listing if self._is_camera_folder(folder, camera)),
+            key=lambda item: natural_sort_key(item[0].relative_to(self.root)),
         )
         if not folders:
-            cameras = sorted({p.name for p in self.root.glob("**/traj_group*/traj*/images*") if p.is_dir()})
+            cameras = sorted({folder.name for folder, _ in listing if self._is_camera_folder(folder, "images*")})
             found = f"; cameras present: {', '.join(cameras)}" if cameras else ""
             raise self._no_sources(f"trajectory folders for camera {camera!r}{found}")
         self.sequences = []
         self._listing_skips = []
-        for folder in folders:
-            sequence = self._sequence(folder, fps)
+        for folder, files in folders:
+            sequence = self._sequence(folder, files, fps)
             if sequence is not None:
                 self.sequences.append(sequence)
 
-    def _sequence(self, folder: Path, fps: float | None) -> _Sequence | None:
+    def _is_camera_folder(self, folder: Path, camera: str) -> bool:
+        """Whether ``folder`` is ``<root>/**/traj_group*/traj*/<camera>`` (``camera`` may be a pattern)."""
+        parts = folder.relative_to(self.root).parts
+        return (
+            len(parts) >= 3
+            and fnmatchcase(parts[-1], camera)
+            and fnmatchcase(parts[-2], "traj*")
+            and fnmatchcase(parts[-3], "traj_group*")
+        )
+
+    def _sequence(self, folder: Path, files: list[str], fps: float | None) -> _Sequence | None:
         name = self._name(folder.parent)
         steps = []
-        for path in folder.iterdir():
-            match = _BRIDGE_FRAME.match(path.name)
+        for file_name in files:
+            match = _BRIDGE_FRAME.match(file_name)
             if match:
-                steps.append((int(match.group(1)), path))
+                steps.append((int(match.group(1)), folder / file_name))
         steps.sort()
         numbers = [t for t, _ in steps]
         if numbers and numbers != list(range(numbers[0], numbers[0] + len(numbers))):
@@ -231,6 +276,7 @@ class NuScenesLoader(_ImageSequenceLoader):
         frame_stride: See :class:`ClipLoader`.
         min_length: See :class:`ClipLoader`.
         max_length: See :class:`ClipLoader`.
+        on_size_change: See :class:`ClipLoader`.
     """
 
     kind = "nuscenes"
@@ -249,9 +295,15 @@ class NuScenesLoader(_ImageSequenceLoader):
         frame_stride: int = 1,
         min_length: int = 1,
         max_length: int | None = None,
+        on_size_change: SizeChangePolicy = "skip",
     ) -> None:
         super().__init__(
-            root, image_size=image_size, frame_stride=frame_stride, min_length=min_length, max_length=max_length
+            root,
+            image_size=image_size,
+            frame_stride=frame_stride,
+            min_length=min_length,
+            max_length=max_length,
+            on_size_change=on_size_change,
         )
         if not max_gap_s > 0:
             raise ValueError(f"NuScenesLoader: max_gap_s must be > 0 seconds, got {max_gap_s!r}")

@@ -31,7 +31,7 @@ from veorl_torchrl.data.natural_sort import natural_sort_key
 from veorl_torchrl.data.video.clip import VideoClip
 from veorl_torchrl.data.video.clip_builder import ClipBuilder
 from veorl_torchrl.data.video.loader import ClipLoader
-from veorl_torchrl.data.video.options import ImageSize
+from veorl_torchrl.data.video.options import ImageSize, SizeChangePolicy
 from veorl_torchrl.data.video.video_decoder import VideoDecodeError, VideoReader, frame_to_array
 
 __all__ = ["LeRobotLoader"]
@@ -75,8 +75,9 @@ class LeRobotLoader(ClipLoader):
     ``from_timestamp <= t < to_timestamp``, compared on the frame grid: both bounds are shifted down by half
     a frame period (``0.5 / fps``) so that float rounding of either side cannot move a boundary frame into
     the neighbouring episode. The frame stride restarts at each episode's first frame. When ``length`` is
-    known, a decoded frame count that differs from it is listed in ``report.notes``. Missing or undecodable
-    video files skip their episodes, named in the report. Clip origins are
+    known, a decoded frame count that differs from it is listed in ``report.notes``. An episode whose frames
+    change resolution part-way is handled by ``on_size_change`` (see :class:`ClipOptions`). Missing or
+    undecodable video files skip their episodes, named in the report. Clip origins are
     ``<video file>#episode_<index:06d>``. See the module docstring for the fields read.
 
     Args:
@@ -91,6 +92,7 @@ class LeRobotLoader(ClipLoader):
         frame_stride: See :class:`ClipLoader`.
         min_length: See :class:`ClipLoader`.
         max_length: See :class:`ClipLoader`.
+        on_size_change: See :class:`ClipLoader`.
     """
 
     kind = "lerobot"
@@ -107,9 +109,15 @@ class LeRobotLoader(ClipLoader):
         frame_stride: int = 1,
         min_length: int = 1,
         max_length: int | None = None,
+        on_size_change: SizeChangePolicy = "skip",
     ) -> None:
         super().__init__(
-            root, image_size=image_size, frame_stride=frame_stride, min_length=min_length, max_length=max_length
+            root,
+            image_size=image_size,
+            frame_stride=frame_stride,
+            min_length=min_length,
+            max_length=max_length,
+            on_size_change=on_size_change,
         )
         self.prescale = prescale
         info_path = self.root / "meta" / "info.json"
@@ -312,7 +320,8 @@ class LeRobotLoader(ClipLoader):
                             origin=f"{video}#{episode.name}", name=episode.name, source_fps=self.fps
                         )
                     if self.options.keeps(count):
-                        clip = builder.feed(frame_to_array(frame, self.options.image_size, prescale=self.prescale))
+                        array = frame_to_array(frame, self.options.image_size, prescale=self.prescale)
+                        clip = builder.feed(array, size=(frame.width, frame.height), index=count)
                         if clip is not None:
                             yield clip
                     count += 1

@@ -3,14 +3,15 @@
 from __future__ import annotations
 
 from abc import ABC, abstractmethod
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from pathlib import Path
 from typing import ClassVar
 
 from veorl_torchrl.data.load_report import LoadReport
 from veorl_torchrl.data.video.clip import VideoClip
 from veorl_torchrl.data.video.clip_builder import ClipBuilder
-from veorl_torchrl.data.video.options import ClipOptions, ImageSize
+from veorl_torchrl.data.video.options import ClipOptions, ImageSize, SizeChangePolicy
+from veorl_torchrl.data.video.tree_walk import TreeListing, walk_tree
 
 __all__ = ["ClipLoader"]
 
@@ -22,7 +23,9 @@ class ClipLoader(ABC):
     fails at once; frames are decoded lazily while iterating, one source at a time. Each pass
     (``for clip in loader`` or :meth:`load_all`) starts a fresh :attr:`report`. A source that cannot be used
     is skipped and named in the report, never dropped silently. When a pass ends without a single usable
-    clip, it raises ``ValueError`` with the report's summary and the fix.
+    clip, it raises ``ValueError`` with the report's summary and the fix. Loaders that search their root
+    recursively follow symlinked folders once (:func:`~veorl_torchrl.data.video.tree_walk.walk_tree`) and list
+    what they did not read (symlink loops, dangling links) in ``report.ignored``.
 
     Example::
 
@@ -39,6 +42,9 @@ class ClipLoader(ABC):
         min_length: Skip (and count) clips with fewer frames after subsampling.
         max_length: Cut longer sources into consecutive clips of this many frames (after subsampling); a
             final piece shorter than ``min_length`` is dropped and counted. ``None`` keeps sources whole.
+        on_size_change: What to do when the raw frames of one source change size part-way: ``"skip"`` the
+            source (default), ``"resize"`` every frame anyway, or ``"split"`` the source at each change (see
+            :class:`ClipOptions`).
     """
 
     #: Registry name of the loader, as used by :func:`open_video_source`.
@@ -54,12 +60,20 @@ class ClipLoader(ABC):
         frame_stride: int = 1,
         min_length: int = 1,
         max_length: int | None = None,
+        on_size_change: SizeChangePolicy = "skip",
     ) -> None:
         self.root = Path(root)
         self.options = ClipOptions(
-            image_size=image_size, frame_stride=frame_stride, min_length=min_length, max_length=max_length
+            image_size=image_size,
+            frame_stride=frame_stride,
+            min_length=min_length,
+            max_length=max_length,
+            on_size_change=on_size_change,
         )
         self.report = LoadReport()
+        #: ``(reason, name, fix)`` of the paths found while listing the root but not read (symlink loops, ...);
+        #: recorded in ``report.ignored`` at the start of every pass.
+        self._ignored: list[tuple[str, str, str]] = []
         if not self.root.exists():
             raise FileNotFoundError(
                 f"{type(self).__name__}: {self.root} does not exist; expected {self.expected_layout}"
@@ -76,6 +90,8 @@ class ClipLoader(ABC):
             ValueError: At the end of the pass, if no usable clip was found.
         """
         self.report = LoadReport()
+        for reason, name, fix in self._ignored:
+            self.report.ignore(reason, name, fix=fix)
         yield from self._iter_clips()
         if self.report.read == 0:
             fix = self.report.fix_hint() or "check the files listed above"
@@ -107,5 +123,16 @@ class ClipLoader(ABC):
         except ValueError:
             return str(path)
 
+    def _walk(
+        self, wanted: Callable[[str], bool] = lambda name: True, files_in: Callable[[Path], bool] = lambda folder: True
+    ) -> TreeListing:
+        """List the tree under the root (see :func:`walk_tree`), keeping what was not read for the report."""
+        listing = walk_tree(self.root, wanted=wanted, files_in=files_in)
+        self._ignored.extend(listing.problems)
+        return listing
+
     def _no_sources(self, what: str) -> ValueError:
-        return ValueError(f"{type(self).__name__}: found no {what} in {self.root}; expected {self.expected_layout}")
+        ignored = "".join(f"; not read ({reason}): {name}" for reason, name, _ in self._ignored[:5])
+        return ValueError(
+            f"{type(self).__name__}: found no {what} in {self.root}; expected {self.expected_layout}{ignored}"
+        )

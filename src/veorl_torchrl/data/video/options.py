@@ -3,10 +3,14 @@
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Literal, get_args
 
-__all__ = ["ClipOptions", "ImageSize", "normalize_image_size"]
+__all__ = ["SIZE_CHANGE_POLICIES", "ClipOptions", "ImageSize", "SizeChangePolicy", "normalize_image_size"]
 
 ImageSize = int | tuple[int, int]
+#: What a loader does when the frames of one source change size part-way (see :class:`ClipOptions`).
+SizeChangePolicy = Literal["skip", "resize", "split"]
+SIZE_CHANGE_POLICIES: tuple[str, ...] = get_args(SizeChangePolicy)
 
 
 def normalize_image_size(image_size: ImageSize) -> tuple[int, int]:
@@ -45,12 +49,20 @@ class ClipOptions:
         min_length: Clips with fewer frames (after subsampling) are skipped and counted in the report.
         max_length: Longer sources are cut into consecutive clips of this many (subsampled) frames; a final
             piece shorter than ``min_length`` is dropped and counted. ``None`` keeps every source whole.
+        on_size_change: What to do when the raw frames of one source (an image folder, a video stream) change
+            size part-way; resizing both sizes to ``image_size`` would turn the change into fake motion.
+            ``"skip"`` (default): skip the source as ``"mixed frame sizes"`` in the report, naming the sizes and
+            the first frame that differs (clips a video already yielded before the change stay, and the report
+            says so). ``"resize"``: resize every frame anyway, listed in ``report.notes``. ``"split"``: cut the
+            source at each change; the pieces after the first get ``#part001``, ``#part002``, ... appended to
+            their origin, each piece is one source for ``min_length``/``max_length``, listed in ``report.notes``.
     """
 
     image_size: tuple[int, int] = (64, 64)
     frame_stride: int = 1
     min_length: int = 1
     max_length: int | None = None
+    on_size_change: SizeChangePolicy = "skip"
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "image_size", normalize_image_size(self.image_size))
@@ -69,6 +81,11 @@ class ClipOptions:
                     f"max_length={max_length} is smaller than min_length={self.min_length}, so every chunk would "
                     "be dropped; fix: make max_length >= min_length"
                 )
+        if self.on_size_change not in SIZE_CHANGE_POLICIES:
+            raise ValueError(
+                f"on_size_change must be one of {', '.join(map(repr, SIZE_CHANGE_POLICIES))}, got "
+                f"{self.on_size_change!r}; fix: pass e.g. on_size_change='skip'"
+            )
 
     def keeps(self, index: int) -> bool:
         """Whether the ``index``-th raw frame of a source survives the frame stride."""

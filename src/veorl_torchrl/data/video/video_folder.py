@@ -8,7 +8,7 @@ from pathlib import Path
 from veorl_torchrl.data.natural_sort import natural_sort_key
 from veorl_torchrl.data.video.clip import VideoClip
 from veorl_torchrl.data.video.loader import ClipLoader
-from veorl_torchrl.data.video.options import ImageSize
+from veorl_torchrl.data.video.options import ImageSize, SizeChangePolicy
 from veorl_torchrl.data.video.video_decoder import VideoDecodeError, VideoReader, frame_to_array
 
 __all__ = ["VIDEO_EXTENSIONS", "VideoFolderLoader"]
@@ -30,7 +30,8 @@ class VideoFolderLoader(ClipLoader):
     A file that cannot be opened or decoded is skipped and named in :attr:`report` under ``"corrupt"`` with
     FFmpeg's reason. If decoding fails part-way, the clips already yielded from that file stay, and the
     unfinished chunk is dropped (the report says how many frames were lost). FFmpeg conceals some damage
-    without reporting it, so a damaged file can still load with glitched frames.
+    without reporting it, so a damaged file can still load with glitched frames. A stream whose resolution
+    changes part-way is handled by ``on_size_change`` (see :class:`ClipOptions`).
 
     Args:
         root: Folder searched recursively for video files.
@@ -42,6 +43,7 @@ class VideoFolderLoader(ClipLoader):
         frame_stride: See :class:`ClipLoader`.
         min_length: See :class:`ClipLoader`.
         max_length: See :class:`ClipLoader`.
+        on_size_change: See :class:`ClipLoader`.
     """
 
     kind = "video_folder"
@@ -57,14 +59,21 @@ class VideoFolderLoader(ClipLoader):
         frame_stride: int = 1,
         min_length: int = 1,
         max_length: int | None = None,
+        on_size_change: SizeChangePolicy = "skip",
     ) -> None:
         super().__init__(
-            root, image_size=image_size, frame_stride=frame_stride, min_length=min_length, max_length=max_length
+            root,
+            image_size=image_size,
+            frame_stride=frame_stride,
+            min_length=min_length,
+            max_length=max_length,
+            on_size_change=on_size_change,
         )
         self.prescale = prescale
         suffixes = {ext.lower() if ext.startswith(".") else f".{ext.lower()}" for ext in extensions}
+        listing = self._walk(wanted=lambda name: Path(name).suffix.lower() in suffixes)
         self.files = sorted(
-            (p for p in self.root.rglob("*") if p.suffix.lower() in suffixes and p.is_file()),
+            listing.files(lambda p: p.suffix.lower() in suffixes),
             key=lambda p: natural_sort_key(p.relative_to(self.root)),
         )
         if not self.files:
@@ -87,9 +96,12 @@ class VideoFolderLoader(ClipLoader):
             try:
                 for index, (_, frame) in enumerate(reader.frames()):
                     if self.options.keeps(index):
-                        clip = builder.feed(frame_to_array(frame, self.options.image_size, prescale=self.prescale))
+                        array = frame_to_array(frame, self.options.image_size, prescale=self.prescale)
+                        clip = builder.feed(array, size=(frame.width, frame.height), index=index)
                         if clip is not None:
                             yield clip
+                        if builder.stopped:  # skipped for mixed frame sizes: no need to decode the rest
+                            return
             except VideoDecodeError as error:
                 builder.abandon(_CORRUPT, f"{error} after {index + 1} frames", fix=_CORRUPT_FIX)
                 return
