@@ -82,6 +82,24 @@ checkpoint:
 init:
   ban_from: null
   freeze_ban: true
+  # a pretrained run (folder or checkpoint.pt) whose every module is loaded, e.g. to finetune it online
+  from_run: null
+
+# the online phase (offline-to-online finetuning in env.*): `rounds` x (collect `episodes_per_round` episodes
+# with the current actor, then `model_updates` world-model and `policy_updates` behaviour updates); the BAN and
+# its codebook stay frozen; the episodes are kept in <run_dir>/online/episodes (the update-to-data ratio is
+# model_updates / (episodes_per_round x episode length))
+online:
+  enabled: false
+  rounds: 20
+  episodes_per_round: 1
+  model_updates: 100
+  policy_updates: 100
+  max_steps: null  # steps per online episode (null: the env's own limit)
+  exploration: sample  # sample (the actor's sample) | noise (its mode plus `noise`)
+  noise: 0.3  # Gaussian std (continuous actions) or the probability of a random action (discrete)
+  buffer_start: offline  # offline: the online episodes join the target data | empty: only they are trained on
+  eval_interval_steps: 0  # evaluate every N online env steps (0: only at the end)
 
 hydra:
   run:

@@ -32,6 +32,7 @@ from veorl_torchrl.config_schema import (
     InitConfig,
     LoggerConfig,
     ModelConfig,
+    OnlineConfig,
     OptimConfig,
     ScheduleConfig,
     TrainConfig,
@@ -53,6 +54,7 @@ __all__ = [
     "InitConfig",
     "LoggerConfig",
     "ModelConfig",
+    "OnlineConfig",
     "OptimConfig",
     "ScheduleConfig",
     "TrainConfig",
@@ -100,10 +102,14 @@ _CHOICES = {
     "algorithm.behavior.entropy_scale": ("none", "return_scale"),
     "algorithm.behavior.target_update": ("hard", "soft"),
     "schedule.kind": ("sequential", "alternating"),
+    "online.exploration": ("sample", "noise"),
+    "online.buffer_start": ("offline", "empty"),
     "logger.backend": ("csv", "tensorboard", "wandb", "none"),
 }
 HANDOVERS = ("warm_start_encoder", "warm_start_decoder")
 _POSITIVE = (
+    "online.rounds",
+    "online.episodes_per_round",
     "optim.guard.window",
     "env.image_size",
     "data.batch_size",
@@ -134,6 +140,10 @@ _NON_NEGATIVE = (
     "schedule.ban_updates",
     "schedule.world_model_updates",
     "schedule.policy_updates",
+    "online.model_updates",
+    "online.policy_updates",
+    "online.eval_interval_steps",
+    "online.noise",
     "eval.interval",
     "eval.record",
     "checkpoint.interval",
@@ -237,6 +247,7 @@ def validate(cfg: DictConfig) -> None:
         if value < 0:
             raise ConfigError(f"{path}={value} must be >= 0.")
     _validate_kl_settings(cfg)
+    _validate_online(cfg)
     if not 0.0 <= cfg.model.code_usage_decay < 1.0:
         raise ConfigError(
             f"model.code_usage_decay={cfg.model.code_usage_decay} must be in [0, 1) (the usage average's decay per "
@@ -369,6 +380,44 @@ def _image_size_message(image_size: int, kernels: list[int] | None) -> str:
         f"env.image_size={made}, " + (f"{fix} " if fix else "") + "or model.decoder_kernels=null (the default "
         f"kernels, for {defaults} px)."
     )
+
+
+def _validate_online(cfg: DictConfig) -> None:
+    """The online phase's settings that depend on others (``online.*``, ``init.from_run``)."""
+    online, init = cfg.online, cfg.init
+    if init.from_run is not None and init.ban_from is not None:
+        raise ConfigError(
+            f"init.from_run={init.from_run!r} loads every module, the BAN included, and init.ban_from="
+            f"{init.ban_from!r} loads the BAN again; set one of them (init.ban_from=null)."
+        )
+    if not online.enabled:
+        return
+    if online.max_steps is not None and online.max_steps < 1:
+        raise ConfigError(f"online.max_steps={online.max_steps} must be >= 1, or null for eval.max_steps.")
+    if online.max_steps is None and cfg.eval.max_steps is None:
+        raise ConfigError(
+            "online.enabled=true needs the steps per online episode (the growing buffer is sized by it): set "
+            "online.max_steps (e.g. 500 for Meta-World), or eval.max_steps, which it defaults to."
+        )
+    skipped_ban = (init.from_run is not None or init.ban_from is not None) and init.freeze_ban  # no BAN phase
+    names = (
+        ("world_model_updates", "policy_updates")
+        if skipped_ban
+        else ("ban_updates", "world_model_updates", "policy_updates")
+    )
+    offline = {k: cfg.schedule[k] for k in names}
+    if online.buffer_start == "empty" and any(offline.values()):
+        listed = ", ".join(f"schedule.{k}={v}" for k, v in offline.items() if v)
+        raise ConfigError(
+            f"online.buffer_start=empty trains only on the online episodes, but {listed} asks for offline updates "
+            "before them; set those to 0 (and start from a pretrained run with init.from_run=...), or use "
+            "online.buffer_start=offline."
+        )
+    if cfg.algorithm.world_model.cached_labels:
+        raise ConfigError(
+            "online.enabled=true with algorithm.world_model.cached_labels=true: the labels are computed once for the "
+            "offline data, and the online episodes would have none; set algorithm.world_model.cached_labels=false."
+        )
 
 
 def _validate_kl_settings(cfg: DictConfig) -> None:

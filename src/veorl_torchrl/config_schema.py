@@ -23,6 +23,7 @@ __all__ = [
     "InitConfig",
     "LoggerConfig",
     "ModelConfig",
+    "OnlineConfig",
     "OptimConfig",
     "ScheduleConfig",
     "TrainConfig",
@@ -272,6 +273,27 @@ class InitConfig:
 
     ban_from: str | None = None  # a run folder or checkpoint.pt whose BAN (and codebook) is loaded
     freeze_ban: bool = True  # keep the loaded BAN fixed: no BAN stage, frozen in the world-model stage
+    # a run folder or checkpoint.pt whose every module (world model, actor, critic, slow critic) is loaded: the
+    # pretrained run an online finetuning starts from (`from` is a Python keyword, hence the name)
+    from_run: str | None = None
+
+
+@dataclass
+class OnlineConfig:
+    """The online phase after the offline stages (offline-to-online finetuning in ``env.*``): ``rounds`` rounds of
+    ``episodes_per_round`` episodes collected with the current actor, then ``model_updates`` world-model updates
+    (trunk, plan net, F_BC; the BAN and its codebook stay frozen) and ``policy_updates`` behaviour updates."""
+
+    enabled: bool = False
+    rounds: int = 20
+    episodes_per_round: int = 1
+    model_updates: int = 100  # world-model updates per round
+    policy_updates: int = 100  # behaviour updates per round
+    max_steps: int | None = None  # steps per online episode (null: the env's own limit)
+    exploration: str = "sample"  # sample: the actor's sample | noise: its mode plus `noise`
+    noise: float = 0.3  # Gaussian std (continuous) or the probability of a uniformly random action (discrete)
+    buffer_start: str = "offline"  # offline: the online episodes join the target data | empty: only they are used
+    eval_interval_steps: int = 0  # evaluate every N online env steps (0: only at the end)
 
 
 @dataclass
@@ -290,4 +312,5 @@ class TrainConfig:
     logger: LoggerConfig = field(default_factory=LoggerConfig)
     checkpoint: CheckpointConfig = field(default_factory=CheckpointConfig)
     init: InitConfig = field(default_factory=InitConfig)
+    online: OnlineConfig = field(default_factory=OnlineConfig)
     stop_after: int | None = None  # stop (checkpointed, resumable) after this many updates in all; for tests

@@ -153,7 +153,7 @@ def test_interrupted_build_leaves_no_cache(tmp_path, monkeypatch):
     root = write_target(tmp_path / "t", [10, 10])
     import veorl_torchrl.data.cache as cache_module
 
-    real = cache_module._row_arrays
+    real = cache_module.episode_rows
     calls = []
 
     def failing(episode, kind):
@@ -162,11 +162,11 @@ def test_interrupted_build_leaves_no_cache(tmp_path, monkeypatch):
             raise KeyboardInterrupt
         return real(episode, kind)
 
-    monkeypatch.setattr(cache_module, "_row_arrays", failing)
+    monkeypatch.setattr(cache_module, "episode_rows", failing)
     with pytest.raises(KeyboardInterrupt):
         load_cache(root, progress=False)
     assert not any((root / ".cache").iterdir())
-    monkeypatch.setattr(cache_module, "_row_arrays", real)
+    monkeypatch.setattr(cache_module, "episode_rows", real)
     assert load_cache(root, progress=False).data.shape[0] == 20
 
 

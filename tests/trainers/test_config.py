@@ -27,8 +27,12 @@ ENVS = {
     "metaworld_handle_press": ("metaworld/handle-press", "metaworld"),
     "metaworld_handle_pull": ("metaworld/handle-pull", "metaworld"),
     "metaworld_plate_slide": ("metaworld/plate-slide", "metaworld"),
+    "metaworld_soccer": ("metaworld/soccer", "metaworld"),
     "highway": ("highway", "highway"),
+    "highway_night": ("highway", "highway"),
     "crafter": ("crafter/harvest_log", "crafter"),
+    "crafter_harvest_sand": ("crafter/harvest_sand", "crafter"),
+    "crafter_cobblestone": ("crafter/cobblestone", "crafter"),
     "synthetic_reach": ("synthetic/reach", "synthetic"),
     "synthetic_reach_sparse": ("synthetic/reach-sparse", "synthetic"),
 }

@@ -44,7 +44,15 @@ from veorl_torchrl.data.episodes import EpisodeFileError, read_episode
 from veorl_torchrl.data.fingerprint import data_fingerprint, file_entries, short_digest
 from veorl_torchrl.data.load_report import LoadReport
 
-__all__ = ["REWARD_WARN_BOUND", "ActionBounds", "CacheDirError", "DatasetCache", "describe_skips", "load_cache"]
+__all__ = [
+    "REWARD_WARN_BOUND",
+    "ActionBounds",
+    "CacheDirError",
+    "DatasetCache",
+    "describe_skips",
+    "episode_rows",
+    "load_cache",
+]
 
 Kind = Literal["target", "source"]
 _CACHE_VERSION = 1
@@ -233,7 +241,7 @@ def _warn_large_rewards(cache: DatasetCache, bound: float | None, root: Path) ->
     )
 
 
-def _row_arrays(episode: dict[str, np.ndarray], kind: Kind) -> dict[str, np.ndarray]:
+def episode_rows(episode: dict[str, np.ndarray], kind: Kind) -> dict[str, np.ndarray]:
     """The cache fields of one episode (numpy, cache layout)."""
     image = episode["image"]
     rows = image.shape[0]
@@ -399,7 +407,7 @@ def load_cache(
         for index, (path, rows, _, _) in enumerate(
             tqdm(kept, desc=f"caching {kind} episodes", unit="ep", disable=not progress, leave=False)
         ):
-            arrays = _row_arrays(read_episode(path, source=kind == "source"), kind)
+            arrays = episode_rows(read_episode(path, source=kind == "source"), kind)
             rows_slice = slice(start, start + rows)
             for key, value in arrays.items():
                 data[key][rows_slice] = torch.from_numpy(np.ascontiguousarray(value))

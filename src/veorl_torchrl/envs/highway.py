@@ -33,6 +33,13 @@ Differences from CARLA, to keep in mind when reading results:
 * The action order is ``[acceleration, steering]`` by default; DBC's CARLA uses ``[steer, throttle_brake]``,
   available as ``action_order="steer_accel"``.
 
+Looks (``look=``, one of ``LOOKS``): ``"day"`` (the default) is highway-env's own palette, the offline/pretraining
+env. ``"night"`` passes every frame through the source scenes' night transform
+(:func:`veorl_torchrl.envs.frame_transforms.night`, as the ``merge_night``/``u_turn_night`` source scenes): gamma
+2 darkening scaled by 0.6, a blue tint ``(0.8, 0.9, 1.25)`` and Gaussian sensor noise (std 6), drawn from an RNG
+seeded with the reset seed. It stands in for the paper's CARLA night-mode finetuning task (pretrain on day data,
+finetune online at night); dynamics, traffic and reward are those of the day env.
+
 ``SDL_VIDEODRIVER`` is set to ``offscreen`` (unless already set) when this module is imported: pygame's
 ``dummy`` driver makes highway-env skip drawing and return all-black frames.
 """
@@ -43,7 +50,7 @@ import os
 
 os.environ.setdefault("SDL_VIDEODRIVER", "offscreen")
 
-from collections.abc import Sequence  # noqa: E402
+from collections.abc import Callable, Sequence  # noqa: E402
 from typing import Any  # noqa: E402
 
 import gymnasium as gym  # noqa: E402
@@ -53,18 +60,21 @@ import torch  # noqa: E402
 from highway_env.vehicle.graphics import VehicleGraphics  # noqa: E402
 from torchrl.envs import EnvBase  # noqa: E402
 
+from veorl_torchrl.envs.frame_transforms import night  # noqa: E402
 from veorl_torchrl.envs.torchrl_env import to_torchrl_env  # noqa: E402
 
 __all__ = [
     "ACTION_ORDERS",
     "CRASH_COEF",
     "HIGHWAY_SCENARIOS",
+    "LOOKS",
     "SIMULATION_FREQUENCY",
     "STEER_COEF",
     "VEHICLE_MASS",
     "HighwayPixels",
     "HighwayRenderPixels",
     "carla_reward",
+    "look_transform",
     "make_highway_env",
     "make_highway_gym",
     "pixel_render_config",
@@ -82,6 +92,21 @@ HIGHWAY_SCENARIOS = ("highway-v0", "highway-fast-v0")
 """Target scenarios ``make_highway_gym`` accepts (``-fast`` skips collision checks between other cars)."""
 ACTION_ORDERS = ("accel_steer", "steer_accel")
 """``accel_steer``: highway-env's ``[acceleration, steering]``; ``steer_accel``: CARLA/DBC's ``[steer, throttle]``."""
+
+LOOKS = ("day", "night")
+"""Target looks: ``day`` (highway-env's palette, untouched) and ``night`` (the source scenes' night transform)."""
+
+FrameTransform = Callable[[np.ndarray, np.random.Generator], np.ndarray]
+_LOOK_TRANSFORMS: dict[str, FrameTransform | None] = {"day": None, "night": night}
+_LOOK_STREAM = 0x4E17  # keys the look's noise RNG, so it is not the traffic RNG of the same seed
+
+
+def look_transform(look: str) -> FrameTransform | None:
+    """The ``(frame, rng) -> frame`` transform of a target look (``None`` for ``"day"``: frames are untouched)."""
+    if look not in _LOOK_TRANSFORMS:
+        raise ValueError(f"look must be one of {LOOKS}, got {look!r}; 'night' is the finetuning task's look")
+    return _LOOK_TRANSFORMS[look]
+
 
 _DEFAULT_SCALING = 1.6
 """Pixels per metre at 64x64 (about 40 m of road across the frame); scaled with ``image_size``."""
@@ -139,9 +164,11 @@ class HighwayRenderPixels(gym.Wrapper):
     Args:
         env: A highway-env env made with ``render_mode="rgb_array"``.
         seed: Seed for the first reset, or ``None``.
+        frame_transform: ``(frame, rng) -> frame`` applied to every ``uint8 (3, H, W)`` frame (a look such as
+            :func:`look_transform` ``("night")``); its RNG is reseeded at every seeded reset. ``None``: raw frames.
     """
 
-    def __init__(self, env: gym.Env, *, seed: int | None = None) -> None:
+    def __init__(self, env: gym.Env, *, seed: int | None = None, frame_transform: FrameTransform | None = None) -> None:
         _check_video_driver()
         super().__init__(env)
         if env.render_mode != "rgb_array":
@@ -153,6 +180,8 @@ class HighwayRenderPixels(gym.Wrapper):
         shape = (3, int(config["screen_height"]), int(config["screen_width"]))
         self.observation_space = gym.spaces.Dict({"pixels": gym.spaces.Box(0, 255, shape, np.uint8)})
         self._pending_seed = seed
+        self.frame_transform = frame_transform
+        self._look_rng = np.random.default_rng()
 
     @property
     def highway(self) -> Any:
@@ -164,7 +193,10 @@ class HighwayRenderPixels(gym.Wrapper):
         if ego is not None:
             ego.color = VehicleGraphics.RED if ego.crashed else VehicleGraphics.EGO_COLOR
         image = self.env.render()
-        return {"pixels": np.ascontiguousarray(image.transpose(2, 0, 1))}
+        pixels = np.ascontiguousarray(image.transpose(2, 0, 1))
+        if self.frame_transform is not None:
+            pixels = np.ascontiguousarray(self.frame_transform(pixels, self._look_rng))
+        return {"pixels": pixels}
 
     def reset(self, *, seed: int | None = None, options: dict | None = None):
         if seed is None and self._pending_seed is not None:
@@ -172,6 +204,7 @@ class HighwayRenderPixels(gym.Wrapper):
         self._pending_seed = None
         if seed is not None:
             self.action_space.seed(seed)
+            self._look_rng = np.random.default_rng([int(seed), _LOOK_STREAM])
         _, info = self.env.reset(seed=seed, options=options)
         return self._frame(), info
 
@@ -220,6 +253,7 @@ class HighwayPixels(HighwayRenderPixels):
     Args:
         env: A ``highway-v0``/``highway-fast-v0`` env made with a ``ContinuousAction`` action config.
         seed: Seed for the first reset, or ``None``.
+        frame_transform: A look applied to every frame (see :class:`HighwayRenderPixels`), or ``None``.
         duration_steps: Agent steps before ``truncated``.
         action_order: One of ``ACTION_ORDERS``.
         vehicle_mass: Mass turning the impact speed into an impulse (kg).
@@ -232,13 +266,14 @@ class HighwayPixels(HighwayRenderPixels):
         env: gym.Env,
         *,
         seed: int | None = None,
+        frame_transform: FrameTransform | None = None,
         duration_steps: int = 1000,
         action_order: str = "accel_steer",
         vehicle_mass: float = VEHICLE_MASS,
         crash_coef: float = CRASH_COEF,
         steer_coef: float = STEER_COEF,
     ) -> None:
-        super().__init__(env, seed=seed)
+        super().__init__(env, seed=seed, frame_transform=frame_transform)
         if action_order not in ACTION_ORDERS:
             raise ValueError(f"action_order must be one of {ACTION_ORDERS}, got {action_order!r}")
         if duration_steps < 1:
@@ -338,6 +373,7 @@ def make_highway_gym(
     crash_coef: float = CRASH_COEF,
     steer_coef: float = STEER_COEF,
     config_overrides: dict[str, Any] | None = None,
+    look: str = "day",
 ) -> HighwayPixels:
     """Build the CARLA stand-in as a gymnasium pixel env (see the module docstring).
 
@@ -358,6 +394,8 @@ def make_highway_gym(
         crash_coef: Weight of the collision impulse in the reward.
         steer_coef: Weight of ``|steer|`` in the reward.
         config_overrides: Extra highway-env config entries, applied last.
+        look: One of ``LOOKS``: ``"day"`` (highway-env's frames) or ``"night"`` (the night-mode finetuning task:
+            darker, blue-tinted, noisy frames; see the module docstring).
 
     Returns:
         A ``HighwayPixels`` env.
@@ -372,6 +410,7 @@ def make_highway_gym(
             f"action_repeat must be a positive divisor of simulation_frequency={simulation_frequency}, "
             f"got {action_repeat!r}; use 4 (paper) or 1 (official VeoRL code)"
         )
+    transform = look_transform(look)
     policy_frequency = simulation_frequency // action_repeat
     config: dict[str, Any] = {
         "action": {"type": "ContinuousAction"},
@@ -390,6 +429,7 @@ def make_highway_gym(
     return HighwayPixels(
         env,
         seed=seed,
+        frame_transform=transform,
         duration_steps=duration_steps,
         action_order=action_order,
         vehicle_mass=vehicle_mass,

@@ -49,7 +49,10 @@ __all__ = [
 ]
 
 PAPER_TASKS = ("button-press", "drawer-open", "handle-pull", "handle-press", "plate-slide", "coffee-push")
-"""The six Meta-World tasks of the VeoRL paper (v3 names without the ``-v3`` suffix)."""
+"""The six Meta-World tasks of the VeoRL paper (v3 names without the ``-v3`` suffix).
+
+The paper's offline-to-online finetuning target, ``soccer`` (``metaworld/soccer``, unseen in the offline data), is
+built the same way, camera and rendering included (:mod:`veorl_torchrl.envs.finetune_pairs`)."""
 
 CAMERAS = ("topview", "corner", "corner2", "corner3", "corner4", "behindGripper", "gripperPOV")
 """The cameras every Meta-World v3 scene defines."""

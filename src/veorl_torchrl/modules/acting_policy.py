@@ -120,6 +120,10 @@ class VeoRLActingPolicy(TensorDictModuleBase):
             (``OneHot``, int64 for TorchRL's ``GymWrapper``), or turned into an index (``Categorical``). Without
             it the action is the actor's float32 output (a float one-hot row for discrete actors). The recurrent
             ``prev_action`` entry is always the float (one-hot) action.
+        noise: exploration noise added to the chosen action (mode or sample): for a continuous actor Gaussian
+            noise of this std (then clamped to the spec), for a discrete one the probability of replacing the
+            action by a uniformly random one. 0 (the default): none. The recurrent ``prev_action`` is the noisy
+            action, the one the env executes.
 
     The forward pass runs under ``torch.no_grad()``: acting never needs gradients, and graph-carrying tensors
     stored in a long rollout would keep every step's graph alive.
@@ -140,8 +144,15 @@ class VeoRLActingPolicy(TensorDictModuleBase):
         action_key: NestedKey = "action",
         state_key: NestedKey = STATE_KEY,
         action_spec: TensorSpec | None = None,
+        noise: float = 0.0,
     ) -> None:
         super().__init__()
+        if not noise >= 0 or (actor.discrete and noise > 1):
+            raise ValueError(
+                f"VeoRLActingPolicy: noise={noise!r}; expected a std >= 0 (continuous) or a probability in [0, 1] "
+                "(discrete)."
+            )
+        self.noise = float(noise)
         _check_compatible(world_model, actor)
         self.world_model, self.actor = world_model, actor
         self.deterministic, self.sample_posterior = bool(deterministic), bool(sample_posterior)
@@ -228,6 +239,8 @@ class VeoRLActingPolicy(TensorDictModuleBase):
         latent = wm.behavior_head.latent_behavior(feature, wm.ban.codebook)[0] if self.actor.use_latent else None
         dist = self.actor(feature, latent)
         action = (self.actor.mode(dist) if self.use_mode() else dist.sample()).to(dtype)
+        if self.noise > 0:
+            action = self._add_noise(action)
         action = self._clamp(action)
         tensordict.set(self.action_key, self._to_env(action))
         for key, value in zip(self.state_keys, (stoch, deter, action), strict=True):
@@ -307,6 +320,14 @@ class VeoRLActingPolicy(TensorDictModuleBase):
                 "same world model (policy.env_transforms())."
             )
         return value.to(device=device, dtype=dtype)
+
+    def _add_noise(self, action: Tensor) -> Tensor:
+        if not self.actor.discrete:
+            return action + self.noise * torch.randn_like(action)
+        swap = torch.rand(action.shape[:-1], device=action.device) < self.noise
+        random = torch.randint(action.shape[-1], action.shape[:-1], device=action.device)
+        one_hot = torch.nn.functional.one_hot(random, action.shape[-1]).to(action.dtype)
+        return torch.where(swap.unsqueeze(-1), one_hot, action)
 
     def _clamp(self, action: Tensor) -> Tensor:
         spec = self.action_spec

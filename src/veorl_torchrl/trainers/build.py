@@ -25,9 +25,10 @@ from veorl_torchrl.config import ConfigError
 from veorl_torchrl.data.cache import REWARD_WARN_BOUND, CacheDirError, DatasetCache, describe_skips, load_cache
 from veorl_torchrl.data.dataset_dir import list_episode_files
 from veorl_torchrl.data.episodes import EpisodeFileError, episode_length
+from veorl_torchrl.data.online_buffer import GrowingTargetData
 from veorl_torchrl.modules import LatentActor, LatentCritic
 from veorl_torchrl.modules.world_model import VeoRLWorldModel
-from veorl_torchrl.trainers.build_buffers import build_buffers, sequence_buffer, source_subset
+from veorl_torchrl.trainers.build_buffers import build_buffers, growing_target, sequence_buffer, source_subset
 from veorl_torchrl.trainers.build_losses import (
     Losses,
     SlowCriticState,
@@ -47,8 +48,16 @@ from veorl_torchrl.trainers.build_models import (
     load_ban,
 )
 from veorl_torchrl.trainers.build_optimizers import build_optimizers
-from veorl_torchrl.trainers.build_stages import BAN_GATE, build_handovers, build_schedule, build_stages, copy_weights
+from veorl_torchrl.trainers.build_stages import (
+    BAN_GATE,
+    add_online_rounds,
+    build_handovers,
+    build_schedule,
+    build_stages,
+    copy_weights,
+)
 from veorl_torchrl.trainers.label_cache import BanLabelCache
+from veorl_torchrl.trainers.pretrained import load_pretrained
 from veorl_torchrl.trainers.stages import HandOver, Phase, Stage
 
 __all__ = [
@@ -103,6 +112,9 @@ class Run:
     # other state a checkpoint holds: the actor loss's return scale S (algorithm.behavior.return_norm /
     # entropy_scale) and the BAN labels of the data ("ban_labels", algorithm.world_model.cached_labels), when kept
     stateful: dict[str, nn.Module] = field(default_factory=dict)
+    # the online phase (cfg.online): the growing target data its episodes join, and where each round starts
+    online_data: GrowingTargetData | None = None
+    online_round_starts: list[int] = field(default_factory=list)
 
     @property
     def label_cache(self) -> BanLabelCache | None:
@@ -112,6 +124,10 @@ class Run:
     def modules(self) -> dict[str, Any]:
         parts = {"world_model": self.world_model, "actor": self.actor, "critic": self.critic, "slow": self.slow_critic}
         return {**parts, **self.stateful}
+
+    def pretrained_modules(self) -> dict[str, Any]:
+        """What ``init.from_run`` loads: every module but the BAN labels of the other run's data."""
+        return {name: module for name, module in self.modules().items() if name != "ban_labels"}
 
 
 def _uses_source(cfg: DictConfig) -> bool:
@@ -300,7 +316,8 @@ def build_run(cfg: DictConfig, caches: dict[str, DatasetCache], *, load_init: bo
     device = torch.device(cfg.device)
     baseline = is_baseline(cfg)
     models = build_models(cfg.model, cfg.algorithm.behavior, space, image_size=cfg.env.image_size, device=device)
-    buffers, generators = build_buffers(cfg.data, caches, cfg.seed, baseline=baseline)
+    growing = growing_target(cfg, caches["target"])
+    buffers, generators = build_buffers(cfg.data, caches, cfg.seed, baseline=baseline, growing=growing)
     losses = build_losses(
         cfg.algorithm,
         models,
@@ -314,14 +331,14 @@ def build_run(cfg: DictConfig, caches: dict[str, DatasetCache], *, load_init: bo
     notes = data_notes(caches)
     if cfg.init.ban_from is not None and load_init:
         notes.append(load_ban(models.world_model, cfg.init.ban_from))
-    schedule = build_schedule(cfg.schedule, cfg.init, baseline=baseline)
+    schedule, round_starts = add_online_rounds(build_schedule(cfg.schedule, cfg.init, baseline=baseline), cfg.online)
     handovers, label_cache = build_handovers(cfg, models.world_model, caches, schedule)
     stateful: dict[str, nn.Module] = {}
     if losses.actor.return_scale is not None:
         stateful["return_scale"] = losses.actor.return_scale
     if label_cache is not None:
         stateful["ban_labels"] = label_cache
-    return Run(
+    run = Run(
         world_model=models.world_model,
         actor=models.actor,
         critic=models.critic,
@@ -336,4 +353,9 @@ def build_run(cfg: DictConfig, caches: dict[str, DatasetCache], *, load_init: bo
         caches=caches,
         notes=notes,
         stateful=stateful,
+        online_data=growing,
+        online_round_starts=round_starts,
     )
+    if cfg.init.get("from_run") is not None and load_init:
+        run.notes.append(load_pretrained(run.pretrained_modules(), cfg.init.from_run))
+    return run

@@ -10,9 +10,10 @@ import torch
 from omegaconf import DictConfig
 
 from veorl_torchrl.data.cache import DatasetCache
+from veorl_torchrl.data.online_buffer import GrowingTargetData
 from veorl_torchrl.data.replay import make_sequence_buffer
 
-__all__ = ["BUFFER_SEED_OFFSETS", "build_buffers", "sequence_buffer", "source_subset"]
+__all__ = ["BUFFER_SEED_OFFSETS", "build_buffers", "growing_target", "sequence_buffer", "source_subset"]
 
 BUFFER_SEED_OFFSETS = {"target": 1, "source": 2, "target_window": 3}
 """Each buffer's generator is seeded with the run seed plus its offset."""
@@ -36,7 +37,12 @@ def source_subset(cache: DatasetCache, fraction: float):
 
 
 def build_buffers(
-    data: DictConfig, caches: dict[str, DatasetCache], seed: int, *, baseline: bool = False
+    data: DictConfig,
+    caches: dict[str, DatasetCache],
+    seed: int,
+    *,
+    baseline: bool = False,
+    growing: GrowingTargetData | None = None,
 ) -> tuple[dict[str, Any], dict[str, torch.Generator]]:
     """``(buffers, generators)``, both keyed by member name.
 
@@ -47,12 +53,19 @@ def build_buffers(
         caches: ``{"target": cache}`` and optionally ``"source"`` (:func:`~veorl_torchrl.trainers.build.check_inputs`).
         seed: the run seed; see :data:`BUFFER_SEED_OFFSETS`.
         baseline: the offline DreamerV2 baseline, which refines no shortcut windows (no ``target_window``).
+        growing: the online phase's growing target data (:func:`growing_target`): the target and target-window
+            buffers sample it instead of the offline cache (with the same seeds).
     """
     buffers, generators = {}, {}
     offset = BUFFER_SEED_OFFSETS
-    buffers["target"], generators["target"] = sequence_buffer(
-        caches["target"], data.batch_size, data.batch_length, seed + offset["target"]
-    )
+
+    def target_buffer(member: str, slice_len: int):
+        if growing is None:
+            return sequence_buffer(caches["target"], data.batch_size, slice_len, seed + offset[member])
+        generator = torch.Generator().manual_seed(seed + offset[member])
+        return growing.view(data.batch_size, slice_len, generator), generator
+
+    buffers["target"], generators["target"] = target_buffer("target", data.batch_length)
     if "source" in caches:
         buffers["source"], generators["source"] = sequence_buffer(
             source_subset(caches["source"], data.source_fraction),
@@ -61,7 +74,17 @@ def build_buffers(
             seed + offset["source"],
         )
     if data.window_length is not None and not baseline:
-        buffers["target_window"], generators["target_window"] = sequence_buffer(
-            caches["target"], data.batch_size, data.window_length, seed + offset["target_window"]
-        )
+        buffers["target_window"], generators["target_window"] = target_buffer("target_window", data.window_length)
     return buffers, generators
+
+
+def growing_target(cfg: DictConfig, cache: DatasetCache) -> GrowingTargetData | None:
+    """The growing target data of ``cfg.online`` (None unless ``online.enabled``): the offline rows of ``cache``
+    (``online.buffer_start=offline``) or none (``empty``), with room for every online episode."""
+    online = cfg.online
+    if not online.enabled:
+        return None
+    max_steps = online.max_steps if online.max_steps is not None else cfg.eval.max_steps
+    offline = cache.data if online.buffer_start == "offline" else None
+    rows = 0 if offline is None else offline.shape[0]
+    return GrowingTargetData(rows + online.rounds * online.episodes_per_round * (max_steps + 1), offline)

@@ -23,9 +23,10 @@ from veorl_torchrl.objectives import start_states
 from veorl_torchrl.trainers.build_losses import BASELINE, Losses, is_baseline
 from veorl_torchrl.trainers.build_models import Models
 from veorl_torchrl.trainers.label_cache import BanLabelCache, frame_labels
+from veorl_torchrl.trainers.online import online_phases
 from veorl_torchrl.trainers.stages import HandOver, LossStep, Phase, Stage, StopTraining, first_phase_of, make_schedule
 
-__all__ = ["BAN_GATE", "build_handovers", "build_schedule", "build_stages", "copy_weights"]
+__all__ = ["BAN_GATE", "add_online_rounds", "build_handovers", "build_schedule", "build_stages", "copy_weights"]
 
 BAN_GATE = "ban_gate"
 """The name of the BAN gate's hand-over; a run it stops ends with ``status: gated`` in ``metrics.json``."""
@@ -62,8 +63,8 @@ def build_stages(algorithm: DictConfig, data: DictConfig, models: Models, losses
 
 def build_schedule(schedule: DictConfig, init: DictConfig, *, baseline: bool = False) -> list[Phase]:
     """The phases of ``cfg.schedule``; no BAN phase for the baseline, nor when a BAN loaded by ``init.ban_from``
-    stays fixed (``init.freeze_ban``)."""
-    frozen_ban = init.ban_from is not None and init.freeze_ban
+    or ``init.from_run`` stays fixed (``init.freeze_ban``)."""
+    frozen_ban = (init.ban_from is not None or init.get("from_run") is not None) and init.freeze_ban
     ban_updates = 0 if baseline or frozen_ban else schedule.ban_updates
     return make_schedule(
         schedule.kind,
@@ -72,6 +73,15 @@ def build_schedule(schedule: DictConfig, init: DictConfig, *, baseline: bool = F
         policy_updates=schedule.policy_updates,
         rounds=schedule.rounds,
     )
+
+
+def add_online_rounds(phases: list[Phase], online: DictConfig) -> tuple[list[Phase], list[int]]:
+    """``(phases, round starts)``: ``phases`` followed by the online rounds of ``cfg.online`` (none unless
+    ``online.enabled``), and the phase index where each round starts (where its episodes are collected)."""
+    if not online.enabled:
+        return phases, []
+    extra, starts = online_phases(online.rounds, online.model_updates, online.policy_updates)
+    return [*phases, *extra], [len(phases) + s for s in starts]
 
 
 def build_handovers(

@@ -28,7 +28,7 @@ class EvaluationHook:
     ``eval/video`` at step ``trainer.update``), records the return the world model predicts along the real
     episodes (``predicted_return_mean``), logs ``eval/*`` scalars (also kept in ``trainer._log_dict``, where
     TorchRL's ``EarlyStopping`` can monitor them) and appends its summary to ``trainer.records["evaluations"]``
-    (kept in checkpoints).
+    (kept in checkpoints). ``annotate()`` (if given) adds entries to each summary (the online env steps).
     """
 
     def __init__(
@@ -44,8 +44,10 @@ class EvaluationHook:
         seed: int = 0,
         progress: bool = True,
         at_start: bool = False,
+        annotate: Callable[[], dict] | None = None,
     ) -> None:
         self.make_env, self.policy, self.at_start = make_env, policy, at_start
+        self.annotate = annotate
         self.episodes, self.interval, self.record, self.max_steps = episodes, interval, record, max_steps
         self.video_dir = Path(video_dir) if video_dir is not None else None
         self.seed, self.progress = seed, progress
@@ -97,6 +99,8 @@ class EvaluationHook:
             finally:
                 env.close()
         summary = {"update": trainer.update, "policy_updates": done, **result.summary()}
+        if self.annotate is not None:  # e.g. the online phase's env steps
+            summary.update(self.annotate())
         if result.frames:
             frames = np.concatenate(result.frames)
             if self.video_dir is not None:

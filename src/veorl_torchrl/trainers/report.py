@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import csv
+import itertools
 import math
 import os
 from collections.abc import Mapping, Sequence
@@ -18,6 +19,7 @@ __all__ = [
     "flat_config",
     "log_config",
     "plot_evaluations",
+    "plot_online",
     "plot_history",
     "save_figure",
     "write_history_csv",
@@ -105,6 +107,36 @@ def plot_evaluations(evaluations: Sequence[dict[str, Any]], path: str | os.PathL
     ax_r.set_title("return (mean +- std)")
     for ax in (ax_s, ax_r):
         ax.set_xlabel("policy updates")
+    return save_figure(fig, path)
+
+
+def plot_online(online: dict[str, Any], evaluations: Sequence[dict[str, Any]], path: str | os.PathLike) -> Path:
+    """The online phase against env steps (the paper's offline-to-online curve): the evaluations' success rate
+    and return made during it, and each collected episode's return (exploring, so below the evaluated one)."""
+    fig = Figure(figsize=(10, 3.5), layout="constrained")
+    ax_s, ax_r = fig.subplots(1, 2)
+    during = [e for e in evaluations if e.get("env_steps") is not None]
+    rated = [(e["env_steps"], e["success_rate"]) for e in during if e.get("success_rate") is not None]
+    if rated:
+        ax_s.plot(*zip(*rated, strict=True), marker="o")
+        ax_s.set_ylim(-0.05, 1.05)
+    ax_s.set_title("success rate (evaluation)")
+    if during:
+        ax_r.errorbar(
+            [e["env_steps"] for e in during],
+            [e["return_mean"] for e in during],
+            yerr=[e["return_std"] for e in during],
+            marker="o",
+            capsize=3,
+            label="evaluation (mode)",
+        )
+    steps = list(itertools.accumulate(online.get("lengths", [])))
+    if steps:
+        ax_r.plot(steps, online["returns"], marker=".", linestyle=":", label="collected episodes (exploring)")
+    ax_r.legend()
+    ax_r.set_title("return")
+    for ax in (ax_s, ax_r):
+        ax.set_xlabel("online env steps")
     return save_figure(fig, path)
 
 

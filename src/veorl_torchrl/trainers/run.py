@@ -44,7 +44,15 @@ from veorl_torchrl.trainers.data_binding import DATA_RECORD, data_changes, data_
 from veorl_torchrl.trainers.divergence import DivergenceGuard, TrainingDiverged
 from veorl_torchrl.trainers.evaluation import EPISODE_LISTS, imagined_rollout_frames
 from veorl_torchrl.trainers.hooks import EvaluationHook
-from veorl_torchrl.trainers.report import log_config, plot_evaluations, plot_history, write_history_csv, write_metrics
+from veorl_torchrl.trainers.online import online_collection
+from veorl_torchrl.trainers.report import (
+    log_config,
+    plot_evaluations,
+    plot_history,
+    plot_online,
+    write_history_csv,
+    write_metrics,
+)
 from veorl_torchrl.trainers.run_faults import (
     Interrupted,
     check_run_folder_writable,
@@ -339,6 +347,9 @@ def _train(cfg: DictConfig, *, progress: bool | None) -> dict[str, Any]:
         progress=progress,
     )
     hook.register(trainer)
+    online = online_collection(cfg, run, action_spec, evaluation=hook, progress=progress)
+    if online is not None:
+        online.register(trainer)
     resumed_at = None
     if resume_state is not None:
         trainer.load_state_dict(resume_state)
@@ -401,6 +412,9 @@ def _train(cfg: DictConfig, *, progress: bool | None) -> dict[str, Any]:
     evaluations = trainer.records.get("evaluations", [])
     plot_evaluations(evaluations, run_dir / "eval.png")
     files["eval_plot"] = "eval.png"
+    if "online" in trainer.records:
+        plot_online(trainer.records["online"], evaluations, run_dir / "online.png")
+        files["online_plot"] = "online.png"
     if cfg.eval.imagined_video:
         _imagined_video(cfg, run, run_dir / "imagined.mp4", logger=trainer.logger, step=trainer.update)
         files["imagined_video"] = "imagined.mp4"
@@ -417,6 +431,7 @@ def _train(cfg: DictConfig, *, progress: bool | None) -> dict[str, Any]:
         "last_losses": last,
         "handovers": trainer.handover_log,
         "notes": trainer.records.get("notes", []),
+        **({"online": trainer.records["online"]} if "online" in trainer.records else {}),
         "train_time_s": trainer.train_time_s,
         "wall_time_s": time.perf_counter() - started,
         "resumed_at_update": resumed_at,

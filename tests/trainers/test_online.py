@@ -1,0 +1,202 @@
+"""The online phase: offline pretraining -> online finetuning on another task, exact resume mid-online, the buffer
+growing by exactly the collected frames, the BAN and codebook untouched, and DreamerV2 opening no source clips."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+
+from veorl_torchrl.config import ConfigError
+from veorl_torchrl.data.dataset_dir import episode_path
+from veorl_torchrl.data.episodes import read_episode
+from veorl_torchrl.trainers.online import online_phases
+from veorl_torchrl.trainers.stages import Phase
+
+ONLINE = ("online.enabled=true", "online.rounds=3", "online.model_updates=2", "online.policy_updates=2")
+QUIET = ("eval.record=0", "eval.imagined_video=false", "eval.max_steps=20", "online.max_steps=20")
+
+
+@pytest.fixture(scope="module")
+def synthetic(tmp_path_factory) -> dict[str, Path]:
+    """A tiny synthetic target set (random policy, 6 episodes) and source set, 32 px."""
+    from veorl_torchrl.collection.collect import CollectConfig, collect_dataset
+    from veorl_torchrl.collection.source_set import SourceSetConfig, build_source_set
+
+    root = tmp_path_factory.mktemp("online")
+    collect_dataset(
+        CollectConfig(env="synthetic/reach", recipe="random", episodes=6, out_dir=str(root / "t"), image_size=32),
+        progress=False,
+    )
+    build_source_set(
+        SourceSetConfig(benchmark="synthetic", clips=6, out_dir=str(root / "s"), image_size=32), progress=False
+    )
+    return {"target": root / "t", "source": root / "s", "root": root}
+
+
+@pytest.fixture
+def config(compose, synthetic):
+    def make(run_dir: Path, *extra: str, env: str = "synthetic_reach"):
+        return compose(
+            f"env={env}",
+            "preset=debug",
+            "env.image_size=32",
+            f"data.target_dir={synthetic['target']}",
+            f"data.source_dir={synthetic['source']}",
+            f"run_dir={run_dir}",
+            *QUIET,
+            *extra,
+        )
+
+    return make
+
+
+def _modules(run_dir: Path) -> dict:
+    return torch.load(run_dir / "checkpoint.pt", weights_only=True)["modules"]
+
+
+def test_online_phases_interleave_rounds_and_mark_their_starts():
+    phases, starts = online_phases(3, 5, 7)
+    assert phases == [Phase("world_model", 5), Phase("policy", 7)] * 3 and starts == [0, 2, 4]
+    phases, starts = online_phases(2, 0, 4)  # no world-model finetuning: each round is its policy phase
+    assert phases == [Phase("policy", 4)] * 2 and starts == [0, 1]
+
+
+def test_offline_pretraining_then_online_finetuning_on_another_task(config, tmp_path):
+    from veorl_torchrl.trainers.run import train
+
+    pretrained = tmp_path / "pretrained"
+    assert train(config(pretrained))["status"] == "finished"  # offline, on synthetic/reach
+    before = _modules(pretrained)
+
+    finetuned = tmp_path / "finetuned"
+    offline_off = ("schedule.ban_updates=0", "schedule.world_model_updates=0", "schedule.policy_updates=0")
+    metrics = train(
+        config(finetuned, *ONLINE, *offline_off, f"init.from_run={pretrained}", env="synthetic_reach_sparse")
+    )
+    assert metrics["status"] == "finished" and metrics["env"] == "synthetic/reach-sparse"
+    assert metrics["stage_updates"] == {"ban": 0, "world_model": 6, "policy": 6}
+    assert any(note.startswith("loaded ") and str(pretrained) in note for note in metrics["notes"])
+    online = metrics["online"]
+    assert online["episodes"] == 3 and online["env_steps"] == sum(online["lengths"]) == 60
+    # every episode is on disk, in the episode layout, with the steps the record says
+    for k, length in enumerate(online["lengths"]):
+        episode = read_episode(episode_path(finetuned / "online", k))
+        assert episode["image"].shape == (length + 1, 32, 32, 3) and episode["action"].shape == (length + 1, 2)
+        assert not episode["action"][0].any() and episode["is_first"][0] and episode["is_last"][-1]
+    assert (finetuned / "online.png").is_file() and metrics["files"]["online_plot"] == "online.png"
+    # the finetuned evaluations carry the env steps they were made at (the learning curve's x axis)
+    assert [e["env_steps"] for e in metrics["evaluations"]][-1] == 60
+    after = _modules(finetuned)
+    ban = [k for k in before["world_model"] if k.startswith("ban.")]
+    assert ban and all(torch.equal(before["world_model"][k], after["world_model"][k]) for k in ban)  # BAN frozen
+    trunk = [k for k in before["world_model"] if k.startswith("trunk.")]
+    assert any(not torch.equal(before["world_model"][k], after["world_model"][k]) for k in trunk)  # trunk trained
+    assert any(not torch.equal(before["actor"][k], after["actor"][k]) for k in before["actor"])
+
+
+def test_resume_mid_online_equals_straight_through(config, tmp_path):
+    from veorl_torchrl.trainers.run import train
+
+    straight = train(config(tmp_path / "straight", *ONLINE))
+    run_dir = tmp_path / "resumed"
+    offline_updates = 12  # preset=debug: 4 + 4 + 4
+    stopped = train(config(run_dir, *ONLINE, f"stop_after={offline_updates + 5}"))  # inside the second round
+    assert stopped["status"] == "stopped"
+    assert len(list((run_dir / "online" / "episodes").glob("*.npz"))) == 2  # two rounds started
+    resumed = train(config(run_dir, *ONLINE))
+    assert resumed["resumed_at_update"] == offline_updates + 5
+    assert resumed["online"] == straight["online"]
+    assert resumed["final_eval"] == straight["final_eval"]
+    a, b = _modules(tmp_path / "straight"), _modules(run_dir)
+    for name in a:
+        for key in a[name]:
+            assert torch.equal(a[name][key], b[name][key]), (name, key)
+
+
+def test_the_buffer_grows_by_exactly_the_collected_frames(config, tmp_path):
+    from veorl_torchrl.trainers.build import build_run, check_inputs
+    from veorl_torchrl.trainers.online import online_collection
+    from veorl_torchrl.trainers.run import eval_env_factory
+
+    cfg = config(tmp_path / "run", *ONLINE)
+    run = build_run(cfg, check_inputs(cfg, progress=False))
+    offline_rows = run.caches["target"].data.shape[0]
+    assert len(run.online_data) == offline_rows
+    env = eval_env_factory(cfg)()
+    collection = online_collection(cfg, run, env.action_spec.clone(), progress=False)
+    env.close()
+
+    class Trainer:  # what the hook reads of a trainer
+        records: dict = {}
+
+    collection.trainer = Trainer()
+    before = run.online_data.storage[:offline_rows].clone()
+    for _ in range(2):
+        rows = len(run.online_data)
+        info = collection.collect_one()
+        assert len(run.online_data) - rows == info["length"] + 1  # its transitions plus the reset frame
+    collection.close()
+    assert torch.equal(run.online_data.storage[:offline_rows]["pixels"], before["pixels"])  # nothing overwritten
+    added = run.online_data.storage[offline_rows : len(run.online_data)]
+    first = read_episode(episode_path(tmp_path / "run" / "online", 0))
+    n = first["image"].shape[0]
+    assert np.array_equal(added["pixels"][:n].permute(0, 2, 3, 1).numpy(), first["image"])
+    assert added["is_init"][0] and added["is_init"][n] and not added["is_init"][1:n].any()
+    assert (added["episode"][:n] == added["episode"][0]).all() and added["episode"][n] == added["episode"][0] + 1
+    sample = run.buffers["target"].sample()  # the target buffer samples the grown storage
+    assert sample.shape == (cfg.data.batch_size, cfg.data.batch_length)
+
+
+def test_dreamerv2_online_opens_no_source_clips(config, tmp_path):
+    from veorl_torchrl.trainers.run import train
+
+    cfg = config(tmp_path / "run", *ONLINE, "algorithm=dreamerv2", "data.source_dir=/no/such/source/clips")
+    metrics = train(cfg)
+    assert metrics["status"] == "finished" and metrics["online"]["episodes"] == 3
+
+
+@pytest.mark.parametrize(
+    ("overrides", "message"),
+    [
+        (("algorithm.world_model.cached_labels=true",), r"cached_labels=false"),
+        (("online.buffer_start=empty",), r"online\.buffer_start=empty trains only on the online episodes"),
+        (("init.from_run=/a", "init.ban_from=/b"), r"set one of them"),
+        (("eval.max_steps=null", "online.max_steps=null"), r"set online\.max_steps"),
+        (("online.exploration=wild",), r"online\.exploration='wild' is not allowed"),
+    ],
+)
+def test_online_settings_that_cannot_work_are_refused(config, tmp_path, overrides, message):
+    with pytest.raises(ConfigError, match=message):
+        config(tmp_path / "run", *ONLINE, *overrides)
+
+
+def test_a_pretrained_run_of_other_sizes_is_refused_naming_the_entry(config, tmp_path):
+    from veorl_torchrl.trainers.run import train
+
+    pretrained = tmp_path / "pretrained"
+    assert train(config(pretrained, "stop_after=1"))["status"] == "stopped"
+    with pytest.raises(ConfigError, match=r"init\.from_run=.*world_model\..* has shape .* there and shape .* here"):
+        train(config(tmp_path / "other", *ONLINE, "model.deter_dim=24", f"init.from_run={pretrained}"))
+    with pytest.raises(FileNotFoundError, match=r"init\.from_run='/no/such/run': no checkpoint there"):
+        train(config(tmp_path / "missing", *ONLINE, "init.from_run=/no/such/run"))
+
+
+def test_exploration_noise_changes_the_action_and_is_refused_out_of_range():
+    from veorl_torchrl.modules import LatentActor, make_world_model
+    from veorl_torchrl.modules.acting_policy import VeoRLActingPolicy
+
+    wm = make_world_model(action_dim=2, image_size=32, cnn_depth=4, deter_dim=8, hidden_dim=8, stoch_dim=4, units=8)
+    actor = LatentActor(wm.trunk.feature_dim, wm.ban.code_dim, 2, units=8)
+    td = VeoRLActingPolicy(wm, actor).initial_state([5])
+    td["pixels"] = torch.zeros(5, 3, 32, 32, dtype=torch.uint8)
+    td["is_init"] = torch.ones(5, 1, dtype=torch.bool)
+    torch.manual_seed(0)
+    plain = VeoRLActingPolicy(wm, actor, deterministic=True)(td.clone())["action"]
+    noisy = VeoRLActingPolicy(wm, actor, deterministic=True, noise=0.5)(td.clone())
+    assert not torch.allclose(noisy["action"], plain)
+    assert torch.equal(noisy["next", "veorl_state", "prev_action"], noisy["action"])  # the model sees what was done
+    with pytest.raises(ValueError, match="noise=-1"):
+        VeoRLActingPolicy(wm, actor, noise=-1.0)
