@@ -248,6 +248,8 @@ def validate(cfg: DictConfig) -> None:
             raise ConfigError(f"{path}={value} must be >= 0.")
     _validate_kl_settings(cfg)
     _validate_online(cfg)
+    if cfg.stop_after is not None and cfg.stop_after < 0:
+        raise ConfigError(f"stop_after={cfg.stop_after} must be >= 0 (updates in all), or null to run to the end.")
     if not 0.0 <= cfg.model.code_usage_decay < 1.0:
         raise ConfigError(
             f"model.code_usage_decay={cfg.model.code_usage_decay} must be in [0, 1) (the usage average's decay per "

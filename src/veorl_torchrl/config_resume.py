@@ -12,15 +12,16 @@ from typing import Any
 __all__ = ["RESUMABLE_FIELDS", "config_diff", "schema_defaults"]
 
 
-# Fields that may differ between a checkpoint and the run that resumes it (they do not change what is trained).
-# (threads and device may change float rounding, nothing else; run_dir may move.)
-# Config fields a resume may change (every other difference is refused): bookkeeping, where things live, the
-# learning rates (applied to the resumed optimizers), the divergence guard, and the evaluation's interval and videos.
+# Config fields a resume may change (every other difference is refused): bookkeeping, where things live (threads and
+# device may change float rounding, nothing else), the learning rates (applied to the resumed optimizers), the
+# divergence guard, and the evaluation's interval and videos.
 RESUMABLE_FIELDS = (
     "logger",
     "checkpoint",
     "stop_after",
     "data.cache_dir",
+    "data.target_dir",  # where the data lives may change (moved, or the same folder spelled otherwise): the
+    "data.source_dir",  # data fingerprint in the checkpoint checks that the files are the same
     "eval.record",
     "eval.interval",
     "eval.imagined_video",

@@ -178,3 +178,58 @@ def test_divergence_reaches_the_command_line_as_one_line(train_debug, tmp_path, 
     err = capsys.readouterr().err.strip()
     assert "\nveorl train: training diverged at update " in f"\n{err}" and "Traceback" not in err
     assert "loss step 'value'" in err and "optim.value_lr=10000" in err and "diverged.json" in err
+
+
+def test_a_moved_data_folder_resumes_when_its_files_are_the_same(compose, data, tmp_path):
+    import shutil
+
+    from veorl_torchrl.trainers.run import train
+
+    target = tmp_path / "target"
+    shutil.copytree(data["target"], target)  # copy2: same names, sizes and modification times
+
+    def cfg(target_dir, *extra):
+        return compose(
+            "preset=debug",
+            f"data.target_dir={target_dir}",
+            f"data.source_dir={data['source']}",
+            f"run_dir={tmp_path / 'run'}",
+            "eval.record=0",
+            "eval.imagined_video=false",
+            *extra,
+        )
+
+    assert train(cfg(data["target"], "stop_after=3"))["status"] == "stopped"
+    metrics = train(cfg(target))  # another path, the same files: the fingerprint says so
+    assert metrics["status"] == "finished" and metrics["resumed_at_update"] == 3
+
+
+def test_a_lone_previous_checkpoint_is_not_overwritten_by_starting_over(config, tmp_path):
+    from veorl_torchrl.config import ConfigError
+    from veorl_torchrl.trainers.run import train
+
+    run_dir = tmp_path / "run"
+    assert train(config(run_dir, "stop_after=7"))["status"] == "stopped"
+    os.remove(run_dir / "checkpoint.pt")
+    kept = previous_checkpoint(run_dir / "checkpoint.pt").read_bytes()
+    with pytest.raises(ConfigError, match=r"holds checkpoint\.prev\.pt but no checkpoint\.pt: to resume from it, mv "):
+        train(config(run_dir))
+    assert previous_checkpoint(run_dir / "checkpoint.pt").read_bytes() == kept
+
+
+def test_data_of_another_env_is_noted(compose, data, tmp_path):
+    from veorl_torchrl.trainers.run import train
+
+    cfg = compose(
+        "preset=debug",
+        "env=metaworld_drawer_open",  # the data was collected in button-press: the same 4-d actions
+        "env.image_size=32",
+        f"data.target_dir={data['target']}",
+        f"data.source_dir={data['source']}",
+        f"run_dir={tmp_path / 'run'}",
+        "eval.record=0",
+        "eval.imagined_video=false",
+        "stop_after=0",
+    )
+    with pytest.warns(UserWarning, match=r"collected in 'metaworld/button-press', but the run evaluates in"):
+        train(cfg)

@@ -11,6 +11,7 @@ re-exported here.
 
 from __future__ import annotations
 
+import warnings
 from collections.abc import Iterator
 from contextlib import contextmanager
 from dataclasses import dataclass, field
@@ -288,6 +289,24 @@ def data_notes(caches: dict[str, DatasetCache], *, max_names: int = 3) -> list[s
     return notes
 
 
+def env_notes(env_name: str, caches: dict[str, DatasetCache]) -> list[str]:
+    """A note (and a warning) when the target data was collected in another env than ``env.name``, the env the
+    run evaluates in: on purpose for a finetuning on another task, a mistake otherwise (same action size, so
+    nothing else catches it)."""
+    cache = caches.get("target")
+    metadata = (cache.metadata or {}) if cache is not None else {}
+    collected = metadata.get("env") or (metadata.get("config") or {}).get("env")
+    if collected is None or collected == env_name:
+        return []
+    note = (
+        f"the target data (data.target_dir) was collected in {collected!r}, but the run "
+        f"evaluates in env.name={env_name!r}: intended for a finetuning on another task; otherwise point "
+        "data.target_dir to data of that env."
+    )
+    warnings.warn(note, stacklevel=2)
+    return [note]
+
+
 def check_env_actions(env, space: ActionSpace, env_name: str) -> None:
     """Refuse an env whose action size differs from the dataset's."""
     shape = env.action_spec.shape
@@ -328,7 +347,7 @@ def build_run(cfg: DictConfig, caches: dict[str, DatasetCache], *, load_init: bo
         device=device,
     )
     stages = build_stages(cfg.algorithm, cfg.data, models, losses)
-    notes = data_notes(caches)
+    notes = data_notes(caches) + env_notes(cfg.env.name, caches)
     if cfg.init.ban_from is not None and load_init:
         notes.append(load_ban(models.world_model, cfg.init.ban_from))
     schedule, round_starts = add_online_rounds(build_schedule(cfg.schedule, cfg.init, baseline=baseline), cfg.online)

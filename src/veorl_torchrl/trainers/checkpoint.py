@@ -139,7 +139,11 @@ def _unreadable(path: Path, err: BaseException) -> CheckpointCorrupt:
 
 
 def load_checkpoint(
-    path: str | os.PathLike, config: dict | None = None, *, ignore: tuple[str, ...] = RESUMABLE_FIELDS
+    path: str | os.PathLike,
+    config: dict | None = None,
+    *,
+    ignore: tuple[str, ...] = RESUMABLE_FIELDS,
+    fix: str = "Resume with the same settings, or start a new run in another run_dir.",
 ) -> dict[str, Any]:
     """Load a checkpoint with ``weights_only=True``; if ``config`` is given, refuse one written with another
     (fields under ``ignore`` may differ).
@@ -163,7 +167,6 @@ def load_checkpoint(
         if diff:
             lines = "\n".join(f"  {k}: checkpoint {a!r}, now {b!r}" for k, (a, b) in diff.items())
             raise CheckpointMismatch(
-                f"checkpoint {path} was written with another config; these fields differ:\n{lines}\n"
-                "Resume with the same settings, or start a new run in another run_dir."
+                f"checkpoint {path} was written with another config; these fields differ:\n{lines}\n{fix}"
             )
     return state

@@ -39,7 +39,7 @@ from veorl_torchrl.envs.registry import env_config, make_torchrl_env
 from veorl_torchrl.modules.acting_policy import VeoRLActingPolicy
 from veorl_torchrl.trainers.build import BAN_GATE, Run, build_run, check_env_actions, check_inputs, is_baseline
 from veorl_torchrl.trainers.build_optimizers import LEARNING_RATES, resume_learning_rates
-from veorl_torchrl.trainers.checkpoint import load_checkpoint
+from veorl_torchrl.trainers.checkpoint import load_checkpoint, previous_checkpoint
 from veorl_torchrl.trainers.data_binding import DATA_RECORD, data_changes, data_record, saved_data_record
 from veorl_torchrl.trainers.divergence import DivergenceGuard, TrainingDiverged
 from veorl_torchrl.trainers.evaluation import EPISODE_LISTS, imagined_rollout_frames
@@ -220,6 +220,12 @@ def prepare_run(
     run_dir = Path(cfg.run_dir)
     checkpoint = run_dir / CHECKPOINT
     resume_state = None
+    previous = previous_checkpoint(checkpoint)
+    if resuming and not checkpoint.exists() and previous.exists():  # starting over would overwrite the fallback
+        raise ConfigError(
+            f"run_dir={str(run_dir)!r} holds {previous.name} but no {CHECKPOINT}: to resume from it, "
+            f"mv {previous} {checkpoint}; to start over, delete {previous} (or choose another run_dir)."
+        )
     if resuming and checkpoint.exists():
         if not cfg.checkpoint.resume:
             raise FileExistsError(
@@ -445,7 +451,8 @@ def evaluate_checkpoint(cfg: DictConfig | dict, *, checkpoint: str | None = None
     """Evaluate the actor of a run's checkpoint (``<run_dir>/checkpoint.pt`` by default); writes ``out`` JSON."""
     cfg, run, make_env, action_spec, _ = prepare_run(cfg, resuming=False)
     path = Path(checkpoint) if checkpoint else Path(cfg.run_dir) / CHECKPOINT
-    state = load_checkpoint(path, as_dict(cfg), ignore=(*RESUMABLE_FIELDS, "eval"))  # eval.* may differ
+    fix = "Evaluate with the overrides the run was trained with (its config.yaml); only eval.* may differ."
+    state = load_checkpoint(path, as_dict(cfg), ignore=(*RESUMABLE_FIELDS, "eval"), fix=fix)  # eval.* may differ
     for name, module in run.modules().items():
         module.load_state_dict(state["modules"][name])
     policy = VeoRLActingPolicy(run.world_model, run.actor, deterministic=True, action_spec=action_spec)
