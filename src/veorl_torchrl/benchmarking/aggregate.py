@@ -5,7 +5,9 @@ plots.
 reference policies of ``veorl reference`` included; the world model's return for the evaluation episodes and the
 target dataset's statistics where known), :func:`aggregate` summarises them per (algorithm, task),
 :func:`permutation_tests` compares every two rows of a task episode by episode, and :func:`write_results` writes
-``results.csv``, ``episodes.csv``, ``results.json``, ``results.md``, ``results.png`` and ``learning_curves.png``.
+``results.csv``, ``episodes.csv``, ``results.json``, ``results.md``, ``results.png`` and ``learning_curves.png``;
+where runs have an online phase, also the learning curves against online env steps
+(:mod:`~veorl_torchrl.benchmarking.online_curves`: ``online_curves.csv``, ``.md``, ``.png``).
 
 The spread is over seeds (one number per run: its final evaluation's success rate or mean return): the sample
 standard deviation (``ddof=1``; 0 with one seed) and a percentile bootstrap interval of the mean over seeds
@@ -311,6 +313,7 @@ def _markdown(
     n_permutations: int = 10000,
     seed: int = 0,
     kept: int = 0,
+    online: bool = False,
 ) -> str:
     level = f"{100 * ci:g}%"
     lines = [
@@ -353,6 +356,9 @@ def _markdown(
     if kept:
         lines += ["", f"{kept} runs are read back from the previous aggregate of this folder (results.json and "
                       "episodes.csv; their run folders are not here): learning_curves.png is not redrawn."]  # fmt: skip
+    if online:
+        lines += ["", "Online finetuning: success rate and return against the online env steps, over seeds, in "
+                      "online_curves.md (.csv, .png)."]  # fmt: skip
     if tests:
         lines += _permutation_markdown(tests, n_permutations=n_permutations, seed=seed)
     return "\n".join(lines) + "\n"
@@ -491,7 +497,9 @@ def write_results(
     ``seed`` seeds the bootstrap and the permutation tests (:func:`permutation_tests`, ``n_permutations`` random
     relabellings). With ``keep_saved``, the runs of the previous aggregate in ``results_dir``
     (:func:`saved_results`) that have no finished run folder under ``out_dir`` are kept; they have no evaluation
-    history, so ``learning_curves.png`` is then left as it is (and not among the paths returned).
+    history, so ``learning_curves.png`` is then left as it is (and not among the paths returned). Runs with an
+    online phase add ``online_curves.csv``, ``online_curves.md`` and ``online_curves.png``
+    (:func:`~veorl_torchrl.benchmarking.online_curves.write_online_curves`) and a line in ``results.md``.
 
     Raises:
         FileNotFoundError: no finished run under ``<out_dir>/runs`` (nor, with ``keep_saved``, a saved one).
@@ -519,9 +527,12 @@ def write_results(
     payload = {"protocol": name, "ci": ci, "n_boot": n_boot, "bootstrap_seed": seed, "eval_seeds_note": note,
                "results": table, "runs": runs, "gated": gated, "references": references,
                "n_permutations": n_permutations, "permutation_seed": seed, "permutation_tests": tests}  # fmt: skip
+    from veorl_torchrl.benchmarking.online_curves import write_online_curves  # it imports this module
+
+    online = write_online_curves(out_dir, results_dir, n_boot=n_boot, seed=seed, ci=ci)
     markdown = _markdown(table, name=name, note=note, n_boot=n_boot, ci=ci, datasets=datasets, gated=gated,
                          references=references, tests=tests, n_permutations=n_permutations, seed=seed,
-                         kept=len(kept))  # fmt: skip
+                         kept=len(kept), online=bool(online))  # fmt: skip
     paths = {
         "results.csv": write_text_atomic(results_dir / "results.csv", _csv(RESULT_COLUMNS, table)),
         "episodes.csv": write_text_atomic(results_dir / "episodes.csv", _csv(EPISODE_COLUMNS, _episode_rows(rows))),
@@ -531,4 +542,4 @@ def write_results(
     }
     if not kept:
         paths["learning_curves.png"] = _plot_learning_curves(rows, results_dir / "learning_curves.png", datasets)
-    return paths
+    return {**paths, **online}

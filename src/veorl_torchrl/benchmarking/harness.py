@@ -12,6 +12,12 @@ Running the same protocol into the same folder again resumes: finished runs (``m
 ``finished``) are skipped, unfinished ones continue from their checkpoint (the train command resumes by itself),
 failed ones are tried again. Dataset builds resume or skip completed work by themselves.
 
+A run on a ``pretrained_on`` task (:mod:`veorl_torchrl.benchmarking.protocol`) starts from its pretraining run
+(``init.from_run``, set by :func:`~veorl_torchrl.benchmarking.protocol.expand`): it is launched only once that run
+has finished (with ``--workers N``, the other runs go on meanwhile; a free slot takes the first run in
+:func:`expand` order whose pretraining run is done), and when the pretraining run failed, stopped or was gated it
+is not run at all: its record has status ``skipped`` and the reason. Running the protocol again tries it again.
+
 Command line: ``veorl benchmark <protocol name or path> [--out DIR] [--workers N] [--dry-run] [--aggregate-only]``
 (:func:`main`).
 """
@@ -27,7 +33,7 @@ import sys
 import threading
 import time
 from collections.abc import Sequence
-from concurrent.futures import ThreadPoolExecutor, as_completed
+from concurrent.futures import FIRST_COMPLETED, Future, ThreadPoolExecutor, wait
 from pathlib import Path
 from typing import Any
 
@@ -183,20 +189,22 @@ def _record(spec: RunSpec, status: str, **extra: Any) -> dict[str, Any]:
 
 
 def _summary(protocol: Protocol, records: list[dict[str, Any]]) -> str:
-    statuses = ("finished", "gated", "stopped", "failed", "planned")
+    statuses = ("finished", "gated", "stopped", "failed", "planned", "skipped")
     count = {s: sum(r["status"] == s for r in records) for s in statuses}
-    skipped = sum(r["skipped"] for r in records)
+    skipped = sum(r["skipped"] and r["status"] != "skipped" for r in records)
     text = (
         f"benchmark {protocol.name}: {len(records)} runs: {count['finished']} finished, {count['gated']} stopped "
         f"at the BAN gate ({skipped} of them skipped: done before), {count['stopped']} stopped, "
         f"{count['failed']} failed"
     )
+    if count["skipped"]:
+        text += f", {count['skipped']} not run (their pretraining run did not finish)"
     if count["planned"]:
         text += f", {count['planned']} to run"
     lines = [text + "."]
-    lines += [f"  failed: {r['algorithm']}/{r['task']}/seed{r['seed']}: {r['reason']}" for r in records
-              if r["status"] == "failed"]  # fmt: skip
-    if count["stopped"] or count["failed"]:
+    lines += [f"  {r['status']}: {r['algorithm']}/{r['task']}/seed{r['seed']}: {r['reason']}" for r in records
+              if r["status"] in ("failed", "skipped")]  # fmt: skip
+    if count["stopped"] or count["failed"] or count["skipped"]:
         lines.append("Run the same command again to resume (finished runs are kept).")
     return "\n".join(lines)
 
@@ -221,9 +229,11 @@ def run_protocol(
 
     Returns one record per run, in :func:`expand` order: ``algorithm``, ``task``, ``seed``, ``run_dir``, ``log``,
     ``status`` (``finished``; ``gated``: stopped by the BAN gate after stage 1; ``stopped``: ended without
-    finishing, e.g. ``stop_after``; ``failed``: nonzero exit or a missing dataset; ``planned``: dry run),
-    ``skipped`` (finished before this call), ``returncode``, ``wall_s``, ``reason``. A failed run does not stop
-    the others.
+    finishing, e.g. ``stop_after``; ``failed``: nonzero exit or a missing dataset; ``planned``: dry run;
+    ``skipped``: not run, because its pretraining run (``init.from_run``) did not finish), ``skipped`` (not
+    launched by this call: finished or gated before it, or status ``skipped``), ``returncode``, ``wall_s``,
+    ``reason``. A failed run does not stop the others (but skips the runs pretrained on it). A run on a
+    ``pretrained_on`` task starts only after its pretraining run finished.
 
     Raises:
         ProtocolMismatch: ``out_dir`` holds another protocol's runs.
@@ -238,6 +248,8 @@ def run_protocol(
     builds, specs = datasets(protocol, out_dir), expand(protocol, out_dir)
     before = {spec: run_status(spec.run_dir) for spec in specs}  # read once: finished / gated runs are skipped
     done = {spec: before[spec] in DONE_STATUSES for spec in specs}
+    by_dir = {spec.run_dir: spec for spec in specs}
+    pretraining = {spec: by_dir[spec.pretrained_run] for spec in specs if spec.pretrained_run in by_dir}
 
     if dry_run:
         print(f"# benchmark {protocol.name} into {out_dir} ({len(specs)} runs, {threads} threads each)")
@@ -249,6 +261,9 @@ def run_protocol(
                 print(f"# {before[spec]}, skipped: {spec.run_dir}")
                 records.append(_record(spec, before[spec], skipped=True))
             else:
+                first = pretraining.get(spec)
+                if first is not None and not done[first]:
+                    print(f"# after {first.run_dir} has finished (init.from_run):")
                 print(shlex.join(train_command(spec, threads, launcher)))
                 records.append(_record(spec, "planned"))
         print(_summary(protocol, records))
@@ -300,16 +315,55 @@ def run_protocol(
                disable=not progress, dynamic_ncols=True)  # fmt: skip
     failed = len(pending) - len(runnable)
     bar.update(failed)
+
+    def startable(spec: RunSpec) -> bool | None:
+        """True: its pretraining run (if any) finished; None: that run is still to come; False: it will not."""
+        first = pretraining.get(spec)
+        if first is None:
+            return True
+        record = records_by_spec.get(first)
+        return None if record is None else record["status"] == "finished"
+
+    def skip(spec: RunSpec) -> None:
+        first = pretraining[spec]
+        status, reason = records_by_spec[first]["status"], records_by_spec[first]["reason"]
+        why = {"gated": "was stopped at the BAN gate", "stopped": "ended without finishing", "skipped": "was not run"}
+        why = why.get(status, status)
+        records_by_spec[spec] = _record(
+            spec, "skipped", skipped=True,
+            reason=f"not run: its pretraining run {first.run_dir} {why}" + (f" ({reason})" if reason else ""),
+        )  # fmt: skip
+        bar.update(1)
+
+    waiting = list(runnable)  # in expand order: a free slot takes the first whose pretraining run is done
+    running: dict[Future, RunSpec] = {}
     try:
         with ThreadPoolExecutor(max_workers=workers, thread_name_prefix="veorl-run") as pool:
-            futures = {pool.submit(launch, spec): spec for spec in runnable}
             try:
-                for future in as_completed(futures):
-                    record = future.result()
-                    records_by_spec[futures[future]] = record
-                    failed += record["status"] == "failed"
-                    bar.set_postfix(failed=failed, refresh=False)
-                    bar.update(1)
+                while waiting or running:
+                    left = []
+                    for spec in waiting:  # pretraining runs come first in expand order: one pass settles chains
+                        ready = startable(spec)
+                        if ready is False:
+                            skip(spec)
+                        elif ready and len(running) < workers:
+                            running[pool.submit(launch, spec)] = spec
+                        else:
+                            left.append(spec)
+                    waiting = left
+                    if not running:  # nothing to wait for: what is left can never start
+                        for spec in waiting:
+                            reason = "not run: its pretraining run was not run"
+                            records_by_spec[spec] = _record(spec, "skipped", skipped=True, reason=reason)
+                            bar.update(1)
+                        break
+                    finished, _ = wait(running, return_when=FIRST_COMPLETED)
+                    for future in finished:
+                        record = future.result()
+                        records_by_spec[running.pop(future)] = record
+                        failed += record["status"] == "failed"
+                        bar.set_postfix(failed=failed, refresh=False)
+                        bar.update(1)
             except BaseException:
                 pool.shutdown(wait=False, cancel_futures=True)
                 processes.stop_all()

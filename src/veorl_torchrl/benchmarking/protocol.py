@@ -17,10 +17,31 @@ A protocol is a yaml file (``configs/protocol/<name>.yaml`` in the package's con
     eval_seeds_note: free text on how evaluation episodes are seeded
     references: [zero, random]       # optional: scripted reference policies (`veorl reference`) on every task x seed
 
-:func:`expand` turns a protocol into one :class:`RunSpec` per (seed, task, algorithm) and :func:`datasets` into
-the dataset builds the runs read; each reference becomes one more run per (seed, task) under the pseudo-algorithm
-name of :data:`REFERENCES` (``zero_action``, ``random_action``): ``veorl reference policy=<name>`` with the
-protocol's ``common`` overrides (the same config as the train runs, so the same evaluation episodes).
+Offline-to-online finetuning: a task may name another task of the protocol it starts from, and give overrides of
+its own train runs::
+
+    tasks:
+      handle-press: {env: metaworld_handle_press, target: [...], source: [...]}
+      soccer:
+        env: metaworld_soccer
+        pretrained_on: handle-press      # each run starts from the same algorithm and seed's run on handle-press
+        train: [online.enabled=true, online.rounds=8, schedule.world_model_updates=0, schedule.policy_updates=0]
+        # no target / source: the runs read handle-press's datasets (data.target_dir / data.source_dir)
+    scratch: [dreamerv2_scratch]         # optional: algorithms that run on a `pretrained_on` task from scratch
+
+A run on a ``pretrained_on`` task gets ``init.from_run=<run_dir of that algorithm and seed on the pretraining
+task>`` and runs only after that run finished (the harness waits for it; a pretraining run that failed, stopped or
+was gated skips its dependents), unless its algorithm is listed in ``scratch``: then it starts from scratch and
+depends on nothing. Every algorithm that is not ``scratch`` and runs on a ``pretrained_on`` task must run on the
+pretraining task too; chains (A -> B -> C) work, cycles are refused. A ``pretrained_on`` task that omits ``target``
+(or ``source``) reads the pretraining task's target (source) dataset, and builds none of its own. A task's
+``train`` overrides come after ``common`` and before the algorithm's.
+
+:func:`expand` turns a protocol into one :class:`RunSpec` per (seed, task, algorithm), every pretraining task's
+runs before those of the tasks pretrained on it, and :func:`datasets` into the dataset builds the runs read; each
+reference becomes one more run per (seed, task) under the pseudo-algorithm name of :data:`REFERENCES`
+(``zero_action``, ``random_action``): ``veorl reference policy=<name>`` with the protocol's ``common`` overrides
+(the same config as the train runs, so the same evaluation episodes).
 Paths are relative to the working directory, as everywhere in ``veorl``.
 """
 
@@ -48,6 +69,7 @@ __all__ = [
     "available_protocols",
     "config_dir",
     "data_root",
+    "data_task",
     "datasets",
     "expand",
     "load_protocol",
@@ -59,11 +81,11 @@ __all__ = [
     "target_dir",
 ]
 
-FIELDS = ("name", "algorithms", "tasks", "seeds", "common", "data_root", "eval_seeds_note", "references")
+FIELDS = ("name", "algorithms", "tasks", "seeds", "common", "data_root", "eval_seeds_note", "references", "scratch")
 REQUIRED = ("name", "algorithms", "tasks", "seeds")
-TASK_FIELDS = ("env", "target", "source", "algorithms")
+TASK_FIELDS = ("env", "target", "source", "algorithms", "train", "pretrained_on")
 # Set by the harness for each train run / dataset build; a protocol must not set them itself.
-TRAIN_KEYS = ("seed", "run_dir", "env", "data.target_dir", "data.source_dir", "threads")
+TRAIN_KEYS = ("seed", "run_dir", "env", "data.target_dir", "data.source_dir", "threads", "init.from_run")
 DATA_KEYS = ("out_dir",)
 REFERENCES = {"zero": "zero_action", "random": "random_action"}
 """The reference policies a protocol may list (``veorl reference policy=<key>``) -> their pseudo-algorithm name."""
@@ -81,9 +103,11 @@ class Task:
     """One task of a protocol: the train config's env option and the overrides that build its datasets."""
 
     env: str
-    target: list[str] = field(default_factory=list)
-    source: list[str] = field(default_factory=list)
+    target: list[str] | None = field(default_factory=list)  # None (pretrained_on only): the pretraining task's
+    source: list[str] | None = field(default_factory=list)  # None (pretrained_on only): the pretraining task's
     algorithms: list[str] | None = None  # the algorithms run on this task; None: all of the protocol's
+    train: list[str] = field(default_factory=list)  # overrides of this task's train runs (after common)
+    pretrained_on: str | None = None  # a task of the protocol whose runs this task's runs start from
 
 
 @dataclass
@@ -98,6 +122,37 @@ class Protocol:
     data_root: str | None = None
     eval_seeds_note: str = ""
     references: list[str] = field(default_factory=list)
+    scratch: list[str] = field(default_factory=list)  # algorithms run from scratch on pretrained_on tasks
+
+    def runs_on(self, algorithm: str, task: str) -> bool:
+        """Whether ``algorithm`` runs on ``task`` (the task's ``algorithms``, or all of them)."""
+        chosen = self.tasks[task].algorithms
+        return algorithm in self.algorithms and (chosen is None or algorithm in chosen)
+
+    def pretraining_task(self, algorithm: str, task: str) -> str | None:
+        """The task whose run (same algorithm and seed) a run of ``algorithm`` on ``task`` starts from: the
+        task's ``pretrained_on``, or None (no pretraining task, or an algorithm listed in ``scratch``)."""
+        if algorithm in self.scratch:
+            return None
+        return self.tasks[task].pretrained_on
+
+    def task_order(self) -> list[str]:
+        """The task names, every pretraining task before the tasks pretrained on it (otherwise as listed)."""
+        order: list[str] = []
+        visiting: set[str] = set()
+
+        def visit(name: str) -> None:
+            if name in order or name in visiting:  # done, or a cycle (refused by from_dict)
+                return
+            visiting.add(name)
+            before = self.tasks[name].pretrained_on
+            if before is not None and before in self.tasks:
+                visit(before)
+            order.append(name)
+
+        for name in self.tasks:
+            visit(name)
+        return order
 
     @classmethod
     def from_dict(cls, data: Any, *, where: str = "protocol") -> Protocol:
@@ -146,7 +201,9 @@ class Protocol:
         if not isinstance(note, str):
             raise ProtocolError(f"{where}: field 'eval_seeds_note' must be text; got {type(note).__name__}.")
         references = _references(data.get("references"), algorithms, where)
-        return cls(name, algorithms, tasks, list(seeds), common, data_root, note, references)
+        scratch = _scratch(data.get("scratch"), algorithms, tasks, where)
+        _check_pretraining(tasks, algorithms, scratch, where)
+        return cls(name, algorithms, tasks, list(seeds), common, data_root, note, references, scratch)
 
     def to_dict(self) -> dict[str, Any]:
         """Plain data (what :meth:`from_dict` reads back), in field order; ``references`` only when there are."""
@@ -161,6 +218,8 @@ class Protocol:
         }
         if self.references:  # absent otherwise, as in the protocol files saved before references existed
             out["references"] = list(self.references)
+        if self.scratch:  # likewise
+            out["scratch"] = list(self.scratch)
         return out
 
     def to_yaml(self) -> str:
@@ -178,6 +237,7 @@ class RunSpec:
     run_dir: Path
     overrides: tuple[str, ...]
     command: str = "train"
+    pretrained_run: Path | None = None  # the run folder it starts from (init.from_run): that run must finish first
 
 
 @dataclass(frozen=True)
@@ -258,8 +318,17 @@ def _task(value: Any, name: str, where: str) -> Task:
     if options.is_dir() and not (options / f"{env}.yaml").is_file():
         known = ", ".join(sorted(p.stem for p in options.glob("*.yaml")))
         raise ProtocolError(f"{where}: field '{name}.env': no env option {env!r} (known: {known}).")
-    target = _overrides(value.get("target"), f"{name}.target", where, reserved=DATA_KEYS, owner="the harness")
-    source = _overrides(value.get("source"), f"{name}.source", where, reserved=DATA_KEYS, owner="the harness")
+    pretrained_on = value.get("pretrained_on")
+    if pretrained_on is not None and (not isinstance(pretrained_on, str) or not pretrained_on):
+        raise ProtocolError(f"{where}: field '{name}.pretrained_on' must name a task of the protocol; got "
+                            f"{pretrained_on!r}.")  # fmt: skip
+    # a pretrained_on task without target / source reads the pretraining task's dataset (None)
+    inherit = pretrained_on is not None
+    target = None if inherit and value.get("target") is None else _overrides(
+        value.get("target"), f"{name}.target", where, reserved=DATA_KEYS, owner="the harness")  # fmt: skip
+    source = None if inherit and value.get("source") is None else _overrides(
+        value.get("source"), f"{name}.source", where, reserved=DATA_KEYS, owner="the harness")  # fmt: skip
+    train = _overrides(value.get("train"), f"{name}.train", where, reserved=TRAIN_KEYS, owner="the harness")
     chosen = value.get("algorithms")
     if chosen is not None and (
         not isinstance(chosen, list) or not chosen or any(not isinstance(a, str) for a in chosen)
@@ -268,13 +337,72 @@ def _task(value: Any, name: str, where: str) -> Task:
             f"{where}: field '{name}.algorithms' must be a non-empty list of algorithm names (or absent: all); "
             f"got {chosen!r}."
         )
-    return Task(env, target, source, None if chosen is None else list(chosen))
+    return Task(env, target, source, None if chosen is None else list(chosen), train, pretrained_on)
+
+
+def _scratch(value: Any, algorithms: dict[str, list[str]], tasks: dict[str, Task], where: str) -> list[str]:
+    if value is None:
+        return []
+    if not isinstance(value, list) or any(not isinstance(v, str) for v in value):
+        raise ProtocolError(f"{where}: field 'scratch' must be a list of algorithm names; got {value!r}.")
+    unknown = [v for v in value if v not in algorithms]
+    if unknown:
+        raise ProtocolError(f"{where}: field 'scratch' names {unknown}, which are not among the protocol's "
+                            f"algorithms ({', '.join(algorithms)}).")  # fmt: skip
+    if len(set(value)) != len(value):
+        raise ProtocolError(f"{where}: field 'scratch' lists an algorithm twice: {value!r}.")
+    if value and not any(t.pretrained_on is not None for t in tasks.values()):
+        raise ProtocolError(f"{where}: field 'scratch' lists {value}, but no task has 'pretrained_on' (scratch "
+                            "algorithms run without init.from_run on such tasks; elsewhere all runs do).")  # fmt: skip
+    return list(value)
+
+
+def _check_pretraining(
+    tasks: dict[str, Task], algorithms: dict[str, list[str]], scratch: list[str], where: str
+) -> None:
+    """``pretrained_on`` names another task, there is no cycle, and every algorithm that starts from a pretrained
+    run on a task runs on its pretraining task."""
+    for name, task in tasks.items():
+        if task.pretrained_on is None:
+            continue
+        if task.pretrained_on not in tasks:
+            raise ProtocolError(f"{where}: field 'tasks.{name}.pretrained_on' names {task.pretrained_on!r}, which is "
+                                f"not a task of the protocol ({', '.join(tasks)}).")  # fmt: skip
+        chain, current = [name], task.pretrained_on
+        while current is not None:
+            if current in chain:
+                cycle = " -> ".join([*chain[chain.index(current) :], current])
+                raise ProtocolError(f"{where}: field 'tasks.{name}.pretrained_on': the pretraining tasks form a "
+                                    f"cycle ({cycle}); a task cannot start from its own dependents.")  # fmt: skip
+            chain.append(current)
+            current = tasks[current].pretrained_on if current in tasks else None
+    for name, task in tasks.items():
+        if task.pretrained_on is None:
+            continue
+        before = tasks[task.pretrained_on]
+        pretrained = [a for a in (task.algorithms or algorithms) if a not in scratch]
+        missing = [a for a in pretrained if before.algorithms is not None and a not in before.algorithms]
+        if missing:
+            raise ProtocolError(
+                f"{where}: field 'tasks.{name}.pretrained_on': {missing} run on {name!r} from their run on "
+                f"{task.pretrained_on!r}, but do not run on {task.pretrained_on!r} (its algorithms: "
+                f"{', '.join(before.algorithms or [])}); add them there, leave them out of tasks.{name}.algorithms, "
+                "or list them in 'scratch' (no pretraining)."
+            )
 
 
 def _task_dict(task: Task) -> dict[str, Any]:
-    out: dict[str, Any] = {"env": task.env, "target": list(task.target), "source": list(task.source)}
+    out: dict[str, Any] = {"env": task.env}
+    if task.target is not None:  # None: the pretraining task's, as in the file
+        out["target"] = list(task.target)
+    if task.source is not None:
+        out["source"] = list(task.source)
     if task.algorithms is not None:
         out["algorithms"] = list(task.algorithms)
+    if task.train:
+        out["train"] = list(task.train)
+    if task.pretrained_on is not None:
+        out["pretrained_on"] = task.pretrained_on
     return out
 
 
@@ -324,15 +452,29 @@ def _source_key(overrides: list[str]) -> str:
     return f"{re.sub(r'[^A-Za-z0-9_.-]', '_', benchmark)}-{digest}"
 
 
+def data_task(protocol: Protocol, task: str, kind: str) -> str:
+    """The task whose ``kind`` (``target`` or ``source``) dataset ``task`` reads: itself, or for a
+    ``pretrained_on`` task without that field, its pretraining task's (following the chain)."""
+    seen = {task}
+    while getattr(protocol.tasks[task], kind) is None and protocol.tasks[task].pretrained_on is not None:
+        task = protocol.tasks[task].pretrained_on
+        if task in seen:  # a cycle (refused by from_dict)
+            raise ProtocolError(f"tasks.{task}.pretrained_on: the pretraining tasks form a cycle.")
+        seen.add(task)
+    return task
+
+
 def target_dir(protocol: Protocol, task: str, out_dir: str | os.PathLike) -> Path:
-    """The target dataset of ``task``: ``<data_root>/target/<task>``."""
-    return data_root(protocol, out_dir) / "target" / task
+    """The target dataset of ``task``: ``<data_root>/target/<task>`` (of the task it reads it from,
+    :func:`data_task`)."""
+    return data_root(protocol, out_dir) / "target" / data_task(protocol, task, "target")
 
 
 def source_dir(protocol: Protocol, task: str, out_dir: str | os.PathLike) -> Path:
     """The source clip set of ``task``: ``<data_root>/source/<benchmark>-<hash of its overrides>`` (tasks with
-    the same source overrides share one set)."""
-    return data_root(protocol, out_dir) / "source" / _source_key(protocol.tasks[task].source)
+    the same source overrides share one set; a task without ``source`` reads its pretraining task's)."""
+    owner = protocol.tasks[data_task(protocol, task, "source")]
+    return data_root(protocol, out_dir) / "source" / _source_key(owner.source or [])
 
 
 def quote(value: str) -> str:
@@ -343,19 +485,20 @@ def quote(value: str) -> str:
 
 
 def datasets(protocol: Protocol, out_dir: str | os.PathLike) -> list[DatasetSpec]:
-    """The dataset builds of a protocol, in task order: each task's target set, then each distinct source set."""
-    targets, sources = [], {}
-    for name, task in protocol.tasks.items():
-        folder = target_dir(protocol, name, out_dir)
-        targets.append(DatasetSpec("collect", folder, (*task.target, f"out_dir={quote(str(folder))}"), (name,)))
-        folder = source_dir(protocol, name, out_dir)
-        if folder in sources:
-            spec = sources[folder]
-            sources[folder] = DatasetSpec(spec.command, folder, spec.overrides, (*spec.tasks, name))
-        else:
-            overrides = (*task.source, f"out_dir={quote(str(folder))}")
-            sources[folder] = DatasetSpec("make-source", folder, overrides, (name,))
-    return [*targets, *sources.values()]
+    """The dataset builds of a protocol, in task order: each task's target set, then each distinct source set; a
+    task that reads its pretraining task's set (:func:`data_task`) is among the ``tasks`` of that build."""
+    builds: dict[str, dict[Path, DatasetSpec]] = {"target": {}, "source": {}}
+    for name in protocol.tasks:
+        for kind, command in (("target", "collect"), ("source", "make-source")):
+            folder = (target_dir if kind == "target" else source_dir)(protocol, name, out_dir)
+            spec = builds[kind].get(folder)
+            if spec is not None:
+                builds[kind][folder] = DatasetSpec(spec.command, folder, spec.overrides, (*spec.tasks, name))
+            else:
+                overrides = getattr(protocol.tasks[data_task(protocol, name, kind)], kind) or []
+                builds[kind][folder] = DatasetSpec(command, folder, (*overrides, f"out_dir={quote(str(folder))}"),
+                                                   (name,))  # fmt: skip
+    return [*builds["target"].values(), *builds["source"].values()]
 
 
 def _run_dir(out_dir: str | os.PathLike, algorithm: str, task: str, seed: int) -> Path:
@@ -377,33 +520,41 @@ def reference_runs(protocol: Protocol, out_dir: str | os.PathLike, policies: lis
     if unknown:
         raise ProtocolError(f"unknown reference policies {unknown}; known: {', '.join(REFERENCES)}.")
     return [_reference_spec(protocol, out_dir, task, seed, policy) for seed in protocol.seeds
-            for task in protocol.tasks for policy in policies]  # fmt: skip
+            for task in protocol.task_order() for policy in policies]  # fmt: skip
 
 
 def expand(protocol: Protocol, out_dir: str | os.PathLike) -> list[RunSpec]:
-    """Every run of the protocol, seed by seed (then task, then algorithm, then reference policy), so that an
-    interrupted benchmark has comparable results early. ``run_dir`` is ``<out_dir>/runs/<algorithm>/<task>/seed<k>``;
-    the overrides are ``common``, the algorithm's, then ``env``, ``seed``, ``data.target_dir``, ``data.source_dir``
-    and ``run_dir`` (for a reference run see :func:`reference_runs`).
+    """Every run of the protocol, seed by seed (then task, every pretraining task before the tasks pretrained on it
+    (:meth:`Protocol.task_order`), then algorithm, then reference policy), so that an interrupted benchmark has
+    comparable results early. ``run_dir`` is ``<out_dir>/runs/<algorithm>/<task>/seed<k>``; the overrides are
+    ``common``, the task's ``train``, the algorithm's, then ``env``, ``seed``, ``data.target_dir``,
+    ``data.source_dir``, ``init.from_run`` (a run on a ``pretrained_on`` task, unless its algorithm is ``scratch``:
+    the ``run_dir`` of the same algorithm and seed on the pretraining task, also its ``pretrained_run``) and
+    ``run_dir`` (for a reference run see :func:`reference_runs`).
     """
     runs = []
     for seed in protocol.seeds:
-        for task_name, task in protocol.tasks.items():
+        for task_name in protocol.task_order():
+            task = protocol.tasks[task_name]
             target = quote(str(target_dir(protocol, task_name, out_dir)))
             source = quote(str(source_dir(protocol, task_name, out_dir)))
             for algorithm, algorithm_overrides in protocol.algorithms.items():
-                if task.algorithms is not None and algorithm not in task.algorithms:
+                if not protocol.runs_on(algorithm, task_name):
                     continue
                 run_dir = _run_dir(out_dir, algorithm, task_name, seed)
+                before = protocol.pretraining_task(algorithm, task_name)
+                pretrained = None if before is None else _run_dir(out_dir, algorithm, before, seed)
                 overrides = (
                     *protocol.common,
+                    *task.train,
                     *algorithm_overrides,
                     f"env={task.env}",
                     f"seed={seed}",
                     f"data.target_dir={target}",
                     f"data.source_dir={source}",
+                    *([] if pretrained is None else [f"init.from_run={quote(str(pretrained))}"]),
                     f"run_dir={quote(str(run_dir))}",
                 )
-                runs.append(RunSpec(algorithm, task_name, seed, run_dir, overrides))
+                runs.append(RunSpec(algorithm, task_name, seed, run_dir, overrides, pretrained_run=pretrained))
             runs += [_reference_spec(protocol, out_dir, task_name, seed, policy) for policy in protocol.references]
     return runs
