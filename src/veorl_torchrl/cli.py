@@ -48,15 +48,69 @@ USAGE = (
 )
 
 
+OPTIONS = "--debug, --print-config, --config-dir DIR, --help"
+
 # Configs of the data and demo commands live in configs/commands/: a key such as collect's `env` would otherwise be
 # read as the `env` group of the training configs.
 COMMAND_CONFIGS = ("collect", "make_source", "demo")
 
 
 def _compose(directory: Path, name: str, overrides: list[str]):
+    """Hydra's composed config ``name`` with ``overrides``; an override hydra cannot parse, or an unknown key of a
+    command's own config (``collect``, ``make_source``, ``demo``), is a one-line :class:`ConfigError` naming it."""
     root = directory / "commands" if name in COMMAND_CONFIGS else directory
-    with initialize_config_dir(config_dir=str(root), version_base=None):
-        return compose(config_name=name, overrides=overrides)
+    try:
+        with initialize_config_dir(config_dir=str(root), version_base=None):
+            return compose(config_name=name, overrides=overrides)
+    except HydraException as err:
+        message = _syntax_error(overrides)
+        if message is None and name in COMMAND_CONFIGS:
+            message = override_error_message(err, keys=_key_tree(root / f"{name}.yaml"))
+        if message is None:
+            raise
+        raise ConfigError(message) from err
+
+
+def _key_tree(path: Path) -> dict:
+    """The keys of a command's yaml config (nested mappings; ``hydra`` and ``defaults`` left out)."""
+    try:
+        tree = OmegaConf.to_container(OmegaConf.load(path), resolve=False)
+    except Exception:  # noqa: BLE001 - the message then falls back to hydra's
+        return {}
+    return {k: v for k, v in tree.items() if k not in ("hydra", "defaults")} if isinstance(tree, dict) else {}
+
+
+def _syntax_error(overrides: list[str]) -> str | None:
+    """One line for the first override hydra's grammar cannot parse (its key, its value and the fix), or None."""
+    from hydra.core.override_parser.overrides_parser import OverridesParser
+
+    parser = OverridesParser.create()
+    for item in overrides:
+        try:
+            parser.parse_override(item)
+        except HydraException as err:
+            return _syntax_message(item, str(err).strip().splitlines()[0] if str(err).strip() else "")
+    return None
+
+
+def _syntax_message(item: str, reason: str) -> str:
+    key, sep, value = item.partition("=")
+    if not sep:
+        return (
+            f"{item!r} is not an override (hydra: {reason}); write key=value (e.g. seed=1), or see the keys with "
+            "--print-config."
+        )
+    if value.startswith("~"):
+        rest = value[1:].lstrip("/")
+        return (
+            f"{key}={value!r}: hydra's override grammar cannot read a '~' here, and veorl does not expand it; pass an "
+            f"absolute path or {key}=$HOME/{rest} (unquoted: the shell expands $HOME)."
+        )
+    quoted = f"\"{key}='{value}'\"" if "'" not in value else f"'{key}=\"{value}\"'"
+    return (
+        f"{key}={value!r}: hydra cannot parse this value ({reason}); quote it: {quoted} (the outer quotes keep the "
+        "shell from removing the inner ones)."
+    )
 
 
 def _split_options(args: list[str]) -> tuple[Path, bool, bool, list[str]]:
@@ -76,6 +130,12 @@ def _split_options(args: list[str]) -> tuple[Path, bool, bool, list[str]]:
             show = True
         elif arg in ("-h", "--help"):
             wants_help = True
+        elif arg.startswith("-"):
+            raise ConfigError(
+                f"{arg}: unknown option; the options are {OPTIONS}; everything else is an override key=value."
+            )
+        elif arg.lstrip("+~").startswith("="):
+            raise ConfigError(f"{arg!r}: the override has no key; write key=value, e.g. seed{arg.lstrip('+~')}.")
         else:
             rest.append(arg)
         i += 1
@@ -147,10 +207,33 @@ def _demo_configs(directory: Path, overrides: list[str]):
     return demo_cfg, train_cfg
 
 
+def _one_line_errors(parser):
+    """``parser`` (an argparse parser) with its errors as one line, ``<prog>: <message>; see <prog> --help``
+    (exit status 2, argparse's convention), without the usage block."""
+
+    def error(message: str):
+        parser.exit(2, f"{parser.prog}: {message}; see {parser.prog} --help\n")
+
+    parser.error = error
+    return parser
+
+
+def _folder_option(option: str, value: str | None) -> None:
+    """Refuse an output folder option (``--out``) that is a file, or lies under one, before any work."""
+    if value is None:
+        return
+    for path in (Path(value), *Path(value).parents):
+        if path.exists():
+            if not path.is_dir():
+                where = "is a file" if path == Path(value) else f"lies under the file {path}"
+                raise ConfigError(f"{option} {value!r} {where}; {option} must be a folder (created if missing).")
+            return
+
+
 def _analyze(args: list[str]) -> int:
     import argparse
 
-    parser = argparse.ArgumentParser(prog="veorl analyze", description=COMMANDS["analyze"][1])
+    parser = _one_line_errors(argparse.ArgumentParser(prog="veorl analyze", description=COMMANDS["analyze"][1]))
     parser.add_argument("run_dir", help="a run folder (with checkpoint.pt)")
     parser.add_argument("--out", help="output folder (default: the run folder)")
     parser.add_argument("--target-dir", help="the target dataset, if it moved since training")
@@ -158,6 +241,9 @@ def _analyze(args: list[str]) -> int:
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--chunk-length", type=int, default=4, help="actions per chunk of constant latent behaviour")
     options = parser.parse_args(args)
+    if options.chunk_length < 1:
+        raise ConfigError(f"--chunk-length {options.chunk_length}: expected an int >= 1 (the paper uses 4).")
+    _folder_option("--out", options.out)
     from veorl_torchrl.analysis.latent_behaviors import analyze_run
 
     summary = analyze_run(  # an error: one line from main
@@ -216,7 +302,8 @@ def instrument_lines(summary: dict) -> list[str]:
 
 def main(argv: list[str] | None = None) -> int:
     """``veorl <command> [options] [overrides ...]``; returns the exit status (0, 1 on an error, 2 for an unknown
-    command, 130 on Ctrl-C). An error is one line on stderr (:func:`describe_error`), with the traceback only for
+    command, 130 on Ctrl-C; a bad option of ``analyze`` or ``benchmark`` exits with 2 after one line, argparse's
+    convention). An error is one line on stderr (:func:`describe_error`), with the traceback only for
     ``--debug`` or ``HYDRA_FULL_ERROR=1``."""
     args = list(sys.argv[1:] if argv is None else argv)
     if not args or args[0] in ("-h", "--help", "help"):
@@ -243,9 +330,12 @@ def main(argv: list[str] | None = None) -> int:
 def _run(command: str, rest: list[str]) -> int:
     """Run ``command`` with its arguments (``--debug`` removed); errors propagate to :func:`main`."""
     if command == "benchmark":  # its own options (not hydra overrides)
-        from veorl_torchrl.benchmarking.harness import main as benchmark_main
+        from veorl_torchrl.benchmarking import harness
 
-        return benchmark_main(rest)
+        make_parser = getattr(harness, "_parser", None)
+        if make_parser is not None:  # a bad option: one line, then exit status 2 (argparse's convention)
+            _one_line_errors(make_parser()).parse_args(rest)
+        return harness.main(rest)
     if command == "analyze":
         return _analyze(rest)
     directory, show, wants_help, overrides = _split_options(rest)

@@ -28,12 +28,25 @@ __all__ = [
 ]
 
 
-def collect(cfg: DictConfig) -> dict:
-    """Collect a target dataset; prints and returns its metadata."""
+def _check_options(options: dict, schema: type, where: str) -> None:
+    """Refuse an unknown key or a value of the wrong type of a command's config (its dataclass's annotations), as
+    one line naming the key (``where`` is put before it: ``"collect."`` in demo), before anything is written."""
+    from veorl_torchrl.config import ConfigError
+    from veorl_torchrl.config_overrides import option_error
+
+    message = option_error(options, schema, prefix=where)
+    if message is not None:
+        raise ConfigError(message)
+
+
+def collect(cfg: DictConfig, where: str = "") -> dict:
+    """Collect a target dataset; prints and returns its metadata. ``where``: the prefix of the config's keys in
+    error messages (``"collect."`` in :func:`demo`)."""
     from veorl_torchrl.collection.collect import CollectConfig, collect_dataset
 
     options = OmegaConf.to_container(cfg, resolve=True)
     progress = options.pop("progress", True)
+    _check_options(options, CollectConfig, where)
     metadata = collect_dataset(CollectConfig(**options), progress=progress)
     stats = metadata["statistics"]
     success = "n/a" if stats["success_rate"] is None else f"{stats['success_rate']:.2f}"
@@ -44,8 +57,9 @@ def collect(cfg: DictConfig) -> dict:
     return metadata
 
 
-def make_source(cfg: DictConfig) -> dict:
-    """Simulate (or, with ``import.kind``, import) a source clip set; prints and returns its metadata."""
+def make_source(cfg: DictConfig, where: str = "") -> dict:
+    """Simulate (or, with ``import.kind``, import) a source clip set; prints and returns its metadata. ``where``:
+    the prefix of the config's keys in error messages (``"source."`` in :func:`demo`)."""
     from veorl_torchrl.collection.source_set import SourceSetConfig, build_source_set, import_videos
 
     options = OmegaConf.to_container(cfg, resolve=True)
@@ -60,6 +74,7 @@ def make_source(cfg: DictConfig) -> dict:
         )
         print(report.summary())
     else:
+        _check_options(options, SourceSetConfig, where)
         metadata = build_source_set(SourceSetConfig(**options), progress=progress)
     stats = metadata["statistics"]
     print(f"{stats['clips']} clips, {stats['frames']} frames in {options['out_dir']}")
@@ -131,9 +146,9 @@ def demo(collect_cfg: DictConfig, source_cfg: DictConfig, train_cfg: DictConfig)
     """Collect (resumable), build the source set (resumable), train (resumable); returns the run's metrics."""
     started = time.perf_counter()
     print("[demo] 1/3 target dataset")
-    collect(collect_cfg)
+    collect(collect_cfg, where="collect.")
     print("[demo] 2/3 source clips")
-    make_source(source_cfg)
+    make_source(source_cfg, where="source.")
     print("[demo] 3/3 training")
     metrics = train_run(train_cfg)
     print(f"[demo] total wall time {time.perf_counter() - started:.0f} s")

@@ -311,7 +311,8 @@ def test_analyze_writes_the_figure_and_the_summary(world_model, dataset, tmp_pat
 
 
 def test_analyze_without_a_constant_chunk_suggests_a_shorter_chunk(world_model, dataset, tmp_path):
-    with pytest.raises(ValueError, match=r"no chunk of 50 .*shorter chunk_length \(e\.g\. chunk_length=\d+\)"):
+    shorter = r"no chunk of 50 .*shorter chunk length: --chunk-length \d+ \(veorl analyze\) or chunk_length=\d+"
+    with pytest.raises(ValueError, match=shorter):
         analyze(world_model, dataset, out_dir=tmp_path, chunk_length=50, progress=False)
     with pytest.raises(KeyError, match="no 'action' key"):
         analyze(world_model, dataset.exclude(keys.ACTION), out_dir=tmp_path, progress=False)

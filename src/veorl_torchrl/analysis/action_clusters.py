@@ -117,7 +117,8 @@ def tsne_2d(
     if data.shape[0] < _MIN_TSNE_POINTS:
         raise ValueError(
             f"tsne_2d: {data.shape[0]} point(s); a t-SNE needs at least {_MIN_TSNE_POINTS}. Use more data or a "
-            "shorter chunk_length (more constant-code chunks)."
+            "shorter chunk length (more constant-code chunks): --chunk-length of veorl analyze, chunk_length= in "
+            "Python."
         )
     if perplexity <= 0:
         raise ValueError(f"tsne_2d: perplexity={perplexity!r}; expected > 0 (t-SNE's default is 30).")

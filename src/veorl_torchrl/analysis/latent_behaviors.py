@@ -32,6 +32,7 @@ from typing import Any
 
 import numpy as np
 import torch
+from omegaconf import DictConfig
 from tensordict import TensorDictBase
 from torch import Tensor
 
@@ -133,9 +134,7 @@ def analyze(
         ValueError: no target transitions, no constant-code chunk (try a shorter ``chunk_length``), or a bad
             argument (named).
     """
-    for name, value, low in (("examples_per_code", examples_per_code, 1), ("codes_shown", codes_shown, 1)):
-        if isinstance(value, bool) or not isinstance(value, int) or value < low:
-            raise ValueError(f"analyze: {name}={value!r}; expected an int >= {low}.")
+    _check_int_arguments(chunk_length=chunk_length, examples_per_code=examples_per_code, codes_shown=codes_shown)
     if keys.ACTION not in target_data.keys():
         raise KeyError(
             f"analyze: target_data has no '{keys.ACTION}' key (it has {sorted(map(str, target_data.keys()))}); the "
@@ -224,8 +223,8 @@ def describe_labels(
         raise ValueError(
             f"analyze: no chunk of {chunk_length} consecutive target transitions with one constant latent "
             f"behaviour (the longest constant run is {longest} transition(s), over {len(target)} transitions "
-            f"and {usage['target']['codes_in_use']} codes in use); pass a shorter chunk_length "
-            f"(e.g. chunk_length={max(longest, 1)})."
+            f"and {usage['target']['codes_in_use']} codes in use); pass a shorter chunk length: "
+            f"--chunk-length {max(longest, 1)} (veorl analyze) or chunk_length={max(longest, 1)} (Python)."
         )
     k = int(torch.unique(chunk_code).numel())
     clusters = cluster_actions(chunks, k, seed)
@@ -266,6 +265,52 @@ def describe_labels(
     return summary
 
 
+def _check_int_arguments(**values: Any) -> None:
+    """Refuse an argument of :func:`analyze` that is not an int >= 1, naming it as ``veorl analyze`` (for
+    ``chunk_length``) and Python do, before any labelling."""
+    for name, value in values.items():
+        if isinstance(value, bool) or not isinstance(value, int) or value < 1:
+            option = " (--chunk-length of veorl analyze; the paper uses 4)" if name == "chunk_length" else ""
+            raise ValueError(f"analyze: {name}={value!r}; expected an int >= 1{option}.")
+
+
+def _check_out_dir(out_dir: str | os.PathLike | None) -> None:
+    """Refuse an output folder that is a file (or lies under one) before any labelling."""
+    if out_dir is None:
+        return
+    for path in (Path(out_dir), *Path(out_dir).parents):
+        if path.exists():
+            if not path.is_dir():
+                where = "is a file" if path == Path(out_dir) else f"lies under the file {path}"
+                raise ConfigError(
+                    f"analyze_run: out_dir={str(out_dir)!r} (--out of veorl analyze) {where}; it must be a folder "
+                    "(created if missing): choose another."
+                )
+            return
+
+
+def _check_data_dirs(cfg: DictConfig, target_dir: str | None, source_dir: str | None) -> None:
+    """Refuse a dataset folder of the run (or the one passed for it) that is not a folder here, naming the option
+    that points to the folder where it is now, before any cache is opened."""
+    from veorl_torchrl.trainers.build import _uses_source
+
+    names = {"target": target_dir, "source": source_dir}
+    for name, given in names.items():
+        if name == "source" and not _uses_source(cfg):
+            continue
+        folder = cfg.data.get(f"{name}_dir")
+        if folder is not None and Path(folder).is_dir():
+            continue
+        if given is not None:
+            what = f"--{name}-dir {given!r} ({name}_dir= in Python): no such directory"
+        else:
+            what = f"the run's {name} dataset (data.{name}_dir={folder!r}) is not a folder here"
+        raise FileNotFoundError(
+            f"analyze_run: {what} (paths are read relative to the working directory {os.getcwd()!r}); pass the "
+            f"folder where it is now: --{name}-dir DIR (veorl analyze) or {name}_dir=DIR (analyze_run)."
+        )
+
+
 def analyze_run(
     run_dir: str | os.PathLike,
     *,
@@ -297,6 +342,8 @@ def analyze_run(
         kwargs: passed to :func:`analyze` (``chunk_length``, ``examples_per_code``, ``codes_shown``, ...).
     """
     run_dir = Path(run_dir)
+    _check_out_dir(out_dir)
+    _check_int_arguments(**{k: kwargs[k] for k in ("chunk_length", "examples_per_code", "codes_shown") if k in kwargs})
     path = run_dir / CHECKPOINT_FILE
     if not path.is_file():
         found = sorted(p.name for p in run_dir.iterdir())[:10] if run_dir.is_dir() else None
@@ -323,12 +370,14 @@ def analyze_run(
         raise ConfigError(
             f"analyze_run: the run's device={cfg.device!r} but torch sees no CUDA device here; pass device='cpu'."
         )
+    _check_data_dirs(cfg, target_dir, source_dir)
     try:
         caches = check_inputs(cfg, progress=progress)
     except FileNotFoundError as err:
         raise FileNotFoundError(
             f"analyze_run: {err} (paths are read relative to the working directory {os.getcwd()!r}); pass "
-            "target_dir=... / source_dir=... to analyze_run if the data moved."
+            "--target-dir / --source-dir (veorl analyze), or target_dir=... / source_dir=... (analyze_run), if the "
+            "data moved."
         ) from err
     run = build_world_model_run(cfg, caches)  # the world model alone: no actor, critic, loss or buffer
     run.world_model.load_state_dict(state["modules"]["world_model"])

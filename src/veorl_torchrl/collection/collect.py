@@ -12,16 +12,21 @@
 The side file is written before the episode and never read by training or the loaders; the episode file is
 the same with or without it. Collection resumes: an episode whose ``.npz`` exists is complete (files are renamed
 into place when written) and is not collected again; anything else is (re)collected. Running again with a larger
-``episodes`` extends the dataset. A directory collected with another env, recipe, seed or image size is
-refused, naming the fields that differ, so two datasets are never mixed.
+``episodes`` extends the dataset; a smaller ``episodes`` than the folder holds is refused (the extra episodes
+would stay and be trained on). A directory collected with another env, recipe, seed or image size is refused,
+naming the fields that differ, so two datasets are never mixed; one that holds a ``metadata.json`` but no episode
+yet (a collection that failed at its start) is started afresh. Every check (types, the folder, ``env_kwargs`` and
+``policy_kwargs`` against the factories' signatures) runs before anything is written.
 """
 
 from __future__ import annotations
 
+import inspect
 import json
 import multiprocessing
+import typing
 import warnings
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, fields
 from importlib import metadata as importlib_metadata
 from pathlib import Path
 from typing import Any
@@ -32,6 +37,8 @@ import numpy as np
 from veorl_torchrl.collection.job_pool import run_jobs
 from veorl_torchrl.collection.preview import write_preview
 from veorl_torchrl.collection.rollout import episode_seeds, run_episode
+from veorl_torchrl.config import ConfigError
+from veorl_torchrl.config_overrides import option_error, type_words, value_matches
 from veorl_torchrl.data.dataset_dir import (
     complete_episode_indices,
     episode_path,
@@ -52,6 +59,8 @@ from veorl_torchrl.envs.registry import RECIPES, benchmark_of, env_config, make_
 
 __all__ = [
     "CollectConfig",
+    "check_count",
+    "check_out_dir",
     "check_same_settings",
     "collect_dataset",
     "dataset_statistics",
@@ -104,6 +113,9 @@ class CollectConfig:
     policy_kwargs: dict[str, Any] = field(default_factory=dict)
 
     def validate(self) -> None:
+        wrong = option_error({f.name: getattr(self, f.name) for f in fields(self)}, CollectConfig)
+        if wrong is not None:
+            raise ConfigError(wrong)
         benchmark_of(self.env)
         if self.recipe not in RECIPES:
             raise ValueError(f"recipe={self.recipe!r}; expected one of {list(RECIPES)}.")
@@ -201,20 +213,40 @@ def dataset_statistics(episodes: list[dict[str, Any]]) -> dict[str, Any]:
     return out
 
 
+def check_out_dir(out_dir: str | Path, key: str = "out_dir") -> None:
+    """Refuse an ``out_dir`` that is a file, or lies under one (a ConfigError naming ``key``, the value and the fix),
+    before anything is written."""
+    out_dir = Path(out_dir)
+    for path in (out_dir, *out_dir.parents):
+        if path.exists():
+            if not path.is_dir():
+                where = "is a file" if path == out_dir else f"lies under the file {path}"
+                raise ConfigError(
+                    f"{key}={str(out_dir)!r} {where}, but {key} must be a folder (a new one, or a dataset folder to "
+                    f"resume); choose another {key}."
+                )
+            return
+
+
 def check_same_settings(
     existing: dict[str, Any] | None, config: dict[str, Any], fields: tuple[str, ...], out_dir: Path
-) -> None:
-    """Refuse to resume into ``out_dir`` when it was written with other ``fields`` (or has episodes but no metadata).
+) -> dict[str, Any] | None:
+    """Refuse to resume into ``out_dir`` when it was written with other ``fields`` (or has episodes but no metadata);
+    returns the metadata to resume from, None to start afresh: a folder with a ``metadata.json`` but no complete
+    episode yet (a collection that failed at its start) has nothing to keep, whatever its settings.
 
     ``config`` is compared after a JSON round trip, as it is stored (tuples become lists).
     """
+    on_disk = complete_episode_indices(out_dir)
     if existing is None:
-        if complete_episode_indices(out_dir):
+        if on_disk:
             raise ValueError(
                 f"{out_dir} holds episode files but no metadata.json, so its settings are unknown; use another "
                 "out_dir, or restore metadata.json to resume it."
             )
-        return
+        return None
+    if not on_disk:
+        return None
     current = json.loads(json.dumps(config, default=str))
     previous = existing.get("config", {})
     differ = {k: (previous.get(k), current.get(k)) for k in fields if previous.get(k) != current.get(k)}
@@ -224,6 +256,80 @@ def check_same_settings(
             f"{out_dir} holds data written with other settings ({listing}). Use another out_dir, or the same "
             "settings to resume or extend it."
         )
+    return existing
+
+
+def check_count(out_dir: Path, wanted: int, key: str = "episodes", *, by_index: bool = True) -> None:
+    """Refuse to collect fewer episodes (``key=wanted``) than ``out_dir`` holds, before anything is written: the
+    extra files would stay and be read by training, while the metadata would list ``wanted``. ``by_index``: episode
+    ``i`` is ``ep_{i:06d}.npz`` (a target dataset), so any index ``>= wanted`` is one too many; else (source clips,
+    whose skipped indices leave gaps) the count is compared."""
+    on_disk = complete_episode_indices(out_dir)
+    needed = (max(on_disk) + 1 if by_index else len(on_disk)) if on_disk else 0
+    if needed > wanted:
+        raise ConfigError(
+            f"out_dir={str(out_dir)!r} holds {len(on_disk)} {key} but {key}={wanted}: the extra ones would stay "
+            f"and be read by training. Pass {key}={needed} (or more) to resume or extend this dataset, or choose "
+            f"another out_dir for a dataset of {wanted}."
+        )
+
+
+def _factory_kwargs_error(factory: Any, kwargs: dict[str, Any], key: str, reserved: tuple[str, ...] = ()) -> str | None:
+    """The message for a keyword of ``kwargs`` (``key``: ``env_kwargs`` or ``policy_kwargs``) that ``factory``
+    does not take (or that ``reserved`` top-level keys set), or whose value is not of the type its annotation says;
+    None when all fit."""
+    taken = sorted(set(kwargs) & set(reserved))
+    if taken:
+        return f"{key} {taken} are set by the top-level key(s) of the same name; pass {taken[0]}=<value> instead."
+    try:
+        parameters = inspect.signature(factory).parameters
+    except (TypeError, ValueError):
+        return None
+    if any(p.kind is inspect.Parameter.VAR_KEYWORD for p in parameters.values()):
+        accepted = None
+    else:
+        accepted = [
+            k
+            for k, p in parameters.items()
+            if k not in reserved
+            and (
+                p.kind is inspect.Parameter.KEYWORD_ONLY
+                or (p.kind is inspect.Parameter.POSITIONAL_OR_KEYWORD and p.default is not inspect.Parameter.empty)
+            )
+        ]
+        unknown = sorted(set(kwargs) - set(accepted))
+        if unknown:
+            takes = f"it accepts {accepted}" if accepted else "it takes none"
+            return f"{key} {unknown} are not arguments of {factory.__name__}; {takes}."
+    try:
+        hints = typing.get_type_hints(factory)
+    except Exception:  # noqa: BLE001 - an annotation that cannot be resolved: no type check
+        return None
+    for name, value in kwargs.items():
+        if name in hints and not value_matches(value, hints[name]):
+            return f"{key}.{name}={value!r}: expected {type_words(hints[name])} (an argument of {factory.__name__})."
+    return None
+
+
+def _check_factory_kwargs(cfg: CollectConfig) -> None:
+    """``env_kwargs`` and ``policy_kwargs`` against the env's and the behaviour policy's factories, before the
+    first write (a bad one is a ConfigError naming the key, the value and what the factory accepts)."""
+    from veorl_torchrl.envs import registry
+
+    _, spec, _ = registry._parse(cfg.env)
+    factories = (
+        (
+            registry._load(spec.module, spec.gym_factory, spec.extra),
+            cfg.env_kwargs,
+            "env_kwargs",
+            ("seed", "image_size"),
+        ),
+        (registry._load(spec.policy_module, spec.policy_factory, spec.extra), cfg.policy_kwargs, "policy_kwargs", ()),
+    )
+    for factory, kwargs, key, reserved in factories:
+        message = _factory_kwargs_error(factory, kwargs, key, reserved)
+        if message is not None:
+            raise ConfigError(message)
 
 
 def _read_stats(out_dir: Path, index: int) -> dict[str, Any]:
@@ -236,11 +342,14 @@ def collect_dataset(cfg: CollectConfig, *, progress: bool = True) -> dict[str, A
     """Collect (or resume) a dataset; returns the metadata written to ``metadata.json``."""
     cfg.validate()
     out_dir = Path(cfg.out_dir)
+    check_out_dir(out_dir)
     config = asdict(cfg)
     config.pop("workers")
     config["out_dir"] = str(out_dir)
     existing = read_metadata(out_dir) if out_dir.is_dir() else None
     check_same_settings(existing, config, _IDENTITY, out_dir)
+    check_count(out_dir, cfg.episodes)
+    _check_factory_kwargs(cfg)
 
     env_settings = env_config(cfg.env, image_size=cfg.image_size, **cfg.env_kwargs)
     probe = make_gym_env(cfg.env, seed=cfg.seed, image_size=cfg.image_size, **cfg.env_kwargs)

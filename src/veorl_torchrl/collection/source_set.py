@@ -15,18 +15,25 @@ from __future__ import annotations
 
 import json
 import os
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, fields
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 from tqdm.auto import tqdm
 
-from veorl_torchrl.collection.collect import check_same_settings, package_versions, quiet_worker_warnings
+from veorl_torchrl.collection.collect import (
+    check_count,
+    check_out_dir,
+    check_same_settings,
+    package_versions,
+    quiet_worker_warnings,
+)
 from veorl_torchrl.collection.job_pool import run_jobs
 from veorl_torchrl.collection.preview import write_preview
 from veorl_torchrl.collection.rollout import episode_seeds, run_episode
 from veorl_torchrl.config import ConfigError
+from veorl_torchrl.config_overrides import option_error
 from veorl_torchrl.data.dataset_dir import (
     complete_episode_indices,
     episode_path,
@@ -85,6 +92,9 @@ class SourceSetConfig:
     max_length: int | None = None
 
     def validate(self) -> None:
+        wrong = option_error({f.name: getattr(self, f.name) for f in fields(self)}, SourceSetConfig)
+        if wrong is not None:
+            raise ConfigError(wrong)
         if self.benchmark not in BENCHMARKS:
             raise ValueError(f"benchmark={self.benchmark!r}; expected one of {list(BENCHMARKS)}.")
         for name in ("clips", "clip_length", "min_length", "workers", "image_size"):
@@ -190,13 +200,15 @@ def build_source_set(cfg: SourceSetConfig, *, progress: bool = True) -> dict[str
     """
     cfg.validate()
     out_dir = Path(cfg.out_dir)
+    check_out_dir(out_dir)
     config = asdict(cfg)
     config.pop("workers")
     config.pop("max_length")  # None: validate() refuses anything else
     scene_names = [s.name for s in _select_scenes(config)]
     config["scenes"] = scene_names
     existing = read_metadata(out_dir) if out_dir.is_dir() else None
-    check_same_settings(existing, config, _IDENTITY, out_dir)
+    existing = check_same_settings(existing, config, _IDENTITY, out_dir)  # None: nothing to resume
+    check_count(out_dir, cfg.clips, "clips", by_index=False)
     base = {"kind": "source", "config": config, "packages": package_versions(), "hidden": _HIDDEN_NOTE}
     write_metadata(out_dir, {**base, "status": "incomplete"})
     skipped: dict[str, str] = dict((existing or {}).get("skipped", {}))
@@ -288,6 +300,7 @@ def import_videos(
     if root is None or str(root) == "":
         raise ConfigError(f"import.root is not set (import.kind={kind!r}); fix: pass import.root=<folder>")
     out_dir = Path(out_dir)
+    check_out_dir(out_dir)
     if out_dir.exists() and any(out_dir.iterdir()):
         raise FileExistsError(f"{out_dir} is not empty; choose a new out_dir for the imported clips.")
     loader = open_video_source(kind, root, **loader_kwargs)

@@ -82,14 +82,30 @@ class ActionBounds:
 
     @classmethod
     def from_metadata(cls, metadata: dict | None) -> ActionBounds | None:
+        """The bounds of ``metadata.json``'s ``action_space`` (None without ``low`` and ``high``).
+
+        Raises:
+            ValueError: ``action_space`` is not a mapping, or its bounds are not numbers (naming the field).
+        """
         space = (metadata or {}).get("action_space") or {}
+        fix = "restore metadata.json (as veorl collect writes it) or delete the field to skip the bounds check"
+        if not isinstance(space, dict):
+            raise ValueError(
+                f"metadata.json: field 'action_space' is {space!r} ({type(space).__name__}); expected a mapping such "
+                f"as {{'type': 'Box', 'shape': [2], 'low': [-1, -1], 'high': [1, 1]}}; {fix}."
+            )
         if "low" not in space or "high" not in space:
             return None
-        return cls(
-            np.asarray(space["low"], dtype=np.float64),
-            np.asarray(space["high"], dtype=np.float64),
-            one_hot=space.get("encoding") == "one-hot",
-        )
+        bounds = {}
+        for name in ("low", "high"):
+            try:
+                bounds[name] = np.asarray(space[name], dtype=np.float64)
+            except (TypeError, ValueError):
+                raise ValueError(
+                    f"metadata.json: field 'action_space.{name}' is {space[name]!r}; expected a number or a list of "
+                    f"numbers; {fix}."
+                ) from None
+        return cls(bounds["low"], bounds["high"], one_hot=space.get("encoding") == "one-hot")
 
     def check(self, action: np.ndarray, origin: str) -> None:
         # Row 0 is the "no previous action" zero of the DreamerV2 layout, not an action taken.
@@ -213,6 +229,13 @@ def _make_build_folder(base: Path, tmp: Path) -> None:
     try:
         shutil.rmtree(tmp, ignore_errors=True)
         tmp.mkdir(parents=True)
+    except (NotADirectoryError, FileExistsError) as err:
+        file = next((p for p in tmp.parents if p.exists() and not p.is_dir()), None)
+        what = f"{file} is a file" if file is not None else f"{err.strerror or err}: {err.filename or base}"
+        raise CacheDirError(
+            f"cannot create the dataset cache folder {base} ({what}); point cache_dir (data.cache_dir in a training "
+            "config) to a folder (a new one is created), or move the file away."
+        ) from err
     except PermissionError as err:
         raise CacheDirError(
             f"cannot write the dataset cache folder {base} ({err.strerror or err}: {err.filename or base}); make it "

@@ -155,6 +155,14 @@ def _data_errors(key: str, folder: Path, cache_dir: str | None, hint: str = "") 
         raise
     except CacheDirError as err:
         raise ConfigError(f"data.cache_dir={cache_dir!r}: {err}") from err
+    except (NotADirectoryError, FileExistsError) as err:  # a file where a folder is expected
+        path = Path(err.filename) if err.filename is not None else None
+        in_cache = cache_dir is not None and path is not None and Path(cache_dir) in (path, *path.parents)
+        where = f"data.cache_dir={cache_dir!r}" if in_cache else f"{key}={str(folder)!r}"
+        fix = "point data.cache_dir to a folder" if in_cache else f"point {key} to a folder"
+        files = [p for p in (path, *path.parents) if p.exists() and not p.is_dir()] if path is not None else []
+        what = f"{files[0]} is a file where a folder is needed" if files else f"{err.strerror or err}: {path}"
+        raise ConfigError(f"{where}: {what}; {fix}, or move the file.") from err
     except (PermissionError, ValueError) as err:
         extra = f" {hint}" if hint and "too short" in str(err) else ""
         raise ConfigError(f"{key}={str(folder)!r}: {err}{extra}") from err
