@@ -24,7 +24,8 @@ BASE = {
     "algorithms": {
         "good": ["algorithm=veorl"],
         "other": ["algorithm=dreamerv2"],
-        "scratch": ["algorithm=dreamerv2", "online.buffer_start=empty"],
+        "scratch": ["algorithm=dreamerv2", "online.buffer_start=empty", "schedule.ban_updates=0",
+                    "schedule.world_model_updates=0"],
     },
     "tasks": {
         "pre": {
@@ -540,3 +541,16 @@ def test_tiny_online_protocol_end_to_end(tmp_path):
         assert [(r["algorithm"], r["task"]) for r in csv.DictReader(f)] == [
             ("veorl", "reach"), ("veorl", "sparse"), ("dreamerv2_scratch", "sparse")
         ]  # fmt: skip
+
+
+def test_a_bad_override_is_refused_before_any_dataset_is_built(tmp_path):
+    data = _data()
+    data["algorithms"]["good"] = ["algorithm=nosuch"]
+    protocol = Protocol.from_dict(data)
+    with pytest.raises(ProtocolError, match=r"run good/pre/seed0: .*algorithm"):
+        run_protocol(protocol, tmp_path / "out", launcher=["false"], progress=False)
+    assert not (tmp_path / "out").exists()
+    data = _data()
+    data["common"] = ["preset=debug", "data.batch_size=abc"]
+    with pytest.raises(ProtocolError, match=r"data\.batch_size='abc': expected an int"):
+        run_protocol(Protocol.from_dict(data), tmp_path / "out", dry_run=True, progress=False)

@@ -38,6 +38,7 @@ from pathlib import Path
 from typing import Any
 
 import yaml
+from omegaconf import OmegaConf
 from tqdm.auto import tqdm
 
 from veorl_torchrl.atomic_files import write_text_atomic
@@ -209,6 +210,42 @@ def _summary(protocol: Protocol, records: list[dict[str, Any]]) -> str:
     return "\n".join(lines)
 
 
+def check_configs(builds: Sequence[DatasetSpec], specs: Sequence[RunSpec]) -> None:
+    """Compose and validate the config of every dataset build and run (nothing is built or trained): a bad
+    override of the protocol is a :class:`ProtocolError` naming the run and the key, before any long work."""
+    from veorl_torchrl.cli import _compose, describe_error
+    from veorl_torchrl.collection.collect import CollectConfig
+    from veorl_torchrl.config import config_dir, register_configs, to_train_config
+
+    register_configs()
+    directory, checked = config_dir(), set()
+    for build in builds:
+        name = {"collect": "collect", "make-source": "make_source"}[build.command]
+        try:
+            cfg = _compose(directory, name, list(build.overrides))
+            if name == "collect":
+                options = OmegaConf.to_container(cfg, resolve=True)
+                options.pop("progress", None)
+                CollectConfig(**options).validate()
+        except Exception as err:
+            raise ProtocolError(f"the {build.command} of {build.out_dir} (tasks {', '.join(build.tasks)}): "
+                                f"{describe_error(err)}") from err  # fmt: skip
+    for spec in specs:
+        if spec.command != "train":
+            continue
+        key = tuple(o for o in spec.overrides if not o.startswith(("seed=", "run_dir=", "threads=")))
+        if key in checked:  # the seeds of a task and algorithm share everything else
+            continue
+        checked.add(key)
+        try:
+            to_train_config(_compose(directory, "train", list(spec.overrides)))
+        except Exception as err:
+            raise ProtocolError(
+                f"run {spec.algorithm}/{spec.task}/seed{spec.seed}: {describe_error(err)} (fix the protocol's "
+                "algorithms / tasks / common overrides)"
+            ) from err
+
+
 def run_protocol(
     protocol: Protocol,
     out_dir: str | os.PathLike,
@@ -246,6 +283,7 @@ def run_protocol(
     out_dir = Path(out_dir)
     check_out_dir(protocol, out_dir)
     builds, specs = datasets(protocol, out_dir), expand(protocol, out_dir)
+    check_configs(builds, specs)  # a bad override fails now, not after the datasets are built
     before = {spec: run_status(spec.run_dir) for spec in specs}  # read once: finished / gated runs are skipped
     done = {spec: before[spec] in DONE_STATUSES for spec in specs}
     by_dir = {spec.run_dir: spec for spec in specs}
