@@ -24,8 +24,12 @@ BASE = {
     "algorithms": {
         "good": ["algorithm=veorl"],
         "other": ["algorithm=dreamerv2"],
-        "scratch": ["algorithm=dreamerv2", "online.buffer_start=empty", "schedule.ban_updates=0",
-                    "schedule.world_model_updates=0"],
+        "scratch": [
+            "algorithm=dreamerv2",
+            "online.buffer_start=empty",
+            "schedule.ban_updates=0",
+            "schedule.world_model_updates=0",
+        ],
     },
     "tasks": {
         "pre": {
