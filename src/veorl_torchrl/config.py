@@ -407,6 +407,19 @@ def _validate_online(cfg: DictConfig) -> None:
         if skipped_ban
         else ("ban_updates", "world_model_updates", "policy_updates")
     )
+    rows = (online.max_steps if online.max_steps is not None else cfg.eval.max_steps) + 1  # frames per episode
+    if online.buffer_start == "empty":  # every sequence comes from an online episode: it must fit in one
+        lengths = {"data.batch_length": cfg.data.batch_length}
+        if cfg.algorithm.name != "dreamerv2" and cfg.data.window_length is not None:
+            lengths["data.window_length"] = cfg.data.window_length
+        over = {k: v for k, v in lengths.items() if v > rows}
+        if over:
+            listed = ", ".join(f"{k}={v}" for k, v in over.items())
+            raise ConfigError(
+                f"online.buffer_start=empty samples only online episodes of at most {rows} frames (online.max_steps "
+                f"+ 1), shorter than {listed}; lower {' and '.join(over)} to <= {rows} (window_length=null refines "
+                "the shortcut sequences from the target batch), or raise online.max_steps."
+            )
     offline = {k: cfg.schedule[k] for k in names}
     if online.buffer_start == "empty" and any(offline.values()):
         listed = ", ".join(f"schedule.{k}={v}" for k, v in offline.items() if v)

@@ -166,6 +166,16 @@ def test_dreamerv2_online_opens_no_source_clips(config, tmp_path):
         (("init.from_run=/a", "init.ban_from=/b"), r"set one of them"),
         (("eval.max_steps=null", "online.max_steps=null"), r"set online\.max_steps"),
         (("online.exploration=wild",), r"online\.exploration='wild' is not allowed"),
+        (
+            (
+                "online.buffer_start=empty",
+                "schedule.ban_updates=0",
+                "schedule.world_model_updates=0",
+                "schedule.policy_updates=0",
+                "data.batch_length=30",
+            ),
+            r"at most 21 frames .* shorter than data\.batch_length=30",
+        ),
     ],
 )
 def test_online_settings_that_cannot_work_are_refused(config, tmp_path, overrides, message):
