@@ -99,6 +99,7 @@ online:
   exploration: sample  # sample (the actor's sample) | noise (its mode plus `noise`)
   noise: 0.3  # Gaussian std (continuous actions) or the probability of a random action (discrete)
   buffer_start: offline  # offline: the online episodes join the target data | empty: only they are trained on
+  online_fraction: 0.0  # with buffer_start=offline, the share of each target batch from the online episodes alone
   eval_interval_steps: 0  # evaluate every N online env steps (0: only at the end)
 
 hydra:

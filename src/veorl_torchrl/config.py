@@ -407,6 +407,11 @@ def _validate_online(cfg: DictConfig) -> None:
         if skipped_ban
         else ("ban_updates", "world_model_updates", "policy_updates")
     )
+    if not 0.0 <= online.online_fraction < 1.0 or (online.online_fraction and online.buffer_start == "empty"):
+        raise ConfigError(
+            f"online.online_fraction={online.online_fraction} must be in [0, 1), and 0 with online.buffer_start=empty "
+            "(every sample is an online one there)."
+        )
     rows = (online.max_steps if online.max_steps is not None else cfg.eval.max_steps) + 1  # frames per episode
     if online.buffer_start == "empty":  # every sequence comes from an online episode: it must fit in one
         lengths = {"data.batch_length": cfg.data.batch_length}

@@ -293,6 +293,9 @@ class OnlineConfig:
     exploration: str = "sample"  # sample: the actor's sample | noise: its mode plus `noise`
     noise: float = 0.3  # Gaussian std (continuous) or the probability of a uniformly random action (discrete)
     buffer_start: str = "offline"  # offline: the online episodes join the target data | empty: only they are used
+    # with buffer_start=offline: the share of each target batch drawn from the online episodes alone (balanced
+    # sampling; 0: all rows alike, so a few online episodes are a tiny share of the batches)
+    online_fraction: float = 0.0
     eval_interval_steps: int = 0  # evaluate every N online env steps (0: only at the end)
 
 

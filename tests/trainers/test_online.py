@@ -97,16 +97,18 @@ def test_offline_pretraining_then_online_finetuning_on_another_task(config, tmp_
     assert any(not torch.equal(before["actor"][k], after["actor"][k]) for k in before["actor"])
 
 
-def test_resume_mid_online_equals_straight_through(config, tmp_path):
+@pytest.mark.parametrize("fraction", [0.0, 0.5])
+def test_resume_mid_online_equals_straight_through(config, tmp_path, fraction):
     from veorl_torchrl.trainers.run import train
 
-    straight = train(config(tmp_path / "straight", *ONLINE))
+    online = (*ONLINE, f"online.online_fraction={fraction}")
+    straight = train(config(tmp_path / "straight", *online))
     run_dir = tmp_path / "resumed"
     offline_updates = 12  # preset=debug: 4 + 4 + 4
-    stopped = train(config(run_dir, *ONLINE, f"stop_after={offline_updates + 5}"))  # inside the second round
+    stopped = train(config(run_dir, *online, f"stop_after={offline_updates + 5}"))  # inside the second round
     assert stopped["status"] == "stopped"
     assert len(list((run_dir / "online" / "episodes").glob("*.npz"))) == 2  # two rounds started
-    resumed = train(config(run_dir, *ONLINE))
+    resumed = train(config(run_dir, *online))
     assert resumed["resumed_at_update"] == offline_updates + 5
     assert resumed["online"] == straight["online"]
     assert resumed["final_eval"] == straight["final_eval"]
@@ -210,3 +212,37 @@ def test_exploration_noise_changes_the_action_and_is_refused_out_of_range():
     assert torch.equal(noisy["next", "veorl_state", "prev_action"], noisy["action"])  # the model sees what was done
     with pytest.raises(ValueError, match="noise=-1"):
         VeoRLActingPolicy(wm, actor, noise=-1.0)
+
+
+def test_balanced_sampling_draws_its_share_from_the_online_episodes_once_one_fits():
+    from veorl_torchrl.data.online_buffer import GrowingTargetData, MixedView
+
+    def episode(steps: int, value: int) -> dict:
+        rows = steps + 1
+        return {
+            "image": np.full((rows, 8, 8, 3), value, np.uint8),
+            "is_first": np.arange(rows) == 0,
+            "action": np.zeros((rows, 2), np.float32),
+            "reward": np.zeros(rows, np.float32),
+            "discount": np.ones(rows, np.float32),
+        }
+
+    offline = GrowingTargetData(1000)
+    for _ in range(5):
+        offline.append(episode(30, 1))
+    data = GrowingTargetData(1000, offline.storage[: len(offline)], online_fraction=0.25)
+    view = data.view(8, 10, torch.Generator().manual_seed(0), torch.Generator().manual_seed(1))
+    assert isinstance(view, MixedView) and view.online_slices == 2
+    assert (view.sample()["pixels"] == 1).all()  # no online episode yet: every slice from all rows
+    data.append(episode(5, 7))  # too short for a slice of 10: still none from it
+    assert (view.sample()["episode"] < 5).all()
+    data.append(episode(20, 9))
+    rest = set()
+    for _ in range(5):
+        sample = view.sample()
+        assert sample.shape == (8, 10)
+        assert (sample["pixels"][-2:] == 9).all()  # the last 2 slices: the long online episode
+        rest |= set(sample["episode"][:-2, 0].tolist())
+    assert rest <= {0, 1, 2, 3, 4, 6} and rest & {0, 1, 2, 3, 4}  # the others from every row long enough
+    with pytest.raises(ValueError, match="online_fraction=1.0"):
+        GrowingTargetData(10, online_fraction=1.0)

@@ -15,7 +15,7 @@ from veorl_torchrl.data.replay import make_sequence_buffer
 
 __all__ = ["BUFFER_SEED_OFFSETS", "build_buffers", "growing_target", "sequence_buffer", "source_subset"]
 
-BUFFER_SEED_OFFSETS = {"target": 1, "source": 2, "target_window": 3}
+BUFFER_SEED_OFFSETS = {"target": 1, "source": 2, "target_window": 3, "target_online": 4, "target_window_online": 5}
 """Each buffer's generator is seeded with the run seed plus its offset."""
 
 
@@ -63,7 +63,10 @@ def build_buffers(
         if growing is None:
             return sequence_buffer(caches["target"], data.batch_size, slice_len, seed + offset[member])
         generator = torch.Generator().manual_seed(seed + offset[member])
-        return growing.view(data.batch_size, slice_len, generator), generator
+        if growing.online_storage is None:
+            return growing.view(data.batch_size, slice_len, generator), generator
+        online = generators[f"{member}_online"] = torch.Generator().manual_seed(seed + offset[f"{member}_online"])
+        return growing.view(data.batch_size, slice_len, generator, online), generator
 
     buffers["target"], generators["target"] = target_buffer("target", data.batch_length)
     if "source" in caches:
@@ -87,4 +90,6 @@ def growing_target(cfg: DictConfig, cache: DatasetCache) -> GrowingTargetData | 
     max_steps = online.max_steps if online.max_steps is not None else cfg.eval.max_steps
     offline = cache.data if online.buffer_start == "offline" else None
     rows = 0 if offline is None else offline.shape[0]
-    return GrowingTargetData(rows + online.rounds * online.episodes_per_round * (max_steps + 1), offline)
+    fraction = online.online_fraction if offline is not None else 0.0
+    capacity = rows + online.rounds * online.episodes_per_round * (max_steps + 1)
+    return GrowingTargetData(capacity, offline, online_fraction=fraction)
