@@ -558,3 +558,17 @@ def test_a_bad_override_is_refused_before_any_dataset_is_built(tmp_path):
     data["common"] = ["preset=debug", "data.batch_size=abc"]
     with pytest.raises(ProtocolError, match=r"data\.batch_size='abc': expected an int"):
         run_protocol(Protocol.from_dict(data), tmp_path / "out", dry_run=True, progress=False)
+
+
+def test_a_dataset_of_another_env_gives_no_behaviour_policy_line(tmp_path):
+    from veorl_torchrl.benchmarking.aggregate import target_dataset_statistics
+
+    data = tmp_path / "data"
+    data.mkdir()
+    stats = {"episodes": 5, "success_rate": 0.4, "return_mean": 1.0, "return_std": 0.5}
+    (data / "metadata.json").write_text(json.dumps({"config": {"env": "metaworld/handle-press"}, "statistics": stats}))
+    for env, expected in (("metaworld/handle-press", stats), ("metaworld/soccer", {})):
+        run = tmp_path / env.replace("/", "_")
+        run.mkdir()
+        (run / "config.yaml").write_text(f"env:\n  name: {env}\ndata:\n  target_dir: {data}\n")
+        assert target_dataset_statistics(run) == expected

@@ -75,11 +75,16 @@ def _protocol_order(out_dir: Path) -> dict[str, Any]:
 def target_dataset_statistics(run_dir: str | os.PathLike) -> dict[str, Any]:
     """The ``statistics`` of the target dataset a run trained on: ``data.target_dir`` of its ``config.yaml``
     (a relative path is taken from the current folder, as the run took it), then that folder's
-    ``metadata.json``; ``{}`` when the config, the folder or its statistics are missing or unreadable."""
+    ``metadata.json``; ``{}`` when the config, the folder or its statistics are missing or unreadable, and when
+    the data was collected in another env than the run's (a finetuning on another task: that behaviour policy is
+    no reference line for this task)."""
     try:
         config = yaml.safe_load((Path(run_dir) / "config.yaml").read_text())
         metadata = read_metadata(config["data"]["target_dir"]) or {}
-    except (OSError, ValueError, TypeError, KeyError, yaml.YAMLError):
+        collected = (metadata.get("config") or {}).get("env") or metadata.get("env")
+        if collected is not None and collected != config["env"]["name"]:
+            return {}
+    except (OSError, ValueError, TypeError, KeyError, AttributeError, yaml.YAMLError):
         return {}
     statistics = metadata.get("statistics", {})
     return statistics if isinstance(statistics, dict) else {}
