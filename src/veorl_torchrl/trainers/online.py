@@ -102,7 +102,7 @@ class OnlineCollection:
         exploration: ``"sample"`` (the actor's sample) or ``"noise"`` (its mode, plus the policy's ``noise``).
         evaluate: called before a round's collection when ``eval_interval_steps`` more env steps were collected
             since the last evaluation (the run's evaluation hook), or None.
-        progress: a progress bar per episode.
+        progress: None silences the line printed after each episode (printed with or without progress bars).
     """
 
     def __init__(
@@ -119,7 +119,7 @@ class OnlineCollection:
         exploration: str = "sample",
         evaluate: Callable[[], Any] | None = None,
         eval_interval_steps: int = 0,
-        progress: bool = True,
+        progress: bool | None = True,
     ) -> None:
         if exploration not in ("sample", "noise"):
             raise ValueError(f"OnlineCollection: exploration={exploration!r}; expected 'sample' or 'noise'.")
@@ -186,7 +186,7 @@ class OnlineCollection:
         state["lengths"].append(length)
         state["returns"].append(ret)
         state["successes"].append(success)
-        if self.progress:
+        if self.progress is not None:  # a line per episode, with or without progress bars (logs of a benchmark)
             tqdm.write(
                 f"online episode {index + 1}: {length} steps, return {ret:.3g}"
                 + (f", success {success}" if success is not None else "")
