@@ -201,6 +201,11 @@ def to_train_config(cfg: DictConfig | dict) -> DictConfig:
     return merged
 
 
+def online_max_steps(cfg: DictConfig) -> int | None:
+    """Steps per online episode: ``online.max_steps``, else ``eval.max_steps`` (None when neither is set)."""
+    return cfg.online.max_steps if cfg.online.max_steps is not None else cfg.eval.max_steps
+
+
 def behavior_uses_discount(cfg: DictConfig) -> bool:
     return bool(cfg.algorithm.behavior.use_discount_head)
 
@@ -412,7 +417,7 @@ def _validate_online(cfg: DictConfig) -> None:
             f"online.online_fraction={online.online_fraction} must be in [0, 1), and 0 with online.buffer_start=empty "
             "(every sample is an online one there)."
         )
-    rows = (online.max_steps if online.max_steps is not None else cfg.eval.max_steps) + 1  # frames per episode
+    rows = online_max_steps(cfg) + 1  # frames per episode
     if online.buffer_start == "empty":  # every sequence comes from an online episode: it must fit in one
         lengths = {"data.batch_length": cfg.data.batch_length}
         if cfg.algorithm.name != "dreamerv2" and cfg.data.window_length is not None:

@@ -36,7 +36,7 @@ from matplotlib.figure import Figure
 from veorl_torchrl.atomic_files import write_text_atomic
 from veorl_torchrl.benchmarking.permutation import permutation_test, permutation_tests
 from veorl_torchrl.benchmarking.protocol import REFERENCES
-from veorl_torchrl.data.dataset_dir import read_metadata
+from veorl_torchrl.data.dataset_dir import collected_env, read_metadata
 from veorl_torchrl.trainers.report import save_figure
 
 __all__ = [
@@ -81,7 +81,7 @@ def target_dataset_statistics(run_dir: str | os.PathLike) -> dict[str, Any]:
     try:
         config = yaml.safe_load((Path(run_dir) / "config.yaml").read_text())
         metadata = read_metadata(config["data"]["target_dir"]) or {}
-        collected = (metadata.get("config") or {}).get("env") or metadata.get("env")
+        collected = collected_env(metadata)
         if collected is not None and collected != config["env"]["name"]:
             return {}
     except (OSError, ValueError, TypeError, KeyError, AttributeError, yaml.YAMLError):

@@ -34,7 +34,7 @@ from veorl_torchrl.benchmarking.aggregate import (
     _protocol_order,
     _run_identity,
     _run_metrics,
-    bootstrap_ci,
+    _spread,
 )
 from veorl_torchrl.trainers.report import save_figure
 
@@ -77,14 +77,6 @@ def collect_online(out_dir: str | os.PathLike) -> list[dict[str, Any]]:
             "points": _points(metrics.get("evaluations") or []),
         })  # fmt: skip
     return _in_protocol_order(rows, out_dir)
-
-
-def _spread(values: list[float], *, n_boot: int, seed: int, ci: float) -> tuple[float | None, ...]:
-    if not values:
-        return None, None, None, None
-    std = float(np.std(values, ddof=1)) if len(values) >= 2 else 0.0
-    low, high = bootstrap_ci(values, n_boot=n_boot, seed=seed, ci=ci)
-    return float(np.mean(values)), std, low, high
 
 
 def online_curves(

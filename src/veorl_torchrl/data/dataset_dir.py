@@ -24,6 +24,7 @@ __all__ = [
     "METADATA_FILE",
     "EpisodeFiles",
     "episode_index",
+    "collected_env",
     "complete_episode_indices",
     "episode_path",
     "list_episode_files",
@@ -113,6 +114,14 @@ def write_json_atomic(path: str | os.PathLike, payload: Any) -> Path:
 def write_metadata(root: str | os.PathLike, metadata: dict[str, Any]) -> Path:
     """Write ``metadata.json`` atomically (``format_version`` is added)."""
     return write_json_atomic(Path(root) / METADATA_FILE, {"format_version": FORMAT_VERSION, **metadata})
+
+
+def collected_env(metadata: dict[str, Any] | None) -> str | None:
+    """The env a dataset was collected in, from its ``metadata.json`` (None when it does not say)."""
+    if not isinstance(metadata, dict):
+        return None
+    config = metadata.get("config")
+    return (config.get("env") if isinstance(config, dict) else None) or metadata.get("env")
 
 
 def read_metadata(root: str | os.PathLike) -> dict[str, Any] | None:

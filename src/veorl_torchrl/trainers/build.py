@@ -24,7 +24,7 @@ from torch import nn
 
 from veorl_torchrl.config import ConfigError
 from veorl_torchrl.data.cache import REWARD_WARN_BOUND, CacheDirError, DatasetCache, describe_skips, load_cache
-from veorl_torchrl.data.dataset_dir import list_episode_files
+from veorl_torchrl.data.dataset_dir import collected_env, list_episode_files
 from veorl_torchrl.data.episodes import EpisodeFileError, episode_length
 from veorl_torchrl.data.online_buffer import GrowingTargetData
 from veorl_torchrl.modules import LatentActor, LatentCritic
@@ -302,8 +302,7 @@ def env_notes(env_name: str, caches: dict[str, DatasetCache]) -> list[str]:
     run evaluates in: on purpose for a finetuning on another task, a mistake otherwise (same action size, so
     nothing else catches it)."""
     cache = caches.get("target")
-    metadata = (cache.metadata or {}) if cache is not None else {}
-    collected = metadata.get("env") or (metadata.get("config") or {}).get("env")
+    collected = collected_env(cache.metadata) if cache is not None else None
     if collected is None or collected == env_name:
         return []
     note = (

@@ -9,6 +9,7 @@ from typing import Any
 import torch
 from omegaconf import DictConfig
 
+from veorl_torchrl.config import online_max_steps
 from veorl_torchrl.data.cache import DatasetCache
 from veorl_torchrl.data.online_buffer import GrowingTargetData
 from veorl_torchrl.data.replay import make_sequence_buffer
@@ -87,7 +88,7 @@ def growing_target(cfg: DictConfig, cache: DatasetCache) -> GrowingTargetData | 
     online = cfg.online
     if not online.enabled:
         return None
-    max_steps = online.max_steps if online.max_steps is not None else cfg.eval.max_steps
+    max_steps = online_max_steps(cfg)
     offline = cache.data if online.buffer_start == "offline" else None
     rows = 0 if offline is None else offline.shape[0]
     fraction = online.online_fraction if offline is not None else 0.0

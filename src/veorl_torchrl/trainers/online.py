@@ -25,6 +25,7 @@ from torchrl.envs import EnvBase, TransformedEnv
 from torchrl.envs.utils import ExplorationType, set_exploration_type
 from tqdm.auto import tqdm
 
+from veorl_torchrl.config import online_max_steps
 from veorl_torchrl.data.dataset_dir import episode_path
 from veorl_torchrl.data.episodes import read_episode, write_episode
 from veorl_torchrl.data.online_buffer import GrowingTargetData
@@ -227,7 +228,7 @@ def online_collection(cfg, run, action_spec, *, evaluation=None, progress: bool 
         Path(cfg.run_dir) / "online",
         round_starts=run.online_round_starts,
         episodes_per_round=online.episodes_per_round,
-        max_steps=online.max_steps if online.max_steps is not None else cfg.eval.max_steps,
+        max_steps=online_max_steps(cfg),
         seed=cfg.seed,
         exploration=online.exploration,
         evaluate=evaluation.evaluate if evaluation is not None else None,

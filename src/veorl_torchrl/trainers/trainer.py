@@ -386,28 +386,32 @@ class VeoRLTrainer(TorchRLContract):
                     self._torchrl_post_loss(data)
                 out = self._pipe("process_loss", out, source)
                 # TorchRL's rule (DefaultOptimizationStepper): the entries whose names start with "loss"
-                terms = [out[k] for k in out.keys() if isinstance(k, str) and k.startswith("loss")]
-                if not terms:
+                term_keys = [k for k in out.keys() if isinstance(k, str) and k.startswith("loss")]
+                if not term_keys:
                     raise ValueError(
                         f"loss step {step.name!r}: {type(step.loss).__name__} returned no 'loss*' entry "
                         f"(keys: {list(out.keys())}); a stage's losses must return their terms as loss_<name>."
                     )
-                loss = sum(terms)
+                loss = sum(out[k] for k in term_keys)
                 optimizer = self.optimizers[step.optimizer]
                 optimizer.zero_grad(set_to_none=True)
                 loss.backward()
                 params = [p for group in optimizer.param_groups for p in group["params"] if p.grad is not None]
                 grad_norm = torch.nn.utils.clip_grad_norm_(params, self.grad_clip) if params else torch.zeros(())
-                named = {k: float(out[k].detach()) for k in out.keys() if isinstance(k, str) and k.startswith("loss")}
+                # each scalar read once (a host sync on a GPU): for the guard, then for the logged row
+                named = {k: float(out[k].detach()) for k in term_keys}
+                total, norm = float(loss.detach()), float(grad_norm)
                 # stop before the step: the parameters and the last checkpoint stay those of the last good update
-                self.guard.check(step.name, self.update + 1, {**named, "loss": float(loss.detach())}, float(grad_norm))
+                self.guard.check(step.name, self.update + 1, {**named, "loss": total}, norm)
                 optimizer.step()
                 outputs[step.name] = out
                 for key, value in out.items():
-                    if isinstance(value, torch.Tensor) and value.numel() == 1:
+                    if key in named:
+                        scalars[f"{step.name}/{key}"] = named[key]
+                    elif isinstance(value, torch.Tensor) and value.numel() == 1:
                         scalars[f"{step.name}/{key}"] = float(value.detach())
-                scalars[f"{step.name}/loss"] = float(loss.detach())
-                scalars[f"{step.name}/grad_norm"] = float(grad_norm)
+                scalars[f"{step.name}/loss"] = total
+                scalars[f"{step.name}/grad_norm"] = norm
         for _, fn in stage.after_update:
             fn()
         return scalars, batch, optim_batch
