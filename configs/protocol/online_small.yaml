@@ -4,24 +4,21 @@
 #   veorl benchmark online_small --workers 2      # -> benchmarks/results/online_small/ (online_curves.md / .png)
 # Pretraining (handle-press, VeoRL and DreamerV2): 500 BAN / 1000 world-model / 250 policy updates (half of
 # cpu_small's, to fit), only the final evaluation. Finetuning (soccer, every algorithm): no offline updates, 6
-# rounds of 1 episode of 150 steps + 50 world-model + 25 policy updates (900 env steps in all), 10 evaluation
-# episodes of 150 steps at 0, 300, 600 and 900 env steps; VeoRL and DreamerV2 start from their handle-press run
-# of the same seed (init.from_run, the BAN frozen) with the online episodes joining handle-press's target data;
-# dreamerv2_scratch starts untrained on the online episodes alone (online.buffer_start=empty).
-# PROVISIONAL sizes: not yet tuned on the tuning seed (configs/protocol/online_small_tuning.yaml, seed 100, the
-# same runs and data); choose them there, never on these seeds' evaluations.
-# COST, an ESTIMATE (2-core CPU, --workers 2, 1 thread per run): 107-130 min of runs, plus ~15 min of dataset
-# builds unless data/protocol/cpu_small_32px already holds cpu_small's (the same folders): within the issue's
-# 2.5 h. Per-update times, minimum-median, from benchmarks/protocol_cost.py on the pretraining task (2026-12-18,
-# a shared machine at load ~3 on 2 cores): VeoRL BAN 0.74-0.86 s, world model 1.08-1.35 s, policy 0.57-0.75 s;
-# DreamerV2 world model 0.64-0.70 s, policy 0.67-1.25 s; an evaluation step ~25 ms. Start-up and data loading
-# ~30 s per run, from a measured tiny run (a 2-update pretraining: 29-32 s in all; then one online soccer round
-# of 10 + 5 updates with 2 evaluations: 86-88 s). Per run: pretraining VeoRL 28-34 min, DreamerV2 15-18 min;
-# finetuning VeoRL 10-12 min, DreamerV2 (pretrained or scratch) 8-10 min. The 15 runs list-scheduled in the
-# harness's order on 2 slots: 107-130 min. The online updates are taken to cost what the offline updates of the
-# same stage do (same batch and model). Cross-check: cpu_small (twice these pretraining updates, 500-step
-# evaluations) took 114 min for its 6 runs and 6 reference runs. (protocol_cost.py ran on a copy of this file with
-# the handle-press task alone: it measures every algorithm on one task, and dreamerv2_scratch has no run there.)
+# rounds of 1 episode of 150 steps + 100 world-model + 100 policy updates (900 env steps in all), on the soccer
+# episodes alone (online.buffer_start=empty), 10 evaluation episodes of 150 steps at 0, 300, 600 and 900 env
+# steps; VeoRL and DreamerV2 start from their handle-press run of the same seed (init.from_run, the BAN frozen);
+# dreamerv2_scratch starts untrained.
+# SIZES CHOSEN ON THE TUNING SEED (100) ONLY: three finetuning settings were run there
+# (configs/protocol/online_small_tuning*.yaml; benchmarks/results/online_small_tuning*/tuning_notes.md): round 1
+# (soccer joins handle-press's rows, ~1% of samples, 50 + 25 updates), round 2 (soccer alone, 100 + 100) and
+# round 3 (half of each batch from soccer, 100 + 100). The rule: the highest mean final return of the two
+# pretrained agents; round 1 5.6, round 2 15.9, round 3 5.9 -> round 2's settings. Round 2 is also the only one
+# whose world models predict soccer's returns at soccer's scale (5.5 / 69 against 1.8 / 30; rounds 1 and 3 predict
+# 100-260). No setting made any agent improve on seed 100 within 900 env steps; the budget is what fits the CPU.
+# COST (2-core CPU, --workers 2, 1 thread per run), from the seed-100 runs' wall times: pretraining VeoRL 28 min,
+# DreamerV2 16 min; finetuning VeoRL 11-19 min, DreamerV2 8-13 min, scratch 11 min. 15 runs on 2 slots: about
+# 110 min (plus ~15 min of dataset builds unless data/protocol/cpu_small_32px already holds cpu_small's), within
+# the issue's 2.5 h. The paper finetunes for 100k+ env steps; this is 900.
 name: online_small
 algorithms:
   veorl: [algorithm=veorl]
@@ -40,8 +37,8 @@ tasks:
     env: metaworld_soccer
     pretrained_on: handle-press
     train: [schedule.world_model_updates=0, schedule.policy_updates=0, online.enabled=true, online.rounds=6,
-            online.episodes_per_round=1, online.max_steps=150, online.model_updates=50, online.policy_updates=25,
-            online.eval_interval_steps=300, eval.interval=0]
+            online.episodes_per_round=1, online.max_steps=150, online.model_updates=100, online.policy_updates=100,
+            online.buffer_start=empty, online.eval_interval_steps=300, eval.interval=0]
 scratch: [dreamerv2_scratch]
 seeds: [0, 1, 2]
 common: [preset=cpu_bench, env.image_size=32, eval.max_steps=150]

@@ -439,7 +439,7 @@ def test_named_online_protocols_load_and_their_runs_compose(tmp_path):
 
     small, tuning, paper = (
         load_protocol("online_small"),
-        load_protocol("online_small_tuning"),
+        load_protocol("online_small_tuning_round2"),  # the tuning round whose settings online_small took
         load_protocol("online_paper"),
     )
     assert small.seeds == [0, 1, 2] and tuning.seeds == [100]
@@ -463,14 +463,11 @@ def test_named_online_protocols_load_and_their_runs_compose(tmp_path):
             )
             assert fine.online.max_steps == fine.eval.max_steps == 150 and fine.online.eval_interval_steps > 0
             assert fine.schedule.world_model_updates == fine.schedule.policy_updates == 0
-            assert fine.online.buffer_start == "offline" and fine.model == pre.model  # the sizes it loads
+            assert fine.online.buffer_start == "empty" and fine.model == pre.model  # the sizes it loads
         scratch = configs["dreamerv2_scratch", "soccer"]
         assert scratch.init.from_run is None and scratch.online.buffer_start == "empty"
         pretrained = configs["dreamerv2", "soccer"].online
-        same = {k: v for k, v in scratch.online.items() if k != "buffer_start"}
-        assert scratch.algorithm.name == "dreamerv2" and same == {
-            k: v for k, v in pretrained.items() if k != "buffer_start"
-        }  # the same online phase
+        assert scratch.algorithm.name == "dreamerv2" and scratch.online == pretrained  # the same online phase
         schedule = scratch.schedule
         assert (schedule.ban_updates, schedule.world_model_updates, schedule.policy_updates) == (0, 0, 0)
         # the paper sizes: 40k / 40k / 50k offline on the six tasks, each pretrained agent finetuned on soccer
