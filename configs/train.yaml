@@ -101,6 +101,9 @@ online:
   buffer_start: offline  # offline: the online episodes join the target data | empty: only they are trained on
   online_fraction: 0.0  # with buffer_start=offline, the share of each target batch from the online episodes alone
   eval_interval_steps: 0  # evaluate every N online env steps (0: only at the end)
+  # processes that roll a round's episodes in parallel (1: in the training process); the episodes are the same
+  # for any count (each depends on the weights and its seed), so a resume may change it
+  workers: 1
 
 hydra:
   run:

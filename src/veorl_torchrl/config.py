@@ -110,6 +110,7 @@ HANDOVERS = ("warm_start_encoder", "warm_start_decoder")
 _POSITIVE = (
     "online.rounds",
     "online.episodes_per_round",
+    "online.workers",
     "optim.guard.window",
     "env.image_size",
     "data.batch_size",
@@ -405,6 +406,12 @@ def _validate_online(cfg: DictConfig) -> None:
         raise ConfigError(
             "online.enabled=true needs the steps per online episode (the growing buffer is sized by it): set "
             "online.max_steps (e.g. 500 for Meta-World), or eval.max_steps, which it defaults to."
+        )
+    if online.workers > online.episodes_per_round:
+        raise ConfigError(
+            f"online.workers={online.workers} > online.episodes_per_round={online.episodes_per_round}: each worker "
+            "rolls whole episodes of a round, so the extra ones would idle; set online.workers<="
+            f"{online.episodes_per_round}, or collect more episodes per round."
         )
     skipped_ban = (init.from_run is not None or init.ban_from is not None) and init.freeze_ban  # no BAN phase
     names = (

@@ -14,7 +14,7 @@ __all__ = ["RESUMABLE_FIELDS", "config_diff", "schema_defaults"]
 
 # Config fields a resume may change (every other difference is refused): bookkeeping, where things live (threads and
 # device may change float rounding, nothing else), the learning rates (applied to the resumed optimizers), the
-# divergence guard, and the evaluation's interval and videos.
+# divergence guard, the evaluation's interval and videos, and the online phase's worker count.
 RESUMABLE_FIELDS = (
     "logger",
     "checkpoint",
@@ -27,6 +27,7 @@ RESUMABLE_FIELDS = (
     "eval.imagined_video",
     "threads",
     "device",
+    "online.workers",  # the online episodes are the same for any number of workers
     "run_dir",
     "optim.model_lr",
     "optim.actor_lr",

@@ -297,6 +297,7 @@ class OnlineConfig:
     # sampling; 0: all rows alike, so a few online episodes are a tiny share of the batches)
     online_fraction: float = 0.0
     eval_interval_steps: int = 0  # evaluate every N online env steps (0: only at the end)
+    workers: int = 1  # processes that roll a round's episodes in parallel (1: in the training process)
 
 
 @dataclass

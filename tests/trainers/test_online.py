@@ -178,11 +178,53 @@ def test_dreamerv2_online_opens_no_source_clips(config, tmp_path):
             ),
             r"at most 21 frames .* shorter than data\.batch_length=30",
         ),
+        (("online.workers=2",), r"online\.workers=2 > online\.episodes_per_round=1: .* set online\.workers<=1"),
+        (("online.workers=0",), r"online\.workers"),
     ],
 )
 def test_online_settings_that_cannot_work_are_refused(config, tmp_path, overrides, message):
     with pytest.raises(ConfigError, match=message):
         config(tmp_path / "run", *ONLINE, *overrides)
+
+
+def test_episodes_rolled_in_two_workers_equal_those_rolled_in_process(config, tmp_path):
+    """An episode depends only on the weights and its seed: two worker processes give the same episode files,
+    buffer, updates and evaluations as the training process alone (and differ from a run of another seed)."""
+    from veorl_torchrl.trainers.run import train
+
+    online = (*ONLINE[:2], "online.rounds=2", "online.episodes_per_round=2", *ONLINE[2:])
+    runs = {n: train(config(tmp_path / f"w{n}", *online, f"online.workers={n}")) for n in (1, 2)}
+    assert runs[1]["online"] == runs[2]["online"] and runs[1]["final_eval"] == runs[2]["final_eval"]
+    assert runs[2]["online"]["episodes"] == 4
+    for k in range(4):
+        a, b = (read_episode(episode_path(tmp_path / f"w{n}" / "online", k)) for n in (1, 2))
+        assert a.keys() == b.keys() and all(np.array_equal(a[key], b[key]) for key in a), k
+    first = read_episode(episode_path(tmp_path / "w1" / "online", 0))["action"]
+    second = read_episode(episode_path(tmp_path / "w1" / "online", 1))["action"]
+    assert not np.array_equal(first, second)  # each episode its own seed
+    a, b = _modules(tmp_path / "w1"), _modules(tmp_path / "w2")
+    assert all(torch.equal(a[name][key], b[name][key]) for name in a for key in a[name])
+
+
+def test_a_failing_worker_is_reported_with_its_episode_and_traceback():
+    import functools
+
+    from veorl_torchrl.trainers.online import _make_env, episode_from_rollout
+    from veorl_torchrl.trainers.online_workers import EpisodeWorkers
+
+    policy = torch.nn.Linear(2, 2)  # never used: the env cannot be built
+    workers = EpisodeWorkers(
+        1,
+        functools.partial(_make_env, "synthetic/no-such-task", 32, {}),
+        policy,
+        build_seed=0,
+        exploration="sample",
+        max_steps=5,
+        to_episode=episode_from_rollout,
+    )
+    with pytest.raises(RuntimeError, match=r"(?s)online episode 7: worker 0 failed:.*Traceback.*no-such-task"):
+        workers.roll([(7, 123)])
+    workers.close()  # closing twice is harmless
 
 
 def test_a_pretrained_run_of_other_sizes_is_refused_naming_the_entry(config, tmp_path):

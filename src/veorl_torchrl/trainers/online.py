@@ -4,17 +4,20 @@ The schedule gets ``online.rounds`` rounds after the offline phases (:func:`onli
 phase of ``online.model_updates`` updates and a policy phase of ``online.policy_updates``. :class:`OnlineCollection`
 runs when a round's first phase starts (the trainer's ``pre_stage``): it rolls ``online.episodes_per_round``
 episodes in the run's env with the acting policy (TorchRL's ``env.rollout`` under the exploration the config
-picks), writes each to ``<run_dir>/online/episodes/ep_<k>.npz`` (atomically, before any update reads it) and
-appends it to the growing target buffer (:class:`~veorl_torchrl.data.online_buffer.GrowingTargetData`).
+picks; in ``online.workers`` processes when there are several, :mod:`~veorl_torchrl.trainers.online_workers`),
+writes each to ``<run_dir>/online/episodes/ep_<k>.npz`` (atomically, before any update reads it) and appends it to
+the growing target buffer (:class:`~veorl_torchrl.data.online_buffer.GrowingTargetData`).
 
-Exact resume: episode ``k`` is collected from the env seeded with ``seed + ONLINE_SEED_OFFSET + k`` and the torch
-random state the checkpoint restores, and a resumed run re-appends the episode files it recorded (the count is in
-the checkpoint's records), so the buffer, the episodes and the updates equal those of a run that went straight
-through. A round's collection is never cut by a checkpoint: checkpoints fall at update boundaries, after it.
+Exact resume: episode ``k`` is collected from the env seeded with ``seed + ONLINE_SEED_OFFSET + k``, its sampling
+drawn from a torch generator seeded with the same number (so it does not depend on the number of workers), and a
+resumed run re-appends the episode files it recorded (the count is in the checkpoint's records), so the buffer, the
+episodes and the updates equal those of a run that went straight through. A round's collection is never cut by a
+checkpoint: checkpoints fall at update boundaries, after it.
 """
 
 from __future__ import annotations
 
+import functools
 from collections.abc import Callable
 from pathlib import Path
 from typing import Any
@@ -22,7 +25,6 @@ from typing import Any
 import numpy as np
 import torch
 from torchrl.envs import EnvBase, TransformedEnv
-from torchrl.envs.utils import ExplorationType, set_exploration_type
 from tqdm.auto import tqdm
 
 from veorl_torchrl.config import online_max_steps
@@ -30,6 +32,7 @@ from veorl_torchrl.data.dataset_dir import episode_path
 from veorl_torchrl.data.episodes import read_episode, write_episode
 from veorl_torchrl.data.online_buffer import GrowingTargetData
 from veorl_torchrl.modules.acting_policy import STATE_KEY, VeoRLActingPolicy
+from veorl_torchrl.trainers.online_workers import EpisodeWorkers, roll_episode
 from veorl_torchrl.trainers.stages import Phase
 
 __all__ = [
@@ -104,6 +107,9 @@ class OnlineCollection:
         evaluate: called before a round's collection when ``eval_interval_steps`` more env steps were collected
             since the last evaluation (the run's evaluation hook), or None.
         progress: None silences the line printed after each episode (printed with or without progress bars).
+        workers: processes that roll a round's episodes in parallel (1: in this process; see
+            :mod:`~veorl_torchrl.trainers.online_workers`). ``make_env`` must then be picklable. The episodes are
+            the same for any number of workers: each depends only on the weights and its seed.
     """
 
     def __init__(
@@ -121,6 +127,7 @@ class OnlineCollection:
         evaluate: Callable[[], Any] | None = None,
         eval_interval_steps: int = 0,
         progress: bool | None = True,
+        workers: int = 1,
     ) -> None:
         if exploration not in ("sample", "noise"):
             raise ValueError(f"OnlineCollection: exploration={exploration!r}; expected 'sample' or 'noise'.")
@@ -128,8 +135,10 @@ class OnlineCollection:
         self.round_starts, self.episodes_per_round = set(round_starts), episodes_per_round
         self.max_steps, self.seed, self.exploration = max_steps, seed, exploration
         self.evaluate_fn, self.eval_interval_steps, self.progress = evaluate, eval_interval_steps, progress
+        self.workers = workers
         self.trainer: Any = None
         self._env: EnvBase | None = None
+        self._workers: EpisodeWorkers | None = None
 
     def register(self, trainer) -> None:
         self.trainer = trainer
@@ -163,23 +172,37 @@ class OnlineCollection:
         if due and self.evaluate_fn is not None:
             self.evaluate_fn()
             state["evaluated_at"] = state["env_steps"]
-        for _ in range(self.episodes_per_round):
-            self.collect_one()
+        self.collect(self.episodes_per_round)
 
     def collect_one(self) -> dict[str, Any]:
         """Collect, write and append the next episode; returns its ``{"length", "return", "success"}``."""
+        return self.collect(1)[0]
+
+    def collect(self, count: int) -> list[dict[str, Any]]:
+        """Collect the next ``count`` episodes (in the workers when there are several), then write and append each
+        in order; returns their ``{"length", "return", "success"}``."""
         state = self.state
-        index = state["episodes"]
-        env = self._online_env()
-        env.set_seed(self.seed + ONLINE_SEED_OFFSET + index)
-        kind = ExplorationType.RANDOM if self.exploration == "sample" else ExplorationType.DETERMINISTIC
-        steps = self.max_steps if self.max_steps is not None else 10**9
-        with torch.no_grad(), set_exploration_type(kind):
-            rollout = env.rollout(steps, self.policy, break_when_any_done=True, auto_reset=True)
-        episode = episode_from_rollout(rollout)
-        write_episode(episode_path(self.folder, index), episode)  # on disk before any update samples it
+        jobs = [
+            (index, self.seed + ONLINE_SEED_OFFSET + index)
+            for index in range(state["episodes"], state["episodes"] + count)
+        ]
+        if self.workers > 1:
+            rolled = self._episode_workers().roll(jobs)
+        else:
+            env = self._online_env()
+            rolled = []
+            for _, env_seed in jobs:
+                rollout = roll_episode(
+                    env, self.policy, env_seed, exploration=self.exploration, max_steps=self.max_steps
+                )
+                rolled.append((episode_from_rollout(rollout), int(rollout.shape[0])))
+        return [self._keep(index, episode, length) for (index, _), (episode, length) in zip(jobs, rolled, strict=True)]
+
+    def _keep(self, index: int, episode: dict[str, np.ndarray], length: int) -> dict[str, Any]:
+        """Write episode ``index`` (on disk before any update samples it), append it and record it."""
+        state = self.state
+        write_episode(episode_path(self.folder, index), episode)
         self.data.append(episode)
-        length = int(rollout.shape[0])
         ret = float(episode["reward"].sum())
         success = bool(episode["success"].max() > 0) if "success" in episode else None
         state["episodes"] = index + 1
@@ -195,6 +218,19 @@ class OnlineCollection:
             )
         return {"length": length, "return": ret, "success": success}
 
+    def _episode_workers(self) -> EpisodeWorkers:
+        if self._workers is None:
+            self._workers = EpisodeWorkers(
+                self.workers,
+                self.make_env,
+                self.policy,
+                build_seed=self.seed + ONLINE_SEED_OFFSET,
+                exploration=self.exploration,
+                max_steps=self.max_steps,
+                to_episode=episode_from_rollout,
+            )
+        return self._workers
+
     def _online_env(self) -> EnvBase:
         if self._env is None:
             env = self.make_env(self.seed + ONLINE_SEED_OFFSET)
@@ -202,10 +238,20 @@ class OnlineCollection:
         return self._env
 
     def close(self) -> None:
-        """``shutdown`` op: close the online env."""
+        """``shutdown`` op: close the online env and the workers."""
         if self._env is not None:
             self._env.close()
             self._env = None
+        if self._workers is not None:
+            self._workers.close()
+            self._workers = None
+
+
+def _make_env(name: str, image_size: int, kwargs: dict[str, Any], seed: int) -> EnvBase:
+    """The run's online env (module level, so that worker processes can unpickle it)."""
+    from veorl_torchrl.envs.registry import make_torchrl_env
+
+    return make_torchrl_env(name, seed=seed, image_size=image_size, **kwargs)
 
 
 def online_collection(cfg, run, action_spec, *, evaluation=None, progress: bool = True) -> OnlineCollection | None:
@@ -213,16 +259,13 @@ def online_collection(cfg, run, action_spec, *, evaluation=None, progress: bool 
     collected with the run's actor under ``online.exploration``; ``evaluation`` (the run's
     :class:`~veorl_torchrl.trainers.hooks.EvaluationHook`) runs every ``online.eval_interval_steps`` env steps and
     records the env steps in its summaries."""
-    from veorl_torchrl.envs.registry import make_torchrl_env
-
     online = cfg.online
     if not online.enabled:
         return None
     noise = online.noise if online.exploration == "noise" else 0.0
     policy = VeoRLActingPolicy(run.world_model, run.actor, deterministic=False, action_spec=action_spec, noise=noise)
-    name, size, kwargs = cfg.env.name, cfg.env.image_size, dict(cfg.env.kwargs)
     collection = OnlineCollection(
-        lambda seed: make_torchrl_env(name, seed=seed, image_size=size, **kwargs),
+        functools.partial(_make_env, cfg.env.name, cfg.env.image_size, dict(cfg.env.kwargs)),
         policy,
         run.online_data,
         Path(cfg.run_dir) / "online",
@@ -234,6 +277,7 @@ def online_collection(cfg, run, action_spec, *, evaluation=None, progress: bool 
         evaluate=evaluation.evaluate if evaluation is not None else None,
         eval_interval_steps=online.eval_interval_steps,
         progress=progress,
+        workers=online.workers,
     )
     if evaluation is not None:
         evaluation.annotate = lambda: {"env_steps": collection.state["env_steps"]} if collection.trainer else {}
