@@ -20,7 +20,13 @@ depend on them) and ``VeoRLActingPolicy(wm, actor, action_spec=env.action_spec)`
   copy of the policy (weights in shared memory);
 
 each with ``policy=None`` (TorchRL's ``RandomPolicy`` of the action spec: the render-bound limit) and with the
-VeoRL policy. Every collector is built and warmed up (``--warmup-batches``) first; then ``--repeats`` rounds
+VeoRL policy; and the online phase's own path (``--online``, on by default):
+
+* ``Online(N)``: whole episodes of ``--online-steps`` steps rolled by ``trainers/online_workers.roll_episode``
+  (each reseeded, as ``online.workers`` does), in this process (N=1) or in N ``EpisodeWorkers`` processes,
+  ``--online-episodes`` per round; its ``x random`` is over the one-process random collector (there is no random
+  counterpart of this path).
+ Every collector is built and warmed up (``--warmup-batches``) first; then ``--repeats`` rounds
 take turns (random and VeoRL of one variant back to back, their order swapped every round), each measuring
 ``--frames / --repeats`` frames per collector. A row's rate is its frames over its time summed over the
 rounds; ``x random`` is that over the random-policy rate of the same size and variant (target: >= ``--target``,
@@ -66,6 +72,8 @@ from tqdm import tqdm  # noqa: E402
 from veorl_torchrl.envs.registry import make_torchrl_env  # noqa: E402
 from veorl_torchrl.modules.acting_policy import VeoRLActingPolicy  # noqa: E402
 from veorl_torchrl.trainers.build_models import ActionSpace, build_models  # noqa: E402
+from veorl_torchrl.trainers.online import episode_from_rollout, make_online_env  # noqa: E402
+from veorl_torchrl.trainers.online_workers import EpisodeWorkers, roll_episode  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
 MODEL_DIR = ROOT / "configs" / "model"
@@ -127,7 +135,13 @@ class Cell:
 
     @property
     def label(self) -> str:
-        names = {"single": "1 process", "penv": "ParallelEnv", "penv-pipe": "ParallelEnv-pipe", "msync": "MultiSync"}
+        names = {
+            "single": "1 process",
+            "penv": "ParallelEnv",
+            "penv-pipe": "ParallelEnv-pipe",
+            "msync": "MultiSync",
+            "online": "Online",
+        }
         return names[self.variant] + ("" if self.variant == "single" else f"({self.envs})")
 
     @property
@@ -204,6 +218,49 @@ def build_cell(cell: Cell, env_fn, policy, *, frames_per_batch: int, threads: in
         cell.shutdown()
 
 
+class OnlineRoller:
+    """The online phase's collection of one cell: ``roll_episode`` in this process (1 env) or ``EpisodeWorkers``."""
+
+    def __init__(self, cell: Cell, env_name: str, policy: VeoRLActingPolicy, *, steps: int) -> None:
+        self.cell, self.policy, self.steps, self.next_seed = cell, policy, steps, 0
+        make = functools.partial(make_online_env, env_name, cell.size, {})
+        if cell.envs == 1:
+            self.env, self.workers = TransformedEnv(make(0), policy.env_transforms()), None
+        else:
+            self.env = None
+            self.workers = EpisodeWorkers(
+                cell.envs, make, policy, build_seed=0, exploration="sample", max_steps=steps,
+                to_episode=episode_from_rollout,
+            )  # fmt: skip
+
+    def roll(self, episodes: int) -> int:
+        """Roll ``episodes`` episodes (each its own seed); returns the env steps."""
+        seeds = range(self.next_seed, self.next_seed + episodes)
+        self.next_seed += episodes
+        if self.workers is not None:
+            return sum(length for _, length in self.workers.roll([(s, s) for s in seeds]))
+        return sum(
+            int(roll_episode(self.env, self.policy, s, exploration="sample", max_steps=self.steps).shape[0])
+            for s in seeds
+        )
+
+    def measure(self, episodes: int, threads: int, bar: tqdm) -> None:
+        torch.set_num_threads(threads)
+        start = time.perf_counter()
+        done = self.roll(episodes)
+        elapsed = time.perf_counter() - start
+        bar.update(done)
+        self.cell.frames += done
+        self.cell.seconds += elapsed
+        self.cell.round_rates.append(done / elapsed)
+
+    def shutdown(self) -> None:
+        if self.workers is not None:
+            self.workers.close()
+        if self.env is not None:
+            self.env.close()
+
+
 def raw_render(env: EnvBase):
     """The simulator's own render call under ``env`` (Meta-World: the MuJoCo renderer), or None."""
     gym_env = getattr(getattr(env, "base_env", env), "_env", None)
@@ -251,6 +308,7 @@ def cpu_model() -> str:
 def table(cells: list[Cell], target: float) -> list[str]:
     base = {(c.size, c.variant): c.rate for c in cells if c.policy == RANDOM and c.error is None}
     single = {c.size: c.rate for c in cells if c.policy == RANDOM and c.variant == "single" and c.error is None}
+    base.update({(size, "online"): rate for size, rate in single.items()})  # the online path has no random rows
     head = (
         f"{'size':>4}  {'variant':<19} {'policy':<14} {'steps/s':>8} {'ms/step':>8} {'x random':>8}  "
         f"{'per round':<24} {f'>= {target:g}x':<8} {'x 1-proc random':>15}"
@@ -305,6 +363,9 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
     parser.add_argument("--warmup-batches", type=int, default=1, help="untimed batches per collector")
     parser.add_argument("--threads", type=int, default=1, help="torch threads per process")
     parser.add_argument("--profile-steps", type=int, default=None, help="single steps profiled per size (200)")
+    parser.add_argument("--online", action=argparse.BooleanOptionalAction, default=True, help="the Online(N) rows")
+    parser.add_argument("--online-episodes", type=int, default=None, help="online episodes per round (4; tiny 2)")
+    parser.add_argument("--online-steps", type=int, default=None, help="steps per online episode (150; tiny 10)")
     parser.add_argument("--target", type=float, default=0.7, help="VeoRL / random rate target")
     parser.add_argument("--tiny", action="store_true", help="a few dozen frames (seconds)")
     parser.add_argument("--out", default=None, help=f"results file ({RESULTS.relative_to(ROOT)}; tiny: none)")
@@ -315,6 +376,10 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
     args.repeats = args.repeats or (2 if args.tiny else 4)
     if args.profile_steps is None:
         args.profile_steps = 10 if args.tiny else 200
+    args.online_episodes = args.online_episodes or (2 if args.tiny else 4)
+    args.online_steps = args.online_steps or (10 if args.tiny else 150)
+    if args.online and args.online_episodes % args.workers:
+        parser.error(f"--online-episodes {args.online_episodes} is not a multiple of --workers {args.workers}")
     if args.out is None and not args.tiny:
         args.out = str(RESULTS)
     if args.frames_per_batch % args.workers:
@@ -364,12 +429,36 @@ def run_size(args: argparse.Namespace, size: int) -> tuple[list[Cell], list]:
         bar.close()
         for cell in cells:
             cell.shutdown()
+    cells += run_online(args, size, policies)
     profiles = []
     if args.profile_steps > 0:
         for model, policy in policies.items():
             profiles.append((size, f"veorl-{model}", profile(env_fns[f"veorl-{model}"], policy, args.profile_steps,
                                                              args.threads)))  # fmt: skip
     return cells, profiles
+
+
+def run_online(args: argparse.Namespace, size: int, policies: dict[str, VeoRLActingPolicy]) -> list[Cell]:
+    """Time the online phase's path, in this process and in ``--workers`` worker processes, rounds interleaved."""
+    if not args.online:
+        return []
+    cells = [Cell(size, "online", f"veorl-{m}", n) for m in policies for n in sorted({1, args.workers})]
+    rollers = []
+    try:
+        for cell in tqdm(cells, desc=f"{size}px online start+warm-up", disable=args.no_progress, leave=False):
+            roller = OnlineRoller(cell, args.env, policies[cell.policy.removeprefix("veorl-")], steps=args.online_steps)
+            rollers.append(roller)
+            roller.roll(cell.envs)  # warm-up: one episode per worker (the workers' imports and env builds)
+        total = args.repeats * args.online_episodes * args.online_steps * len(cells)
+        bar = tqdm(total=total, desc=f"{size}px online steps", unit="f", disable=args.no_progress, mininterval=2.0)
+        for r in range(args.repeats):
+            for roller in rollers if r % 2 == 0 else rollers[::-1]:
+                roller.measure(args.online_episodes, args.threads, bar)
+        bar.close()
+    finally:
+        for roller in rollers:
+            roller.shutdown()
+    return cells
 
 
 def main(argv: list[str] | None = None) -> list[Cell]:
@@ -386,7 +475,12 @@ def main(argv: list[str] | None = None) -> list[Cell]:
         f"settings: env {args.env}, models {' '.join(args.model)}, {args.frames} frames per collector in "
         f"{args.repeats} interleaved rounds, batches of {args.frames_per_batch}, {args.warmup_batches} warm-up "
         f"batch(es), {args.threads} torch thread(s) per process, LP_NUM_THREADS={os.environ.get('LP_NUM_THREADS')}, "
-        "exploration RANDOM (actor samples)",
+        "exploration RANDOM (actor samples)"
+        + (
+            f"; Online(N): {args.online_episodes} episodes of {args.online_steps} steps per round"
+            if args.online
+            else ""
+        ),
     ]
     print("\n".join(header), flush=True)
     start = time.perf_counter()
@@ -401,6 +495,7 @@ def main(argv: list[str] | None = None) -> list[Cell]:
         "",
         "steps/s: frames / seconds over the rounds; x random: over the random-policy rate of the same size and",
         "variant; per round: that ratio per round; x 1-proc random: over the one-process random collector.",
+        "Online(N): the online phase's episodes (online.workers=N); its x random is over the one-process random.",
         "",
         *table(cells, args.target),
     ]

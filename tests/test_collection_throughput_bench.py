@@ -17,7 +17,7 @@ import pytest
 ROOT = Path(__file__).resolve().parents[1]
 SCRIPT = ROOT / "benchmarks" / "collection_throughput.py"
 ROW = re.compile(
-    r"^\s*(?P<size>\d+)\s+(?P<variant>1 process|(?:ParallelEnv|ParallelEnv-pipe|MultiSync)\(\d\))\s+"
+    r"^\s*(?P<size>\d+)\s+(?P<variant>1 process|(?:ParallelEnv|ParallelEnv-pipe|MultiSync|Online)\(\d\))\s+"
     r"(?P<policy>random|veorl-\w+)\s+(?P<rate>[\d.]+)\s+(?P<ms>[\d.]+)\s+(?P<ratio>[\d.]+)\s*(?P<rest>.*)$"
 )
 
@@ -38,8 +38,9 @@ def _run(tmp_path: Path, *extra: str) -> tuple[str, dict[tuple[str, str], dict[s
     return out.read_text(), rows
 
 
-def _check_rows(rows: dict, variants: list[str]) -> None:
-    assert set(rows) == {(v, p) for v in variants for p in ("random", "veorl-small")}, sorted(rows)
+def _check_rows(rows: dict, variants: list[str], online: list[str] = ()) -> None:
+    expected = {(v, p) for v in variants for p in ("random", "veorl-small")} | {(v, "veorl-small") for v in online}
+    assert set(rows) == expected, sorted(rows)
     for (_, policy), row in rows.items():
         assert row["size"] == "32"
         assert float(row["rate"]) > 0 and float(row["ms"]) > 0, row
@@ -56,7 +57,7 @@ def _check_rows(rows: dict, variants: list[str]) -> None:
 def test_tiny_run_prints_single_process_and_multisync_rows(tmp_path):
     # one MultiSync worker: each worker process imports torch and torchrl (seconds); the slow test runs two
     text, rows = _run(tmp_path, "--parallel", "msync", "--workers", "1")
-    _check_rows(rows, ["1 process", "MultiSync(1)"])
+    _check_rows(rows, ["1 process", "MultiSync(1)"], online=["Online(1)"])
     for key in ("command :", "date    :", "versions: torch", "torchrl 0.15", "cpu     :"):
         assert key in text, key
     assert "--tiny" in text and "failed" not in text
@@ -69,5 +70,7 @@ def test_tiny_run_prints_single_process_and_multisync_rows(tmp_path):
 )
 def test_tiny_run_with_two_workers_in_every_parallel_variant(tmp_path):
     text, rows = _run(tmp_path, "--parallel", "penv", "penv-pipe", "msync", "--profile-steps", "0")
-    _check_rows(rows, ["1 process", "ParallelEnv(2)", "ParallelEnv-pipe(2)", "MultiSync(2)"])
+    _check_rows(
+        rows, ["1 process", "ParallelEnv(2)", "ParallelEnv-pipe(2)", "MultiSync(2)"], ["Online(1)", "Online(2)"]
+    )
     assert "profile:" not in text

@@ -209,13 +209,13 @@ def test_episodes_rolled_in_two_workers_equal_those_rolled_in_process(config, tm
 def test_a_failing_worker_is_reported_with_its_episode_and_traceback():
     import functools
 
-    from veorl_torchrl.trainers.online import _make_env, episode_from_rollout
+    from veorl_torchrl.trainers.online import episode_from_rollout, make_online_env
     from veorl_torchrl.trainers.online_workers import EpisodeWorkers
 
     policy = torch.nn.Linear(2, 2)  # never used: the env cannot be built
     workers = EpisodeWorkers(
         1,
-        functools.partial(_make_env, "synthetic/no-such-task", 32, {}),
+        functools.partial(make_online_env, "synthetic/no-such-task", 32, {}),
         policy,
         build_seed=0,
         exploration="sample",

@@ -39,6 +39,7 @@ __all__ = [
     "ONLINE_SEED_OFFSET",
     "OnlineCollection",
     "episode_from_rollout",
+    "make_online_env",
     "online_collection",
     "online_phases",
 ]
@@ -247,7 +248,7 @@ class OnlineCollection:
             self._workers = None
 
 
-def _make_env(name: str, image_size: int, kwargs: dict[str, Any], seed: int) -> EnvBase:
+def make_online_env(name: str, image_size: int, kwargs: dict[str, Any], seed: int) -> EnvBase:
     """The run's online env (module level, so that worker processes can unpickle it)."""
     from veorl_torchrl.envs.registry import make_torchrl_env
 
@@ -265,7 +266,7 @@ def online_collection(cfg, run, action_spec, *, evaluation=None, progress: bool 
     noise = online.noise if online.exploration == "noise" else 0.0
     policy = VeoRLActingPolicy(run.world_model, run.actor, deterministic=False, action_spec=action_spec, noise=noise)
     collection = OnlineCollection(
-        functools.partial(_make_env, cfg.env.name, cfg.env.image_size, dict(cfg.env.kwargs)),
+        functools.partial(make_online_env, cfg.env.name, cfg.env.image_size, dict(cfg.env.kwargs)),
         policy,
         run.online_data,
         Path(cfg.run_dir) / "online",
