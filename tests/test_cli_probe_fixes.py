@@ -126,6 +126,22 @@ def test_demo_names_its_keys_with_their_group(capsys, tmp_path):
     assert not any(tmp_path.iterdir())
 
 
+@pytest.mark.parametrize(
+    ("override", "expected"),
+    [
+        (
+            "train.schedule.ban_updatez=3",
+            "train.schedule.ban_updatez: no such key; did you mean train.schedule.ban_updates?",
+        ),
+        ("train.schedule.ban_updates=abc", "train.schedule.ban_updates='abc': expected an int."),
+        ("train.schedule.ban_updates=-1", "train.schedule.ban_updates=-1 must be >= 0."),
+    ],
+)
+def test_demo_names_the_training_keys_with_the_train_prefix_before_collecting(capsys, tmp_path, override, expected):
+    assert _fails(capsys, "demo", f"root={tmp_path}", override) == expected
+    assert not any(tmp_path.iterdir())  # refused before the datasets
+
+
 # ------------------------------------------------------------------ 3. fewer episodes than the folder holds
 
 

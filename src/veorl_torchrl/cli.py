@@ -186,12 +186,37 @@ def _pop(overrides: list[str], key: str) -> tuple[str | None, list[str]]:
     return value, rest
 
 
+def _train_prefixed(message: str) -> str:
+    """``message`` with the training config's keys spelled as demo takes them (``train.schedule.ban_updates``)."""
+    import dataclasses
+    import re
+
+    from veorl_torchrl.config import TrainConfig
+
+    top = "|".join(sorted((f.name for f in dataclasses.fields(TrainConfig)), key=len, reverse=True))
+    key = re.compile(rf"(?<![\w./-])((?:{top})(?:\.\w+)+|(?:{top})(?=[=:]))(?![\w/-])")
+    return key.sub(lambda m: f"train.{m.group(1)}", message)
+
+
 def _demo_configs(directory: Path, overrides: list[str]):
+    """The demo's own config and its training config (``train.<key>=...`` overrides); an error in the latter names
+    its keys with the ``train.`` prefix, before anything is collected."""
+    from veorl_torchrl.config import to_train_config
+
     train_overrides = [o[len("train.") :] for o in overrides if o.startswith("train.")]
     demo_cfg = _compose(directory, "demo", [o for o in overrides if not o.startswith("train.")])
     OmegaConf.resolve(demo_cfg)
+    try:
+        train_cfg = _demo_train_config(directory, demo_cfg, train_overrides)
+        to_train_config(train_cfg)  # the schema's checks now, not after the datasets are built
+    except (ConfigError, HydraException) as err:
+        raise ConfigError(_train_prefixed(describe_error(err))) from err
+    return demo_cfg, train_cfg
+
+
+def _demo_train_config(directory: Path, demo_cfg, train_overrides: list[str]):
     task = demo_cfg.task
-    train_cfg = _compose(
+    return _compose(
         directory,
         "train",
         [
@@ -204,7 +229,6 @@ def _demo_configs(directory: Path, overrides: list[str]):
             *train_overrides,
         ],
     )
-    return demo_cfg, train_cfg
 
 
 def _one_line_errors(parser):

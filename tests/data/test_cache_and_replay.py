@@ -149,6 +149,20 @@ def test_reused_cache_reports_current_unfinished_files(tmp_path):
     assert again.num_episodes == 1
 
 
+def test_files_that_metadata_lists_but_the_folder_lacks_are_counted_and_warned_about(tmp_path):
+    root = write_target(tmp_path / "t", [10, 11, 12])
+    listed = [{"index": i, "file": f"ep_{i:06d}.npz"} for i in range(3)]
+    write_metadata(root, {"kind": "target", "status": "complete", "episodes": listed})
+    assert load_cache(root, progress=False).report.num_skipped == 0  # all present: nothing to say
+    episode_path(root, 1).unlink()
+    for _ in range(2):  # a fresh build, then the reused cache, both say it
+        with pytest.warns(UserWarning, match=r"listed in metadata\.json but missing: ep_000001\.npz"):
+            cache = load_cache(root, progress=False)
+        assert cache.num_episodes == 2 and cache.report.skipped == {
+            "listed in metadata.json but missing": ["ep_000001.npz"]
+        }
+
+
 def test_interrupted_build_leaves_no_cache(tmp_path, monkeypatch):
     root = write_target(tmp_path / "t", [10, 10])
     import veorl_torchrl.data.cache as cache_module

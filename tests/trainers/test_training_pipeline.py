@@ -187,6 +187,19 @@ def test_evaluate_command_reproduces_the_final_evaluation(data, straight, tmp_pa
     assert three["lengths"] == [20, 20, 20] and three["returns"][:2] == final["returns"]
 
 
+def test_evaluate_takes_a_run_folder_as_checkpoint_and_names_a_folder_without_one(data, straight, tmp_path, capsys):
+    common = ["evaluate", "preset=debug", f"data.target_dir={data['target']}", f"data.source_dir={data['source']}"]
+    out = tmp_path / "folder.json"
+    assert main([*common, f"run_dir={tmp_path / 'elsewhere'}", f"checkpoint={straight}", f"out={out}"]) == 0
+    assert json.loads(out.read_text())["returns"] == _metrics(straight)["final_eval_episodes"]["returns"]
+    empty = tmp_path / "empty"
+    empty.mkdir()
+    (empty / "checkpoint.prev.pt").write_bytes(b"")
+    assert main([*common, f"run_dir={tmp_path / 'elsewhere'}", f"checkpoint={empty}"]) == 1
+    err = capsys.readouterr().err
+    assert f"checkpoint='{empty}' is a folder without checkpoint.pt (it holds checkpoint.prev.pt)" in err
+
+
 def test_print_config_and_unknown_command(capsys):
     assert main(["train", "preset=debug", "--print-config"]) == 0
     assert "image_size: 32" in capsys.readouterr().out

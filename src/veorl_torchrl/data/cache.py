@@ -39,7 +39,7 @@ from tensordict import TensorDict
 from tqdm.auto import tqdm
 
 from veorl_torchrl.data import keys
-from veorl_torchrl.data.dataset_dir import list_episode_files, read_metadata, write_json_atomic
+from veorl_torchrl.data.dataset_dir import list_episode_files, missing_listed_files, read_metadata, write_json_atomic
 from veorl_torchrl.data.episodes import EpisodeFileError, read_episode
 from veorl_torchrl.data.fingerprint import data_fingerprint, file_entries, short_digest
 from veorl_torchrl.data.load_report import LoadReport
@@ -59,6 +59,7 @@ _CACHE_VERSION = 1
 _DONE_FILE = "cache_info.json"
 _LABELED_KEYS = ("action", "reward")
 _UNFINISHED = "unfinished (*.tmp.npz)"
+_MISSING = "listed in metadata.json but missing"
 _INVALID, _UNREADABLE = "invalid", "corrupt or unreadable"
 _SHOWN = 5
 
@@ -222,6 +223,19 @@ def _prune(base: Path, prefix: str, keep: Path) -> None:
 def _warn_skipped(report: LoadReport, root: Path, kind: Kind) -> None:
     if report.num_skipped:
         warnings.warn(f"{kind} dataset {root}: {report.summary()}", stacklevel=3)
+
+
+def _skip_unread(report: LoadReport, listing, metadata: dict | None) -> None:
+    """Count the files that are not read: leftover temporaries, and those metadata.json lists but the folder lacks
+    (deleted or moved episodes: the data is not what was collected)."""
+    for path in listing.partial:
+        report.skip(_UNFINISHED, path.name)
+    for name in missing_listed_files(metadata, listing):
+        report.skip(
+            _MISSING,
+            name,
+            fix="restore the missing files, or collect the dataset again (its metadata.json lists every file)",
+        )
 
 
 def _make_build_folder(base: Path, tmp: Path) -> None:
@@ -403,16 +417,15 @@ def load_cache(
             info = json.load(f)
         report = LoadReport(**info["report"])
         report.skipped.pop(_UNFINISHED, None)
-        for path in listing.partial:
-            report.skip(_UNFINISHED, path.name)
+        report.skipped.pop(_MISSING, None)
+        _skip_unread(report, listing, metadata)
         _warn_skipped(report, root, kind)
         data = TensorDict.load_memmap(final / "data")
         used = _used_fingerprint(listing.complete, info["files"])
         cache = DatasetCache(data, final, kind, info["files"], report, metadata, info["episode_starts"], used)
         _warn_large_rewards(cache, reward_warn_bound, root)
         return cache
-    for path in listing.partial:
-        report.skip(_UNFINISHED, path.name)
+    _skip_unread(report, listing, metadata)
 
     tmp = base / f".{prefix}-{fingerprint}.tmp-{os.getpid()}"
     _make_build_folder(base, tmp)  # before the long first pass: an unwritable cache folder fails at once

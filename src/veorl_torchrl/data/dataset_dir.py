@@ -28,6 +28,7 @@ __all__ = [
     "complete_episode_indices",
     "episode_path",
     "list_episode_files",
+    "missing_listed_files",
     "read_metadata",
     "write_json_atomic",
     "write_metadata",
@@ -91,6 +92,17 @@ def list_episode_files(root: str | os.PathLike) -> EpisodeFiles:
             f"{root}{extra}. Collect a dataset first or point to the folder that holds the .npz files."
         )
     return EpisodeFiles(root=root, complete=complete, partial=partial)
+
+
+def missing_listed_files(metadata: dict[str, Any] | None, listing: EpisodeFiles) -> list[str]:
+    """The episode / clip files ``metadata.json`` lists (its ``episodes`` or ``clips`` entries' ``file``) that are
+    not among the complete files of ``listing``, in the metadata's order (none without metadata)."""
+    if not isinstance(metadata, dict):
+        return []
+    entries = [*(metadata.get("episodes") or []), *(metadata.get("clips") or [])]
+    present = {p.name for p in listing.complete}
+    listed = [e["file"] for e in entries if isinstance(e, dict) and isinstance(e.get("file"), str)]
+    return [name for name in listed if Path(name).name not in present]
 
 
 def complete_episode_indices(root: str | os.PathLike) -> set[int]:

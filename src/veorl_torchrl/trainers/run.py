@@ -448,9 +448,20 @@ def _train(cfg: DictConfig, *, progress: bool | None) -> dict[str, Any]:
 
 
 def evaluate_checkpoint(cfg: DictConfig | dict, *, checkpoint: str | None = None, out: str | None = None) -> dict:
-    """Evaluate the actor of a run's checkpoint (``<run_dir>/checkpoint.pt`` by default); writes ``out`` JSON."""
+    """Evaluate the actor of a run's checkpoint (``<run_dir>/checkpoint.pt`` by default; ``checkpoint`` is a .pt file
+    or a run folder holding one); writes ``out`` JSON."""
     cfg, run, make_env, action_spec, _ = prepare_run(cfg, resuming=False)
     path = Path(checkpoint) if checkpoint else Path(cfg.run_dir) / CHECKPOINT
+    if path.is_dir():  # a run folder: its checkpoint
+        if not (path / CHECKPOINT).is_file():
+            held = sorted(p.name for p in path.glob("*.pt"))
+            raise FileNotFoundError(
+                f"checkpoint={checkpoint!r} is a folder without {CHECKPOINT}"
+                + (f" (it holds {', '.join(held)})" if held else "")
+                + f"; pass a run folder that holds {CHECKPOINT}, or the .pt file itself "
+                "(checkpoint=<folder>/<file>.pt)."
+            )
+        path = path / CHECKPOINT
     fix = "Evaluate with the overrides the run was trained with (its config.yaml); only eval.* may differ."
     state = load_checkpoint(path, as_dict(cfg), ignore=(*RESUMABLE_FIELDS, "eval"), fix=fix)  # eval.* may differ
     for name, module in run.modules().items():
