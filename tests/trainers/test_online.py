@@ -256,6 +256,40 @@ def test_exploration_noise_changes_the_action_and_is_refused_out_of_range():
         VeoRLActingPolicy(wm, actor, noise=-1.0)
 
 
+def test_collection_records_episodes_shows_env_steps_on_the_bar_and_leaves_the_torch_rng_alone(tmp_path):
+    import functools
+    from types import SimpleNamespace
+
+    from veorl_torchrl.modules import LatentActor, make_world_model
+    from veorl_torchrl.modules.acting_policy import VeoRLActingPolicy
+    from veorl_torchrl.trainers.online import OnlineCollection, make_online_env
+
+    wm = make_world_model(action_dim=2, image_size=32, cnn_depth=4, deter_dim=8, hidden_dim=8, stoch_dim=4, units=8)
+    actor = LatentActor(wm.trunk.feature_dim, wm.ban.code_dim, 2, units=8)
+    appended = []
+    data = SimpleNamespace(append=appended.append, appended=0)
+    collection = OnlineCollection(
+        functools.partial(make_online_env, "synthetic/reach", 32, {}),
+        VeoRLActingPolicy(wm, actor),
+        data,
+        tmp_path / "online",
+        round_starts=[0],
+        max_steps=7,
+        seed=3,
+        progress=None,
+    )
+    collection.trainer = SimpleNamespace(records={}, _pbar_str={})
+    torch.manual_seed(11)
+    before = torch.get_rng_state()
+    done = collection.collect(2)
+    assert torch.equal(torch.get_rng_state(), before)  # each episode draws from its own seeded generator
+    state = collection.state
+    assert state["episodes"] == 2 and state["lengths"] == [d["length"] for d in done] == [7, 7]
+    assert collection.trainer._pbar_str == {"env_steps": 14, "ep_return": done[-1]["return"]}
+    assert len(appended) == 2 and all(episode_path(tmp_path / "online", k).is_file() for k in (0, 1))
+    collection.close()
+
+
 def test_balanced_sampling_draws_its_share_from_the_online_episodes_once_one_fits():
     from veorl_torchrl.data.online_buffer import GrowingTargetData, MixedView
 

@@ -211,6 +211,9 @@ class OnlineCollection:
         state["lengths"].append(length)
         state["returns"].append(ret)
         state["successes"].append(success)
+        pbar = getattr(self.trainer, "_pbar_str", None)
+        if pbar is not None:  # the training bar shows the online env steps and the last episode's return
+            pbar.update({"env_steps": state["env_steps"], "ep_return": ret})
         if self.progress is not None:  # a line per episode, with or without progress bars (logs of a benchmark)
             tqdm.write(
                 f"online episode {index + 1}: {length} steps, return {ret:.3g}"
