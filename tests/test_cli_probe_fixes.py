@@ -386,3 +386,24 @@ def test_analyze_names_its_dataset_options(capsys, tmp_path):
     message = _fails(capsys, "analyze", str(tmp_path / "run"), "--target-dir", "nope")
     assert message.startswith("analyze_run: --target-dir 'nope' (target_dir= in Python): no such directory")
     assert "data.target_dir=<folder>" not in message
+
+
+# ------------------------------------------------------------------ warnings as one line
+
+
+@pytest.mark.parametrize(("flag", "one_line"), [((), True), (("--debug",), False)])
+def test_a_warning_is_one_line_naming_the_command_unless_debugging(flag, one_line):
+    import subprocess
+    import sys
+
+    script = (
+        "import warnings, veorl_torchrl.cli as cli\n"
+        "cli._run = lambda command, rest: (warnings.warn('target dataset d: skipped 1 of 3'), 0)[1]\n"
+        f"raise SystemExit(cli.main(['train', *{list(flag)!r}]))\n"
+    )
+    proc = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True, timeout=120, check=False)
+    assert proc.returncode == 0, proc.stderr
+    if one_line:
+        assert proc.stderr == "veorl train: warning: target dataset d: skipped 1 of 3\n"
+    else:  # Python's own form: the file, the line and the category
+        assert "UserWarning: target dataset d: skipped 1 of 3" in proc.stderr

@@ -12,10 +12,12 @@ Ctrl-C); ``--debug`` (or ``HYDRA_FULL_ERROR=1``) prints the traceback too.
 from __future__ import annotations
 
 import difflib
+import functools
 import os
 import re
 import sys
 import traceback
+import warnings
 from pathlib import Path
 
 from hydra import compose, initialize_config_dir
@@ -339,6 +341,9 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     debug = "--debug" in rest or os.environ.get("HYDRA_FULL_ERROR") == "1"
     rest = [arg for arg in rest if arg != "--debug"]
+    shown = warnings.formatwarning
+    if not debug:  # a warning is its message, not the source line that raised it (--debug keeps Python's form)
+        warnings.formatwarning = functools.partial(_warning_line, command)
     try:
         return _run(command, rest)
     except KeyboardInterrupt:
@@ -349,6 +354,14 @@ def main(argv: list[str] | None = None) -> int:
             traceback.print_exception(err, file=sys.stderr)
         print(f"veorl {command}: {describe_error(err)}", file=sys.stderr)
         return 1
+    finally:
+        warnings.formatwarning = shown
+
+
+def _warning_line(command: str, message, category, filename, lineno, line=None) -> str:
+    """``veorl <command>: warning: <message>`` (the category named unless it is a plain UserWarning)."""
+    kind = "warning" if category is UserWarning else category.__name__
+    return f"veorl {command}: {kind}: {message}\n"
 
 
 def _run(command: str, rest: list[str]) -> int:
