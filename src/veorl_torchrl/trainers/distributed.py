@@ -1,0 +1,123 @@
+"""Data-parallel training over ``torch.distributed`` ranks (``torchrun``): the rank context, gradient averaging,
+and the reductions that keep batch-coupled statistics global.
+
+Each rank trains on its own share of every batch; after each loss step's backward the gradients of the step's
+parameters are averaged across ranks (:class:`GradientAverager`), so every rank applies the same update and the
+parameters stay identical. Statistics that couple the samples of a batch (an MMD between two sets of embeddings,
+a percentile of the returns, a mean over a variable number of valid steps) must see the whole batch, not one
+rank's share: :func:`gather_batch` (differentiable) and :func:`global_sum` give them that.
+
+Nothing here does anything with one process: every function returns its input unchanged when the world size is 1,
+so the single-process path is the reference and runs no collective.
+"""
+
+from __future__ import annotations
+
+import os
+from dataclasses import dataclass
+
+import torch
+import torch.distributed as dist
+from torch import Tensor
+from torch._utils import _flatten_dense_tensors, _unflatten_dense_tensors
+
+__all__ = ["DistContext", "GradientAverager", "context_from_env", "gather_batch", "global_sum", "world_size"]
+
+
+@dataclass(frozen=True)
+class DistContext:
+    """Where this process stands among the ranks of a run (one process: rank 0 of 1)."""
+
+    rank: int = 0
+    world_size: int = 1
+    local_rank: int = 0
+    backend: str | None = None
+
+    @property
+    def enabled(self) -> bool:
+        return self.world_size > 1
+
+    @property
+    def is_main(self) -> bool:
+        """Rank 0 alone writes checkpoints, logs, evaluations and videos."""
+        return self.rank == 0
+
+
+def context_from_env(device: str | torch.device = "cpu") -> DistContext:
+    """The rank context ``torchrun`` sets up (``RANK``, ``WORLD_SIZE``, ``LOCAL_RANK``, ``MASTER_ADDR/PORT``), with
+    the process group initialised if it is not yet (gloo on CPU, NCCL on CUDA); one process without them."""
+    world = int(os.environ.get("WORLD_SIZE", "1"))
+    if world <= 1 and not dist.is_initialized():
+        return DistContext()
+    cuda = torch.device(device).type == "cuda"
+    if not dist.is_initialized():
+        dist.init_process_group(backend="nccl" if cuda else "gloo")
+    rank, world = dist.get_rank(), dist.get_world_size()
+    local = int(os.environ.get("LOCAL_RANK", rank))
+    return DistContext(rank=rank, world_size=world, local_rank=local, backend=str(dist.get_backend()))
+
+
+def world_size() -> int:
+    """The number of ranks of the initialised process group (1 without one)."""
+    return dist.get_world_size() if dist.is_available() and dist.is_initialized() else 1
+
+
+class GradientAverager:
+    """Averages the gradients of parameters across the ranks: one flat all-reduce per call, so the cost is one
+    collective per loss step whatever the number of tensors.
+
+    A parameter that has a gradient on some ranks and none on others (a term that one rank's share did not reach)
+    takes the others' sum over the world size, as the mean over the whole batch would; one that has none anywhere
+    keeps ``grad=None`` (the optimizer then leaves it alone, as in one process).
+
+    Attributes:
+        bytes_reduced: the bytes all-reduced so far (the gradients and the presence flags), for the scaling
+            figure of ``benchmarks``.
+        calls: the all-reduces so far.
+    """
+
+    def __init__(self) -> None:
+        self.bytes_reduced = 0
+        self.calls = 0
+
+    def __call__(self, params: list[torch.nn.Parameter]) -> None:
+        world = world_size()
+        if world == 1 or not params:
+            return
+        present = torch.tensor([p.grad is not None for p in params], dtype=torch.float32, device=params[0].device)
+        grads = [p.grad if p.grad is not None else torch.zeros_like(p) for p in params]
+        flat = _flatten_dense_tensors([g.float() if g.dtype != torch.float32 else g for g in grads])
+        flat = torch.cat([flat, present])
+        dist.all_reduce(flat)
+        self.bytes_reduced += flat.numel() * flat.element_size()
+        self.calls += 1
+        summed, anywhere = flat[: -len(params)], flat[-len(params) :].tolist()  # one host sync for the flags
+        for p, g, reduced, seen in zip(params, grads, _unflatten_dense_tensors(summed, grads), anywhere, strict=True):
+            if seen == 0:
+                p.grad = None
+                continue
+            reduced = reduced.to(g.dtype) / world
+            if p.grad is None:
+                p.grad = reduced
+            else:
+                p.grad.copy_(reduced)
+
+
+def gather_batch(x: Tensor) -> Tensor:
+    """``x`` of every rank concatenated along dim 0, in rank order, with gradients flowing back to each rank's own
+    rows (``torch.distributed.nn.functional.all_gather``); ``x`` itself with one process. The ranks' shares must
+    have the same shape."""
+    if world_size() == 1:
+        return x
+    from torch.distributed.nn.functional import all_gather
+
+    return torch.cat(all_gather(x.contiguous()), dim=0)
+
+
+def global_sum(x: Tensor) -> Tensor:
+    """The sum of ``x`` over the ranks (no gradient: for counts and normalisers); ``x`` with one process."""
+    if world_size() == 1:
+        return x
+    out = x.detach().clone()
+    dist.all_reduce(out)
+    return out

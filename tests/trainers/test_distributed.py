@@ -1,0 +1,97 @@
+"""Data-parallel primitives on 2 gloo ranks (CPU processes spawned by the test): averaged gradients equal the
+full batch's, a parameter that only some ranks reach is averaged as the full-batch mean would be, and a
+batch-coupled statistic over :func:`gather_batch` gives the full batch's gradient after averaging."""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+import pytest
+import torch
+import torch.distributed as dist
+import torch.multiprocessing as mp
+
+from veorl_torchrl.trainers.distributed import DistContext, GradientAverager, gather_batch, global_sum
+
+WORLD = 2
+
+
+def _models() -> tuple[torch.nn.Linear, torch.nn.Linear, torch.nn.Linear]:
+    torch.manual_seed(0)
+    return torch.nn.Linear(3, 2), torch.nn.Linear(2, 1), torch.nn.Linear(2, 2)
+
+
+def _inputs() -> torch.Tensor:
+    return torch.randn(8, 3, generator=torch.Generator().manual_seed(1))
+
+
+def _loss(net, head, x: torch.Tensor, *, coupled, use_head: bool) -> torch.Tensor:
+    z = net(x)
+    loss = (z**2).mean()  # per-sample: the mean of the shards' means
+    zz = coupled(z)
+    loss = loss + (zz @ zz.T).mean()  # coupled: every pair of the whole batch
+    if use_head:
+        loss = loss + head(z).mean()
+    return loss
+
+
+def _rank_main(rank: int, store: str, out: str) -> None:
+    torch.set_num_threads(1)
+    dist.init_process_group("gloo", init_method=f"file://{store}", rank=rank, world_size=WORLD)
+    try:
+        net, head, unused = _models()
+        x = _inputs().chunk(WORLD)[rank]
+        averager = GradientAverager()
+        # the head only on rank 0: its full-batch mean gradient is rank 0's share over the world size
+        loss = _loss(net, head, x, coupled=gather_batch, use_head=rank == 0)
+        loss.backward()
+        params = [*net.parameters(), *head.parameters(), *unused.parameters()]
+        averager(params)
+        grads = [None if p.grad is None else p.grad.clone() for p in params]
+        counts = global_sum(torch.tensor([float(x.shape[0])]))
+        torch.save(
+            {"grads": grads, "bytes": averager.bytes_reduced, "calls": averager.calls, "count": counts}, f"{out}.{rank}"
+        )
+    finally:
+        dist.destroy_process_group()
+
+
+@pytest.fixture(scope="module")
+def two_ranks(tmp_path_factory) -> list[dict]:
+    root = tmp_path_factory.mktemp("dist")
+    os.environ.pop("WORLD_SIZE", None)
+    mp.spawn(_rank_main, args=(str(root / "store"), str(root / "out")), nprocs=WORLD, join=True)
+    return [torch.load(Path(f"{root / 'out'}.{r}"), weights_only=True) for r in range(WORLD)]
+
+
+def test_averaged_gradients_equal_the_full_batch_ones_and_match_across_ranks(two_ranks):
+    net, head, unused = _models()
+    x = _inputs()
+    # the full batch in one process: the head's term is the mean over rank 0's rows, as the shard runs had it
+    z = net(x)
+    loss = (z**2).mean() + (z @ z.T).mean() + head(z[: len(x) // WORLD]).mean() / WORLD
+    loss.backward()
+    expected = [p.grad for p in [*net.parameters(), *head.parameters()]] + [None, None]
+    for rank in range(WORLD):
+        got = two_ranks[rank]["grads"]
+        for g, e in zip(got, expected, strict=True):
+            if e is None:
+                assert g is None  # reached by no rank: left alone, as in one process
+            else:
+                torch.testing.assert_close(g, e, rtol=1e-5, atol=1e-6)
+    assert two_ranks[0]["calls"] == 1 and two_ranks[0]["bytes"] > 0
+    assert two_ranks[0]["count"].item() == len(x)  # global_sum: the ranks' counts added
+
+
+def test_one_process_runs_no_collective():
+    net, head, unused = _models()
+    loss = _loss(net, head, _inputs(), coupled=gather_batch, use_head=True)
+    loss.backward()
+    before = [p.grad.clone() for p in net.parameters()]
+    averager = GradientAverager()
+    averager(list(net.parameters()))
+    assert averager.calls == 0 and all(torch.equal(a, p.grad) for a, p in zip(before, net.parameters(), strict=True))
+    x = torch.ones(3)
+    assert global_sum(x) is x and gather_batch(x) is x
+    assert DistContext().is_main and not DistContext().enabled and DistContext(rank=1, world_size=2).enabled
