@@ -1,6 +1,7 @@
 """Measure what one run of a benchmark protocol costs per update and per evaluation step; project its wall time.
 
-For each algorithm of the protocol (its first task, or ``--task``), the run's config is composed exactly as
+For each algorithm of the protocol that runs on the measured task (the first, or ``--task``; for a task with
+``pretrained_on``, the task it is pretrained on), the run's config is composed exactly as
 ``veorl benchmark`` composes it (:func:`veorl_torchrl.benchmarking.protocol.expand`: the protocol's ``common``
 and algorithm overrides, the task's env), pointed at a synthetic dataset of the run's shapes, and built by the
 trainer's own code (:func:`veorl_torchrl.trainers.run.prepare_run`, i.e. ``check_inputs`` + ``build_run``). Then
@@ -28,6 +29,16 @@ the dataset builds); and for a GPU an ESTIMATE, not a measurement: per update fr
 (pessimistic), the rates and op times assumed (``--gpu-tflops``, ``--gpu-op-us``), with the evaluation episodes
 simulated and rendered on the CPU as measured here.
 
+Offline-to-online protocols (a task with ``pretrained_on``, runs with ``online.enabled=true``;
+:mod:`protocol_projection`): the stages are measured on the pretraining task, and every run of the protocol is
+projected with its own composed schedule: its offline updates, ``online.rounds`` x ``online.model_updates`` world-model
+and ``online.policy_updates`` policy updates at the measured seconds per update of those stages (the finetuning runs
+use the model and batch of the pretraining runs), ``online.rounds`` x ``online.episodes_per_round`` x the episode's
+steps at the measured evaluation step (policy + env), and its evaluations (at 0 env steps, every
+``online.eval_interval_steps``, the final one). An algorithm not measured (a ``scratch`` one that runs only on the
+finetuning task) takes the times of the measured algorithm with the same ``algorithm=``. In the makespan a
+finetuning run starts only after its pretraining run finished, as the harness runs them.
+
 Run from the repository root (Meta-World needs ``MUJOCO_GL=egl``):
 
     MUJOCO_GL=egl python benchmarks/protocol_cost.py mw_medium          # -> a table on stdout
@@ -51,19 +62,22 @@ from pathlib import Path
 import numpy as np
 import torch
 from flop_counting import flop_counter
+from protocol_projection import measured_task, report
 from torch.utils._python_dispatch import TorchDispatchMode
 
 STAGE_KEYS = {"ban": "ban_updates", "world_model": "world_model_updates", "policy": "policy_updates"}
-SECONDS_PER_HOUR = 3600.0
 PLAN_LENGTHS = ("plan_target_length", "plan_source_length")  # the stage-2 loss's mean shortcut sequence lengths
-EPISODE_STEPS = 500  # Meta-World's time limit (episodes never terminate early)
 EVAL_CHUNKS = 4  # the measured evaluation steps are split into this many short episodes (median and minimum)
 
 
 def parse_args(argv=None) -> argparse.Namespace:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("protocol", help="a protocol name (configs/protocol/<name>.yaml) or a yaml path")
-    parser.add_argument("--task", default=None, help="the task whose runs are measured (the protocol's first)")
+    parser.add_argument(
+        "--task",
+        default=None,
+        help="the task whose runs are measured (the protocol's first; a pretrained_on task: its pretraining task)",
+    )
     parser.add_argument("--iters", type=int, default=10, help="timed updates per stage (10)")
     parser.add_argument("--warmup", type=int, default=2, help="untimed updates per stage first (2)")
     parser.add_argument("--threads", type=int, default=1, help="torch threads per run (1, as with --workers 2)")
@@ -135,8 +149,10 @@ def compose_run_config(args, algorithm: str, root: Path):
     from veorl_torchrl.config import config_dir, register_configs, to_train_config
 
     protocol = load_protocol(args.protocol)
-    task = args.task or next(iter(protocol.tasks))
-    spec = next(s for s in expand(protocol, root) if s.algorithm == algorithm and s.task == task)
+    task = measured_task(protocol, args.task)
+    spec = next((s for s in expand(protocol, root) if s.algorithm == algorithm and s.task == task), None)
+    if spec is None:
+        raise SystemExit(f"protocol_cost.py: {algorithm} does not run on {task} in {protocol.name}")
     moved = ("data.target_dir", "data.source_dir", "run_dir")
     overrides = [o for o in spec.overrides if override_key(o) not in moved]
     overrides += [
@@ -291,159 +307,6 @@ def measure(args) -> dict:
     }
 
 
-# ---------------------------------------------------------------------------------------------- projection
-
-
-def evaluations(r: dict) -> int:
-    """Evaluations of a run: the untrained actor (at_start), every interval, and the final one (skipped when the
-    last interval already evaluated that policy)."""
-    ev, updates = r["eval"], r["schedule"]["policy_updates"]
-    count = int(bool(ev["at_start"])) + (updates // ev["interval"] if ev["interval"] else 0)
-    return count + (0 if ev["interval"] and updates % ev["interval"] == 0 else 1)
-
-
-def cpu_run_hours(r: dict, *, fastest: bool = False) -> dict[str, float]:
-    """Hours of one run on this CPU, by part, at the median times (``fastest``: at the minimum ones, the
-    estimate least disturbed by other load)."""
-    key = "s_min" if fastest else "s"
-    parts = {stage: s["updates"] * s[key] / SECONDS_PER_HOUR for stage, s in r["stages"].items()}
-    steps = r["eval"]["max_steps"] or EPISODE_STEPS
-    n_eval, e = evaluations(r), r["evaluation"]
-    step = e["step_s_min" if fastest else "step_s"]
-    parts["evaluation"] = n_eval * (e["env_build_s"] + r["eval"]["episodes"] * steps * step) / SECONDS_PER_HOUR
-    total_updates = sum(s["updates"] for s in r["stages"].values())
-    checkpoints = total_updates // r["checkpoint_interval"] + len(r["stages"]) + 1
-    parts["checkpoints"] = checkpoints * r["checkpoint_s"] / SECONDS_PER_HOUR
-    return parts
-
-
-def gpu_update_seconds(stage: dict, tflops: float, op_us: float, *, optimistic: bool) -> float:
-    compute, latency = stage["gflop"] / (tflops * 1e3), stage["ops"] * op_us * 1e-6
-    return max(compute, latency) if optimistic else compute + latency
-
-
-def gpu_run_hours(r: dict, args, *, optimistic: bool) -> dict[str, float]:
-    """Hours of one run on a GPU, an ESTIMATE: updates from FLOPs and op counts at the assumed rates; evaluation
-    steps = the env's measured CPU step + the policy's ops at the assumed per-op time."""
-    tflops = args.gpu_tflops[1] if optimistic else args.gpu_tflops[0]
-    op_us = args.gpu_op_us[0] if optimistic else args.gpu_op_us[1]
-    parts = {
-        stage: s["updates"] * gpu_update_seconds(s, tflops, op_us, optimistic=optimistic) / SECONDS_PER_HOUR
-        for stage, s in r["stages"].items()
-    }
-    e, steps = r["evaluation"], r["eval"]["max_steps"] or EPISODE_STEPS
-    step = e["env_step_s_min" if optimistic else "env_step_s"] + e["step_ops"] * op_us * 1e-6
-    parts["evaluation"] = evaluations(r) * (e["env_build_s"] + r["eval"]["episodes"] * steps * step) / SECONDS_PER_HOUR
-    return parts
-
-
-def makespan(durations: list[float], workers: int) -> float:
-    """Wall time of running ``durations`` in order on ``workers`` slots, each taking the next run when free."""
-    slots = [0.0] * max(1, workers)
-    for d in durations:
-        i = slots.index(min(slots))
-        slots[i] += d
-    return max(slots)
-
-
-def data_hours(protocol, r: dict, workers: int) -> float:
-    """Dataset builds (an estimate): every target episode and source frame simulated and rendered at the measured
-    env step rate, ``workers`` processes in parallel (the collection's scripted policy is cheap)."""
-    steps = 0
-    for spec in _datasets(protocol):
-        values = dict(o.split("=", 1) for o in spec.overrides if "=" in o)
-        if spec.command == "collect":
-            steps += int(values.get("episodes", 200)) * EPISODE_STEPS
-        else:
-            steps += int(values.get("clips", 500)) * int(values.get("clip_length", 100))
-    return steps * r["evaluation"]["env_step_s"] / max(1, workers) / SECONDS_PER_HOUR
-
-
-def _datasets(protocol):
-    from veorl_torchrl.benchmarking.protocol import datasets
-
-    return datasets(protocol, "out")
-
-
-def report(args, results: dict[str, dict]) -> None:
-    from veorl_torchrl.benchmarking.protocol import expand, load_protocol
-
-    protocol = load_protocol(args.protocol)
-    any_result = next(iter(results.values()))
-    print("algorithm  stage         updates   s/update   min s   GFLOP/update  aten ops/update   hours   all (s)")
-    for name, r in results.items():
-        for stage, s in r["stages"].items():
-            hours = s["updates"] * s["s"] / SECONDS_PER_HOUR
-            print(
-                f"{name:<10} {stage:<12} {s['updates']:>8} {s['s']:>10.3f} {s['s_min']:>7.3f} {s['gflop']:>14.2f}"
-                f" {s['ops']:>16.0f} {hours:>7.2f}   {' '.join(f'{x:.2f}' for x in s['s_all'])}"
-            )
-            if s.get("lengths"):
-                lengths = ", ".join(f"{k} {v:.1f}" for k, v in s["lengths"].items())
-                print(f"{'':<23} mean shortcut lengths of the timed updates: {lengths}")
-    print()
-    print("algorithm  eval env build s  step s (policy + env, min)  env step s (alone, min)  ops/step  checkpoint s")
-    for name, r in results.items():
-        e = r["evaluation"]
-        print(
-            f"{name:<10} {e['env_build_s']:>16.2f} {e['step_s']:>17.4f} ({e['step_s_min']:.4f})"
-            f" {e['env_step_s']:>15.4f} ({e['env_step_s_min']:.4f}) {e['step_ops']:>9.0f} {r['checkpoint_s']:>13.2f}"
-        )
-    print()
-    print(
-        f"# projection per run on this CPU ({args.threads} thread(s) per run), hours at the median times "
-        "[at the minimum times]"
-    )
-    runs = [spec for spec in expand(protocol, "out") if spec.algorithm in results]
-    missing = sorted({spec.algorithm for spec in expand(protocol, "out")} - set(results))
-    totals = {}
-    for fastest in (False, True):
-        cpu = {name: cpu_run_hours(r, fastest=fastest) for name, r in results.items()}
-        durations = [sum(cpu[spec.algorithm].values()) for spec in runs]
-        totals[fastest] = (cpu, sum(durations), makespan(durations, args.workers))
-    (cpu, run_hours, wall), (cpu_min, run_hours_min, wall_min) = totals[False], totals[True]
-    for name, parts in cpu.items():
-        r, ev = results[name], results[name]["eval"]
-        detail = ", ".join(f"{k} {v:.2f}" for k, v in parts.items())
-        print(
-            f"{name:<10} {sum(parts.values()):6.2f} h [{sum(cpu_min[name].values()):.2f} h]  ({detail}; "
-            f"{evaluations(r)} evaluations x {ev['episodes']} episodes x {ev['max_steps'] or EPISODE_STEPS} steps)"
-        )
-    data = data_hours(protocol, any_result, args.workers)
-    print(
-        f"protocol {protocol.name}: {len(runs)} runs ({', '.join(sorted(results))}; {len(protocol.seeds)} seeds x "
-        f"{len(protocol.tasks)} task(s)), {run_hours:.1f} [{run_hours_min:.1f}] run-hours; with {args.workers} at a "
-        f"time: {wall:.1f} [{wall_min:.1f}] h of runs + ~{data:.1f} h of dataset builds (estimate) = "
-        f"{wall + data:.1f} [{wall_min + data:.1f}] h wall" + (f"; not measured: {missing}" if missing else "")
-    )
-    print()
-    low_t, high_t = args.gpu_tflops
-    low_op, high_op = args.gpu_op_us
-    print(
-        f"# GPU: an ESTIMATE, not a measurement. Assumed sustained {low_t:g}-{high_t:g} TFLOP/s for these "
-        f"small-batch recurrent updates and {low_op:g}-{high_op:g} us per dispatched aten op (eager PyTorch: launch "
-        "+ dispatcher, the latency floor of the sequential RSSM loops); per update max(FLOP/rate, ops x op time) "
-        "(optimistic) to FLOP/rate + ops x op time (pessimistic); evaluation env steps on the CPU as measured here "
-        "(minimum to median)"
-    )
-    gpu_totals = {}
-    for name, r in results.items():
-        optimistic, pessimistic = gpu_run_hours(r, args, optimistic=True), gpu_run_hours(r, args, optimistic=False)
-        gpu_totals[name] = (sum(optimistic.values()), sum(pessimistic.values()))
-        per_update = ", ".join(
-            f"{stage} {gpu_update_seconds(s, high_t, low_op, optimistic=True) * 1e3:.0f}-"
-            f"{gpu_update_seconds(s, low_t, high_op, optimistic=False) * 1e3:.0f} ms"
-            for stage, s in r["stages"].items()
-        )
-        print(
-            f"{name:<10} {gpu_totals[name][0]:5.2f}-{gpu_totals[name][1]:.2f} h per run (per update: {per_update}; "
-            f"evaluation {optimistic['evaluation']:.2f}-{pessimistic['evaluation']:.2f} h)"
-        )
-    low = sum(gpu_totals[spec.algorithm][0] for spec in runs)
-    high = sum(gpu_totals[spec.algorithm][1] for spec in runs)
-    print(f"protocol {protocol.name} on one GPU, one run at a time: {low:.1f}-{high:.1f} h of runs (+ dataset builds)")
-
-
 def spawn_one(args, algorithm: str) -> subprocess.Popen:
     cmd = [sys.executable, __file__, args.protocol, "--only", algorithm]
     for name in ("task", "iters", "warmup", "threads", "eval_steps", "episodes", "seed"):
@@ -470,7 +333,8 @@ def main(argv=None) -> None:
     from veorl_torchrl.benchmarking.protocol import load_protocol
 
     protocol = load_protocol(args.protocol)
-    algorithms = list(protocol.algorithms)
+    task = measured_task(protocol, args.task)
+    algorithms = [a for a in protocol.algorithms if protocol.runs_on(a, task)]  # the others: stand_ins' times
     cpu = platform.processor() or platform.machine()
     if os.path.exists("/proc/cpuinfo"):
         with open("/proc/cpuinfo") as f:
@@ -482,6 +346,8 @@ def main(argv=None) -> None:
         f"{args.warmup}, median of {args.iters} updates per stage, evaluation step over {args.eval_steps} steps; "
         f"load average at start {' '.join(f'{x:.2f}' for x in os.getloadavg())}"
     )
+    if task != (args.task or next(iter(protocol.tasks))):
+        print(f"# --task {args.task} starts from its pretraining task {task}: measured there (same model and batch)")
     started = time.perf_counter()
     results = {}
     if args.sequential:
