@@ -111,7 +111,8 @@ def train_run(cfg: DictConfig) -> dict:
     from veorl_torchrl.trainers.run import train
 
     metrics = train(cfg)
-    print(summarize_metrics(metrics, cfg.run_dir))
+    if "rank" not in metrics:  # a data-parallel run's other ranks: rank 0 prints the summary
+        print(summarize_metrics(metrics, cfg.run_dir))
     return metrics
 
 

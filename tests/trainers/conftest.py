@@ -23,6 +23,20 @@ def compose():
 
 
 @pytest.fixture(scope="session")
+def synthetic(tmp_path_factory) -> dict[str, Path]:
+    """A tiny synthetic target set (random policy, 6 episodes) and source set (6 clips), 32 px."""
+    root = tmp_path_factory.mktemp("synthetic")
+    collect_dataset(
+        CollectConfig(env="synthetic/reach", recipe="random", episodes=6, out_dir=str(root / "t"), image_size=32),
+        progress=False,
+    )
+    build_source_set(
+        SourceSetConfig(benchmark="synthetic", clips=6, out_dir=str(root / "s"), image_size=32), progress=False
+    )
+    return {"target": root / "t", "source": root / "s", "root": root}
+
+
+@pytest.fixture(scope="session")
 def data(tmp_path_factory) -> dict[str, Path]:
     pytest.importorskip("metaworld")
     root = tmp_path_factory.mktemp("pipeline")

@@ -12,7 +12,14 @@ import torch
 import torch.distributed as dist
 import torch.multiprocessing as mp
 
-from veorl_torchrl.trainers.distributed import DistContext, GradientAverager, gather_batch, global_sum
+from veorl_torchrl.trainers.distributed import (
+    DistContext,
+    GradientAverager,
+    RanksOutOfSync,
+    check_in_sync,
+    gather_batch,
+    global_sum,
+)
 
 WORLD = 2
 
@@ -50,9 +57,20 @@ def _rank_main(rank: int, store: str, out: str) -> None:
         averager(params)
         grads = [None if p.grad is None else p.grad.clone() for p in params]
         counts = global_sum(torch.tensor([float(x.shape[0])]))
+        check_in_sync({"net": net, "head": head}, where="same")  # the same start: no error
+        drifted = torch.nn.Linear(2, 2)
+        with torch.no_grad():
+            drifted.weight.fill_(float(rank))
+        try:
+            check_in_sync({"net": net, "drifted": drifted}, where="test")
+            out_of_sync = None
+        except RanksOutOfSync as err:
+            out_of_sync = str(err)
         torch.save(
-            {"grads": grads, "bytes": averager.bytes_reduced, "calls": averager.calls, "count": counts}, f"{out}.{rank}"
-        )
+            {"grads": grads, "bytes": averager.bytes_reduced, "calls": averager.calls, "count": counts,
+             "out_of_sync": out_of_sync},
+            f"{out}.{rank}",
+        )  # fmt: skip
     finally:
         dist.destroy_process_group()
 
@@ -82,6 +100,9 @@ def test_averaged_gradients_equal_the_full_batch_ones_and_match_across_ranks(two
                 torch.testing.assert_close(g, e, rtol=1e-5, atol=1e-6)
     assert two_ranks[0]["calls"] == 1 and two_ranks[0]["bytes"] > 0
     assert two_ranks[0]["count"].item() == len(x)  # global_sum: the ranks' counts added
+    for rank in range(WORLD):  # parameters that differ between ranks are named, on every rank
+        message = two_ranks[rank]["out_of_sync"]
+        assert message is not None and message.startswith("test: the parameters of drifted differ between the 2 ranks")
 
 
 def test_one_process_runs_no_collective():

@@ -21,7 +21,22 @@ import torch.distributed as dist
 from torch import Tensor
 from torch._utils import _flatten_dense_tensors, _unflatten_dense_tensors
 
-__all__ = ["DistContext", "GradientAverager", "context_from_env", "gather_batch", "global_sum", "world_size"]
+__all__ = [
+    "DistContext",
+    "GradientAverager",
+    "RanksOutOfSync",
+    "any_rank",
+    "barrier",
+    "broadcast_modules",
+    "check_in_sync",
+    "context_from_env",
+    "gather_batch",
+    "gather_objects",
+    "global_sum",
+    "mean_over_ranks",
+    "shard_rows",
+    "world_size",
+]
 
 
 @dataclass(frozen=True)
@@ -121,3 +136,87 @@ def global_sum(x: Tensor) -> Tensor:
     out = x.detach().clone()
     dist.all_reduce(out)
     return out
+
+
+def mean_over_ranks(values: list[float]) -> list[float]:
+    """The mean of each value over the ranks (one all-reduce of a float64 vector); ``values`` with one process."""
+    if world_size() == 1 or not values:
+        return values
+    out = torch.tensor(values, dtype=torch.float64)
+    dist.all_reduce(out)
+    return (out / world_size()).tolist()
+
+
+def any_rank(flag: bool) -> bool:
+    """True when ``flag`` is true on some rank (a stop that one rank's signal asked for reaches them all)."""
+    if world_size() == 1:
+        return flag
+    out = torch.tensor([1 if flag else 0], dtype=torch.int32)
+    dist.all_reduce(out, op=dist.ReduceOp.MAX)
+    return bool(out.item())
+
+
+def gather_objects(obj) -> list:
+    """``obj`` of every rank, in rank order (``all_gather_object``); ``[obj]`` with one process."""
+    if world_size() == 1:
+        return [obj]
+    out = [None] * world_size()
+    dist.all_gather_object(out, obj)
+    return out
+
+
+def barrier() -> None:
+    """Wait for every rank (nothing with one process)."""
+    if world_size() > 1:
+        dist.barrier()
+
+
+def broadcast_modules(modules: dict[str, object]) -> None:
+    """Give every rank rank 0's parameters and buffers (in place)."""
+    if world_size() == 1:
+        return
+    with torch.no_grad():
+        for tensor in _tensors(modules):
+            dist.broadcast(tensor.data, src=0)
+
+
+def _tensors(modules: dict[str, object]) -> list[Tensor]:
+    """The parameters and buffers of the ``nn.Module`` entries (other stateful entries, such as a counter, hold no
+    tensors that training changes differently per rank)."""
+    return [t for m in modules.values() if isinstance(m, torch.nn.Module) for t in [*m.parameters(), *m.buffers()]]
+
+
+class RanksOutOfSync(RuntimeError):
+    """The ranks' parameters differ: a rank updated with something the others did not see."""
+
+
+def check_in_sync(modules: dict[str, object], *, where: str) -> None:
+    """Raise :class:`RanksOutOfSync` naming the modules whose parameters differ between ranks (a float64 checksum
+    per module, compared exactly); nothing with one process."""
+    if world_size() == 1:
+        return
+    sums = {
+        name: float(sum(t.detach().double().sum() for t in _tensors({name: m}) if t.is_floating_point()))
+        for name, m in modules.items()
+        if isinstance(m, torch.nn.Module)
+    }
+    ranks = gather_objects(sums)
+    differ = sorted(name for name in sums if len({r[name] for r in ranks}) > 1)
+    if differ:
+        raise RanksOutOfSync(
+            f"{where}: the parameters of {', '.join(differ)} differ between the {len(ranks)} ranks (checksums "
+            + "; ".join(f"{n}: {[r[n] for r in ranks]}" for n in differ)
+            + "); a batch-coupled update ran on one rank's share alone. This is a bug: please report it."
+        )
+
+
+def shard_rows(batch, ctx: DistContext):
+    """This rank's contiguous block of the leading (batch) dimension of ``batch``: rows ``[r B/N, (r + 1) B/N)``
+    (every rank samples the same full batch); ``batch`` with one process."""
+    if not ctx.enabled:
+        return batch
+    rows = batch.shape[0]
+    if rows % ctx.world_size:
+        raise ValueError(f"a batch of {rows} rows cannot be split over {ctx.world_size} ranks; use a multiple.")
+    share = rows // ctx.world_size
+    return batch[ctx.rank * share : (ctx.rank + 1) * share]

@@ -21,6 +21,7 @@ The run folder (``run_dir``) holds::
 
 from __future__ import annotations
 
+import contextlib
 import importlib.util
 import json
 import random
@@ -41,6 +42,7 @@ from veorl_torchrl.trainers.build import BAN_GATE, Run, build_run, check_env_act
 from veorl_torchrl.trainers.build_optimizers import LEARNING_RATES, resume_learning_rates
 from veorl_torchrl.trainers.checkpoint import load_checkpoint, previous_checkpoint
 from veorl_torchrl.trainers.data_binding import DATA_RECORD, data_changes, data_record, saved_data_record
+from veorl_torchrl.trainers.distributed import DistContext, barrier, broadcast_modules, context_from_env
 from veorl_torchrl.trainers.divergence import DivergenceGuard, TrainingDiverged
 from veorl_torchrl.trainers.evaluation import EPISODE_LISTS, imagined_rollout_frames
 from veorl_torchrl.trainers.hooks import EvaluationHook
@@ -78,6 +80,8 @@ __all__ = [
 ]
 
 EVAL_SEED_OFFSET = 10_000
+RANK_SEED_STRIDE = 1_000_003
+"""Rank ``r > 0`` of a data-parallel run draws its model noise from ``seed + RANK_SEED_STRIDE * r``."""
 CHECKPOINT = "checkpoint.pt"
 DATA_NOTES = "data_notes"  # prepare_run's notes of an allowed data change, handed to the trainer's records
 
@@ -280,9 +284,33 @@ def train(cfg: DictConfig | dict, *, progress: bool | None = None) -> dict[str, 
     (:class:`~veorl_torchrl.trainers.run_lock.RunFolderBusy`, naming the process that holds it).
     """
     cfg = to_train_config(cfg)
-    check_run_folder_writable(cfg.run_dir)  # before any cache is built
-    with hold_run_folder(cfg.run_dir):  # before the checkpoint is read: two runs never both start or resume
-        return _train(cfg, progress=progress)
+    owned = not torch.distributed.is_initialized()
+    ctx = context_from_env(cfg.device)  # torchrun: this process's rank; else rank 0 of 1
+    try:
+        check_distributed(cfg, ctx)
+        check_run_folder_writable(cfg.run_dir)  # before any cache is built
+        # before the checkpoint is read: two runs never both start or resume (rank 0 holds it for all ranks)
+        with hold_run_folder(cfg.run_dir) if ctx.is_main else contextlib.nullcontext():
+            return _train(cfg, progress=progress, ctx=ctx)
+    finally:
+        if ctx.enabled and owned:
+            torch.distributed.destroy_process_group()
+
+
+def check_distributed(cfg: DictConfig, ctx: DistContext) -> None:
+    """What data-parallel training (several ranks) does not support yet, refused naming the key."""
+    if not ctx.enabled:
+        return
+    if cfg.data.batch_size % ctx.world_size:
+        raise ConfigError(
+            f"data.batch_size={cfg.data.batch_size} cannot be split over {ctx.world_size} ranks: each rank trains on "
+            f"batch_size / ranks sequences; use a multiple of {ctx.world_size}."
+        )
+    if cfg.online.enabled:
+        raise ConfigError(
+            f"online.enabled=true with {ctx.world_size} ranks: the online phase collects in one process; run it "
+            "without torchrun (the offline stages may use several ranks, then finetune from that run)."
+        )
 
 
 def _guard(cfg: DictConfig) -> DivergenceGuard:
@@ -310,13 +338,22 @@ def _diverged(cfg: DictConfig, run: Run, trainer: VeoRLTrainer, err: TrainingDiv
     return TrainingDiverged(message, **err.record())
 
 
-def _train(cfg: DictConfig, *, progress: bool | None) -> dict[str, Any]:
+def _train(cfg: DictConfig, *, progress: bool | None, ctx: DistContext) -> dict[str, Any]:
     started = time.perf_counter()
-    cfg, run, make_env, action_spec, resume_state = prepare_run(cfg, progress=progress)
-    progress = cfg.logger.progress if progress is None else progress
+    if not ctx.is_main:
+        barrier()  # rank 0 checks the inputs and builds the data caches first; the others then read them
+    cfg, run, make_env, action_spec, resume_state = prepare_run(cfg, progress=progress and ctx.is_main)
+    if ctx.is_main:
+        barrier()
+    progress = (cfg.logger.progress if progress is None else progress) and ctx.is_main
+    if ctx.enabled:
+        broadcast_modules(run.modules())  # the same start on every rank
+        if ctx.rank:  # each rank its own model noise (rank 0 keeps the one-process stream)
+            torch.manual_seed(cfg.seed + RANK_SEED_STRIDE * ctx.rank)
     run_dir = Path(cfg.run_dir)
-    run_dir.mkdir(parents=True, exist_ok=True)
-    (run_dir / "config.yaml").write_text(OmegaConf.to_yaml(cfg))
+    if ctx.is_main:
+        run_dir.mkdir(parents=True, exist_ok=True)
+        (run_dir / "config.yaml").write_text(OmegaConf.to_yaml(cfg))
     config = as_dict(cfg)
     trainer = VeoRLTrainer(
         stages=run.stages,
@@ -327,7 +364,7 @@ def _train(cfg: DictConfig, *, progress: bool | None) -> dict[str, Any]:
         world_model=run.world_model,
         handovers=run.handovers,
         grad_clip=cfg.optim.grad_clip,
-        logger=make_logger(cfg, run_dir),
+        logger=make_logger(cfg, run_dir) if ctx.is_main else None,
         log_interval=cfg.logger.interval,
         checkpoint_path=run_dir / CHECKPOINT,
         checkpoint_interval=cfg.checkpoint.interval,
@@ -338,6 +375,7 @@ def _train(cfg: DictConfig, *, progress: bool | None) -> dict[str, Any]:
         annotate=run.label_cache.attach if run.label_cache is not None else None,
         guard=_guard(cfg),
         keep_previous=cfg.checkpoint.keep_previous,
+        dist=ctx,
     )
     log_config(trainer.logger, config)  # the resolved config, as config.yaml
     for name, module in run.modules().items():
@@ -352,7 +390,8 @@ def _train(cfg: DictConfig, *, progress: bool | None) -> dict[str, Any]:
         at_start=cfg.eval.at_start,
         progress=progress,
     )
-    hook.register(trainer)
+    if ctx.is_main:  # rank 0 alone evaluates (the others wait at the next update's all-reduce)
+        hook.register(trainer)
     online = online_collection(cfg, run, action_spec, evaluation=hook, progress=progress)
     if online is not None:
         online.register(trainer)
@@ -370,7 +409,9 @@ def _train(cfg: DictConfig, *, progress: bool | None) -> dict[str, Any]:
     try:
         finished = trainer.train()
     except TrainingDiverged as err:
-        raise _diverged(cfg, run, trainer, err) from None
+        raise _diverged(cfg, run, trainer, err) if ctx.is_main else err from None
+    if not ctx.is_main:  # rank 0 writes the report; its checkpoints already hold this rank's state
+        return {"status": "finished" if finished else "stopped", "rank": ctx.rank, "update": trainer.update}
     write_history_csv(trainer.history, run_dir / "history.csv")
     plot_history(trainer.history, run_dir / "losses.png")
     if not finished:
@@ -413,7 +454,7 @@ def _train(cfg: DictConfig, *, progress: bool | None) -> dict[str, Any]:
         }
         write_metrics(run_dir / "metrics.json", interrupted)
         return interrupted
-    trainer.save()
+    trainer.save(collective=False)  # rank 0's alone: the other ranks have returned
     files = {"losses": "losses.png", "history": "history.csv", "config": "config.yaml"}
     evaluations = trainer.records.get("evaluations", [])
     plot_evaluations(evaluations, run_dir / "eval.png")

@@ -46,7 +46,23 @@ from torch import nn
 from tqdm import tqdm
 
 from veorl_torchrl.modules.world_model import VeoRLWorldModel
-from veorl_torchrl.trainers.checkpoint import load_checkpoint, rng_state, save_checkpoint, set_rng_state
+from veorl_torchrl.trainers.checkpoint import (
+    CheckpointMismatch,
+    load_checkpoint,
+    rng_state,
+    save_checkpoint,
+    set_rng_state,
+)
+from veorl_torchrl.trainers.distributed import (
+    DistContext,
+    GradientAverager,
+    any_rank,
+    barrier,
+    check_in_sync,
+    gather_objects,
+    mean_over_ranks,
+    shard_rows,
+)
 from veorl_torchrl.trainers.divergence import DivergenceGuard
 from veorl_torchrl.trainers.stages import HandOver, Phase, Stage, StopTraining
 from veorl_torchrl.trainers.torchrl_contract import HOOK_POINTS, OP_LISTS, TORCHRL_HOOK_POINTS, TorchRLContract
@@ -143,6 +159,7 @@ class VeoRLTrainer(TorchRLContract):
         target_net_updater: Any = None,
         guard: DivergenceGuard | None = None,
         keep_previous: bool = False,
+        dist: DistContext | None = None,
     ) -> None:
         for phase in schedule:
             if phase.stage not in stages:
@@ -172,6 +189,9 @@ class VeoRLTrainer(TorchRLContract):
         self.guard = guard if guard is not None else DivergenceGuard()
         self.saved_update: int | None = None  # the update of the last checkpoint written (or loaded)
         self.keep_previous = keep_previous
+        self.dist = dist if dist is not None else DistContext()
+        self.averager = GradientAverager()
+        self._collective, self._rank_rng = True, None
         self._ops: dict[str, list[tuple[Callable, dict]]] = {name: [] for name in OP_LISTS}
         # position and history (checkpointed)
         self.phase_index, self.phase_update, self.update = 0, 0, 0
@@ -215,7 +235,19 @@ class VeoRLTrainer(TorchRLContract):
             "train_time_s": float(self.train_time_s),
             "torchrl": self.torchrl_state(),
             "guard": json.dumps(self.guard.state_dict()),
+            **self._rank_state(),
         }
+
+    def _rank_state(self) -> dict[str, Any]:
+        """With several ranks: the world size and every rank's torch RNG state, gathered (collective: every rank
+        calls it) unless the save is rank 0's alone (then the states of the last collective save, which are
+        current when the other ranks have stopped updating). The data generators need nothing: every rank samples
+        the same full batch and keeps its rows."""
+        if not self.dist.enabled:
+            return {}
+        if self._collective or self._rank_rng is None:
+            self._rank_rng = gather_objects(rng_state())
+        return {"world_size": self.dist.world_size, "rank_rng": self._rank_rng}
 
     def load_state_dict(self, state: dict[str, Any]) -> None:
         position = state["position"]
@@ -228,7 +260,14 @@ class VeoRLTrainer(TorchRLContract):
             opt.load_state_dict(state["optimizers"][name])
         for name, gen in self.generators.items():
             gen.set_state(state["generators"][name])
-        set_rng_state(state["rng"])
+        saved_world = state.get("world_size", 1)
+        if saved_world != self.dist.world_size:
+            raise CheckpointMismatch(
+                f"the checkpoint was written by {saved_world} rank(s) and this run has {self.dist.world_size}: each "
+                "rank's random state is in it, so resume with the same count (torchrun --nproc_per_node="
+                f"{saved_world}{' ...' if saved_world > 1 else ', or plain veorl train'}), or start a new run_dir."
+            )
+        set_rng_state(state["rank_rng"][self.dist.rank] if self.dist.enabled else state["rng"])
         self.history = json.loads(state["history"])
         self.records = json.loads(state["records"])
         self.handover_log = list(state["handover_log"])
@@ -239,15 +278,28 @@ class VeoRLTrainer(TorchRLContract):
         self.guard.load_state_dict(json.loads(state.get("guard", "{}")))
         self.saved_update = self.update
 
-    def save(self) -> Path | None:
+    def save(self, *, collective: bool = True) -> Path | None:
         """Write a checkpoint now (if a path was given); refuses (FloatingPointError) weights that are not
-        finite, so that a resume never picks them up."""
+        finite, so that a resume never picks them up.
+
+        With several ranks every rank calls it (the ranks' parameters are checked equal, their random states
+        gathered) and rank 0 alone writes; ``collective=False`` is rank 0's own save after the training, when the
+        other ranks have returned (the final evaluation's records)."""
         if self.checkpoint_path is None:
             return None
         self._check_finite_weights()
-        path = save_checkpoint(
-            self.checkpoint_path, self.state_dict(), self.config or {}, keep_previous=self.keep_previous
-        )
+        if collective:
+            check_in_sync(self.modules, where=f"checkpoint at update {self.update}")
+        self._collective = collective
+        try:
+            state = self.state_dict()
+        finally:
+            self._collective = True
+        path = None
+        if self.dist.is_main:  # rank 0 alone writes
+            path = save_checkpoint(self.checkpoint_path, state, self.config or {}, keep_previous=self.keep_previous)
+        if collective:
+            barrier()
         self.saved_update = self.update
         return path
 
@@ -304,6 +356,8 @@ class VeoRLTrainer(TorchRLContract):
         return {signum: signal.signal(signum, on_signal) for signum in (signal.SIGINT, signal.SIGTERM)}
 
     def _stop_now(self) -> bool:
+        if self.dist.enabled and any_rank(self._stop_reason is not None) and self._stop_reason is None:
+            self._stop_reason = "a stop requested on another rank"  # every rank stops at the same boundary
         if self._stop_reason is None and not (self.stop_after is not None and self.update >= self.stop_after):
             return False
         self.stopped_because = self._stop_reason or f"stop_after={self.stop_after}"
@@ -364,7 +418,7 @@ class VeoRLTrainer(TorchRLContract):
         return True
 
     def _sample(self, stage: Stage) -> TensorDict:
-        members = {m: self.buffers[m].sample() for m in stage.members}
+        members = {m: shard_rows(self.buffers[m].sample(), self.dist) for m in stage.members}
         if self.annotate is not None:
             members = {m: self.annotate(m, sample) for m, sample in members.items()}
         members = {m: sample.exclude(*_BOOKKEEPING) for m, sample in members.items()}
@@ -396,11 +450,14 @@ class VeoRLTrainer(TorchRLContract):
                 optimizer = self.optimizers[step.optimizer]
                 optimizer.zero_grad(set_to_none=True)
                 loss.backward()
+                if self.dist.enabled:  # the mean gradient over the ranks' shares, before the clip
+                    self.averager([p for group in optimizer.param_groups for p in group["params"]])
                 params = [p for group in optimizer.param_groups for p in group["params"] if p.grad is not None]
                 grad_norm = torch.nn.utils.clip_grad_norm_(params, self.grad_clip) if params else torch.zeros(())
-                # each scalar read once (a host sync on a GPU): for the guard, then for the logged row
-                named = {k: float(out[k].detach()) for k in term_keys}
-                total, norm = float(loss.detach()), float(grad_norm)
+                # each scalar read once (a host sync on a GPU): for the guard, then for the logged row; with several
+                # ranks their means, so that every rank's guard takes the same decision
+                values = mean_over_ranks([float(out[k].detach()) for k in term_keys] + [float(loss.detach())])
+                named, total, norm = dict(zip(term_keys, values[:-1], strict=True)), values[-1], float(grad_norm)
                 # stop before the step: the parameters and the last checkpoint stay those of the last good update
                 self.guard.check(step.name, self.update + 1, {**named, "loss": total}, norm)
                 optimizer.step()
