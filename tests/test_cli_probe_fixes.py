@@ -135,11 +135,46 @@ def test_demo_names_its_keys_with_their_group(capsys, tmp_path):
         ),
         ("train.schedule.ban_updates=abc", "train.schedule.ban_updates='abc': expected an int."),
         ("train.schedule.ban_updates=-1", "train.schedule.ban_updates=-1 must be >= 0."),
+        ("train.seedz=1", "train.seedz: no such key; did you mean train.seed?"),  # a top-level key too
+        (  # values and file names keep their spelling
+            "train.init.from_run=checkpoint.pt train.init.ban_from=eval.json",
+            "train.init.from_run='checkpoint.pt' loads every module, the BAN included, and train.init.ban_from="
+            "'eval.json' loads the BAN again; set one of them (train.init.ban_from=null).",
+        ),
     ],
 )
 def test_demo_names_the_training_keys_with_the_train_prefix_before_collecting(capsys, tmp_path, override, expected):
-    assert _fails(capsys, "demo", f"root={tmp_path}", override) == expected
+    assert _fails(capsys, "demo", f"root={tmp_path}", *override.split()) == expected
     assert not any(tmp_path.iterdir())  # refused before the datasets
+
+
+@pytest.mark.parametrize(
+    ("message", "expected"),
+    [
+        ("init.from_run=checkpoint.pt: no such file", "train.init.from_run=checkpoint.pt: no such file"),
+        ("a folder without checkpoint.pt (it holds checkpoint.prev.pt)", None),
+        ("eval.out='eval.json' and model.pt in data/target", "train.eval.out='eval.json' and model.pt in data/target"),
+        ("env=metaworld_soccer: no such option in the config group 'env'", "train.env=metaworld_soccer: no such "
+         "option in the config group 'env'"),
+        ("online.buffer_start=offline needs online.workers<=2", "train.online.buffer_start=offline needs "
+         "train.online.workers<=2"),
+        ("seedz: no such key; did you mean seed, stop_after?", "train.seedz: no such key; did you mean train.seed, "
+         "train.stop_after?"),
+        ("use +env.kwargs.foo=1 in runs/demo/online.yaml", "use +train.env.kwargs.foo=1 in runs/demo/online.yaml"),
+    ],
+)  # fmt: skip
+def test_train_prefix_names_keys_but_not_values_or_file_names(message, expected):
+    from veorl_torchrl.cli import _train_prefixed
+
+    assert _train_prefixed(message) == (message if expected is None else expected)
+
+
+def test_demo_passes_added_training_keys_to_the_training_config(capsys, tmp_path):
+    # hydra's own hint for a key of a free mapping is +train.env.kwargs.<key>=...: it reaches the training config
+    assert main(["demo", f"root={tmp_path}", "+train.env.kwargs.camera_name=corner", "--print-config"]) == 0
+    demo, train = capsys.readouterr().out.split("---\n")
+    assert "camera_name" not in demo and OmegaConf.create(train).env.kwargs == {"camera_name": "corner"}
+    assert not any(tmp_path.iterdir())
 
 
 # ------------------------------------------------------------------ 3. fewer episodes than the folder holds

@@ -188,16 +188,37 @@ def _pop(overrides: list[str], key: str) -> tuple[str | None, list[str]]:
     return value, rest
 
 
+# The last part of a dotted word that makes it a file name, not a key (checkpoint.pt, eval.json, online.yaml).
+_FILE_SUFFIXES = frozenset({"pt", "json", "yaml", "yml", "npz", "npy", "csv", "txt", "log", "png", "gif", "mp4", "tmp"})
+
+
 def _train_prefixed(message: str) -> str:
-    """``message`` with the training config's keys spelled as demo takes them (``train.schedule.ban_updates``)."""
+    """``message`` with the training config's keys spelled as demo takes them (``train.schedule.ban_updates``);
+    values (what follows ``=``) and file names (``checkpoint.pt``) are left as they are."""
     import dataclasses
     import re
 
     from veorl_torchrl.config import TrainConfig
 
-    top = "|".join(sorted((f.name for f in dataclasses.fields(TrainConfig)), key=len, reverse=True))
-    key = re.compile(rf"(?<![\w./-])((?:{top})(?:\.\w+)+|(?:{top})(?=[=:]))(?![\w/-])")
-    return key.sub(lambda m: f"train.{m.group(1)}", message)
+    names = [f.name for f in dataclasses.fields(TrainConfig)]
+    top = "|".join(sorted(names, key=len, reverse=True))
+    key = re.compile(rf"(?<![\w./-])(?<!=)(?<!=['\"])((?:{top})(?:\.\w+)+|(?:{top})(?=[=:]))(?![\w/-])")
+
+    def prefixed(match: re.Match) -> str:
+        if match.group(1).rpartition(".")[2] in _FILE_SUFFIXES:
+            return match.group(0)
+        return f"train.{match.group(1)}"
+
+    message = key.sub(prefixed, message)
+    # an unknown top-level key: "seedz: no such key; did you mean seed?"
+    unknown = re.match(r"(\w+): no such key; (?:did you mean ([\w, ]+)\?)?", message)
+    if unknown:
+        close = unknown.group(2)
+        head = f"train.{unknown.group(1)}: no such key; "
+        if close:
+            head += "did you mean " + ", ".join(f"train.{c}" if c in names else c for c in close.split(", ")) + "?"
+        message = head + message[unknown.end() :]
+    return message
 
 
 def _demo_configs(directory: Path, overrides: list[str]):
@@ -205,8 +226,10 @@ def _demo_configs(directory: Path, overrides: list[str]):
     its keys with the ``train.`` prefix, before anything is collected."""
     from veorl_torchrl.config import to_train_config
 
-    train_overrides = [o[len("train.") :] for o in overrides if o.startswith("train.")]
-    demo_cfg = _compose(directory, "demo", [o for o in overrides if not o.startswith("train.")])
+    # train.<key>=..., and +train.<key>=... (a key added, e.g. to env.kwargs), ++train., ~train.: the training config's
+    train_key = re.compile(r"^([+~]*)train\.")
+    train_overrides = [train_key.sub(r"\1", o, count=1) for o in overrides if train_key.match(o)]
+    demo_cfg = _compose(directory, "demo", [o for o in overrides if not train_key.match(o)])
     OmegaConf.resolve(demo_cfg)
     try:
         train_cfg = _demo_train_config(directory, demo_cfg, train_overrides)

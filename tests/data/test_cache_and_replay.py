@@ -163,6 +163,13 @@ def test_files_that_metadata_lists_but_the_folder_lacks_are_counted_and_warned_a
         }
 
 
+def test_a_metadata_count_of_episodes_is_not_a_listing(tmp_path, recwarn):
+    root = write_target(tmp_path / "t", [10, 11])  # a hand-written metadata.json: a count, not the entries
+    write_metadata(root, {"kind": "target", "episodes": 2, "clips": None})
+    cache = load_cache(root, progress=False)
+    assert cache.num_episodes == 2 and cache.report.num_skipped == 0 and not recwarn.list
+
+
 def test_interrupted_build_leaves_no_cache(tmp_path, monkeypatch):
     root = write_target(tmp_path / "t", [10, 10])
     import veorl_torchrl.data.cache as cache_module

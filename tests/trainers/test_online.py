@@ -19,23 +19,6 @@ ONLINE = ("online.enabled=true", "online.rounds=3", "online.model_updates=2", "o
 QUIET = ("eval.record=0", "eval.imagined_video=false", "eval.max_steps=20", "online.max_steps=20")
 
 
-@pytest.fixture(scope="module")
-def synthetic(tmp_path_factory) -> dict[str, Path]:
-    """A tiny synthetic target set (random policy, 6 episodes) and source set, 32 px."""
-    from veorl_torchrl.collection.collect import CollectConfig, collect_dataset
-    from veorl_torchrl.collection.source_set import SourceSetConfig, build_source_set
-
-    root = tmp_path_factory.mktemp("online")
-    collect_dataset(
-        CollectConfig(env="synthetic/reach", recipe="random", episodes=6, out_dir=str(root / "t"), image_size=32),
-        progress=False,
-    )
-    build_source_set(
-        SourceSetConfig(benchmark="synthetic", clips=6, out_dir=str(root / "s"), image_size=32), progress=False
-    )
-    return {"target": root / "t", "source": root / "s", "root": root}
-
-
 @pytest.fixture
 def config(compose, synthetic):
     def make(run_dir: Path, *extra: str, env: str = "synthetic_reach"):
@@ -225,6 +208,121 @@ def test_a_failing_worker_is_reported_with_its_episode_and_traceback():
     with pytest.raises(RuntimeError, match=r"(?s)online episode 7: worker 0 failed:.*Traceback.*no-such-task"):
         workers.roll([(7, 123)])
     workers.close()  # closing twice is harmless
+
+
+def _tiny_policy():
+    from veorl_torchrl.modules import LatentActor, make_world_model
+    from veorl_torchrl.modules.acting_policy import VeoRLActingPolicy
+
+    wm = make_world_model(action_dim=2, image_size=32, cnn_depth=4, deter_dim=8, hidden_dim=8, stoch_dim=4, units=8)
+    return VeoRLActingPolicy(wm, LatentActor(wm.trunk.feature_dim, wm.ban.code_dim, 2, units=8))
+
+
+def test_a_worker_outlives_ctrl_c_a_dead_one_is_named_and_closed_workers_refuse_to_roll():
+    """Ctrl-C reaches the whole process group: a worker leaves it to the trainer (which stops at its next update
+    boundary) instead of dying. A worker killed between rounds is reported as dead (not as a raw pipe error) and
+    the workers are closed; rolling on closed workers is refused (it used to spin forever)."""
+    import functools
+    import os
+    import signal
+    import time
+
+    from torchrl.envs import TransformedEnv
+
+    from veorl_torchrl.trainers.online import episode_from_rollout, make_online_env
+    from veorl_torchrl.trainers.online_workers import EpisodeWorkers, roll_episode
+
+    policy = _tiny_policy()
+    make = functools.partial(make_online_env, "synthetic/reach", 32, {})
+    workers = EpisodeWorkers(
+        1, make, policy, build_seed=0, exploration="sample", max_steps=7, to_episode=episode_from_rollout
+    )
+    try:
+        ((first, _),) = workers.roll([(0, 5)])
+        proc = workers._procs[0]
+        os.kill(proc.pid, signal.SIGINT)  # what a Ctrl-C in the terminal sends it
+        time.sleep(0.5)
+        ((again, length),) = workers.roll([(1, 5)])
+        assert proc.is_alive() and length == 7
+        env = TransformedEnv(make(0), policy.env_transforms())
+        here = episode_from_rollout(roll_episode(env, policy, 5, exploration="sample", max_steps=7))
+        env.close()
+        assert all(np.array_equal(first[k], here[k]) and np.array_equal(again[k], here[k]) for k in here)
+        os.kill(proc.pid, signal.SIGKILL)
+        proc.join(timeout=10)
+        with pytest.raises(RuntimeError, match=r"online episodes: worker 0 died \(exit code -9\)"):
+            workers.roll([(2, 6)])
+        assert not workers._procs  # closed by the failed roll
+        with pytest.raises(RuntimeError, match="the workers are closed"):
+            workers.roll([(3, 7)])
+    finally:
+        workers.close()
+
+
+def test_an_episode_forks_and_seeds_the_cuda_generators_when_cuda_is_in_use(monkeypatch):
+    """A GPU policy samples from the CUDA generators: they are seeded per episode and restored after it, as the
+    CPU one is, so the training process's CUDA stream does not depend on online.workers (checked with stand-ins:
+    the CPU build has no CUDA)."""
+    import contextlib
+
+    from veorl_torchrl.trainers import online_workers
+
+    calls = []
+
+    @contextlib.contextmanager
+    def fork_rng(devices):
+        calls.append(("fork", list(devices)))
+        yield
+
+    class Env:
+        def set_seed(self, seed):
+            calls.append(("env", seed))
+
+        def rollout(self, *args, **kwargs):
+            return "rollout"
+
+    monkeypatch.setattr(torch.cuda, "is_initialized", lambda: True)
+    monkeypatch.setattr(torch.cuda, "device_count", lambda: 2)
+    monkeypatch.setattr(torch.cuda, "manual_seed_all", lambda seed: calls.append(("cuda seed", seed)))
+    monkeypatch.setattr(torch.random, "fork_rng", fork_rng)
+    cpu = torch.get_rng_state()
+    try:
+        assert online_workers.roll_episode(Env(), None, 9, exploration="sample", max_steps=3) == "rollout"
+    finally:
+        torch.set_rng_state(cpu)  # the stand-in fork_rng did not restore it
+    assert calls == [("env", 9), ("fork", [0, 1]), ("cuda seed", 9)]
+
+
+def test_a_round_resumed_mid_collection_collects_only_the_rest_of_it(tmp_path):
+    """A second Ctrl-C during a round's collection writes a checkpoint with part of the round kept: the resumed
+    round collects the rest (not a whole round more) and does not evaluate again."""
+    import functools
+    from types import SimpleNamespace
+
+    from veorl_torchrl.trainers.online import OnlineCollection, make_online_env
+
+    evaluated = []
+    collection = OnlineCollection(
+        functools.partial(make_online_env, "synthetic/reach", 32, {}),
+        _tiny_policy(),
+        SimpleNamespace(append=lambda episode: None, appended=0),
+        tmp_path / "online",
+        round_starts=[0, 2],
+        episodes_per_round=2,
+        max_steps=7,
+        seed=3,
+        evaluate=lambda: evaluated.append(collection.state["env_steps"]),
+        eval_interval_steps=1,
+        progress=None,
+    )
+    collection.trainer = SimpleNamespace(records={}, phase_index=0)
+    collection.collect(1)  # what the checkpoint of the interrupted first round holds
+    collection.before_stage(Phase("world_model", 1))
+    assert collection.state["episodes"] == 2 and evaluated == []
+    collection.trainer.phase_index = 2  # the next round: evaluated (due), then its two episodes
+    collection.before_stage(Phase("world_model", 1))
+    assert collection.state["episodes"] == 4 and evaluated == [14]
+    collection.close()
 
 
 def test_a_pretrained_run_of_other_sizes_is_refused_naming_the_entry(config, tmp_path):

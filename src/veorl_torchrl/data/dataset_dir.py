@@ -99,7 +99,8 @@ def missing_listed_files(metadata: dict[str, Any] | None, listing: EpisodeFiles)
     not among the complete files of ``listing``, in the metadata's order (none without metadata)."""
     if not isinstance(metadata, dict):
         return []
-    entries = [*(metadata.get("episodes") or []), *(metadata.get("clips") or [])]
+    # lists of entries only: a hand-written metadata.json may hold a count there ("episodes": 30)
+    entries = [e for name in ("episodes", "clips") if isinstance(metadata.get(name), list) for e in metadata[name]]
     present = {p.name for p in listing.complete}
     listed = [e["file"] for e in entries if isinstance(e, dict) and isinstance(e.get("file"), str)]
     return [name for name in listed if Path(name).name not in present]

@@ -167,13 +167,17 @@ class OnlineCollection:
         if self.trainer.phase_index not in self.round_starts:
             return
         state = self.state
+        # The round's episodes are those up to (round + 1) x episodes_per_round: a run resumed from a checkpoint
+        # written mid-collection (a second Ctrl-C) collects the rest of the round, and does not evaluate again.
+        goal = (sorted(self.round_starts).index(self.trainer.phase_index) + 1) * self.episodes_per_round
+        started = state["episodes"] > goal - self.episodes_per_round
         # the first round starts with the offline agent's score (the curve's point at 0 env steps)
         since = state["env_steps"] - state["evaluated_at"]
         due = self.eval_interval_steps and (state["episodes"] == 0 or since >= self.eval_interval_steps)
-        if due and self.evaluate_fn is not None:
+        if due and not started and self.evaluate_fn is not None:
             self.evaluate_fn()
             state["evaluated_at"] = state["env_steps"]
-        self.collect(self.episodes_per_round)
+        self.collect(max(0, goal - state["episodes"]))
 
     def collect_one(self) -> dict[str, Any]:
         """Collect, write and append the next episode; returns its ``{"length", "return", "success"}``."""
@@ -183,12 +187,19 @@ class OnlineCollection:
         """Collect the next ``count`` episodes (in the workers when there are several), then write and append each
         in order; returns their ``{"length", "return", "success"}``."""
         state = self.state
+        if count <= 0:  # nothing left of the round (no workers started for it)
+            return []
         jobs = [
             (index, self.seed + ONLINE_SEED_OFFSET + index)
             for index in range(state["episodes"], state["episodes"] + count)
         ]
         if self.workers > 1:
-            rolled = self._episode_workers().roll(jobs)
+            workers = self._episode_workers()
+            try:
+                rolled = workers.roll(jobs)
+            except BaseException:
+                self._workers = None  # the failed roll closed them: a later collection starts new ones
+                raise
         else:
             env = self._online_env()
             rolled = []
