@@ -16,9 +16,12 @@ from veorl_torchrl.trainers.distributed import (
     DistContext,
     GradientAverager,
     RanksOutOfSync,
+    any_rank,
     check_in_sync,
     gather_batch,
+    gather_objects,
     global_sum,
+    mean_over_ranks,
 )
 
 WORLD = 2
@@ -68,7 +71,8 @@ def _rank_main(rank: int, store: str, out: str) -> None:
             out_of_sync = str(err)
         torch.save(
             {"grads": grads, "bytes": averager.bytes_reduced, "calls": averager.calls, "count": counts,
-             "out_of_sync": out_of_sync},
+             "out_of_sync": out_of_sync, "mean": mean_over_ranks([float(rank), 2.0]), "any": any_rank(rank == 1),
+             "none": any_rank(False), "objects": gather_objects({"rank": rank})},
             f"{out}.{rank}",
         )  # fmt: skip
     finally:
@@ -100,6 +104,10 @@ def test_averaged_gradients_equal_the_full_batch_ones_and_match_across_ranks(two
                 torch.testing.assert_close(g, e, rtol=1e-5, atol=1e-6)
     assert two_ranks[0]["calls"] == 1 and two_ranks[0]["bytes"] > 0
     assert two_ranks[0]["count"].item() == len(x)  # global_sum: the ranks' counts added
+    for rank in range(WORLD):  # the small collectives agree on every rank
+        got = two_ranks[rank]
+        assert got["mean"] == [0.5, 2.0] and got["any"] and not got["none"]
+        assert got["objects"] == [{"rank": 0}, {"rank": 1}]
     for rank in range(WORLD):  # parameters that differ between ranks are named, on every rank
         message = two_ranks[rank]["out_of_sync"]
         assert message is not None and message.startswith("test: the parameters of drifted differ between the 2 ranks")

@@ -60,15 +60,18 @@ class DistContext:
 
 def context_from_env(device: str | torch.device = "cpu") -> DistContext:
     """The rank context ``torchrun`` sets up (``RANK``, ``WORLD_SIZE``, ``LOCAL_RANK``, ``MASTER_ADDR/PORT``), with
-    the process group initialised if it is not yet (gloo on CPU, NCCL on CUDA); one process without them."""
+    the process group initialised if it is not yet (gloo on CPU, NCCL on CUDA, each rank on GPU ``LOCAL_RANK``,
+    untested here: no GPU); one process without them."""
     world = int(os.environ.get("WORLD_SIZE", "1"))
     if world <= 1 and not dist.is_initialized():
         return DistContext()
     cuda = torch.device(device).type == "cuda"
+    local = int(os.environ.get("LOCAL_RANK", os.environ.get("RANK", "0")))
+    if cuda:  # "cuda" is then this rank's GPU (set before NCCL starts)
+        torch.cuda.set_device(local)
     if not dist.is_initialized():
         dist.init_process_group(backend="nccl" if cuda else "gloo")
     rank, world = dist.get_rank(), dist.get_world_size()
-    local = int(os.environ.get("LOCAL_RANK", rank))
     return DistContext(rank=rank, world_size=world, local_rank=local, backend=str(dist.get_backend()))
 
 
@@ -138,11 +141,19 @@ def global_sum(x: Tensor) -> Tensor:
     return out
 
 
+def _comm_device() -> torch.device:
+    """Where a collective's own tensors live: this rank's GPU under NCCL (which reduces GPU tensors only), else
+    the CPU."""
+    if dist.get_backend() == "nccl":
+        return torch.device("cuda", torch.cuda.current_device())
+    return torch.device("cpu")
+
+
 def mean_over_ranks(values: list[float]) -> list[float]:
     """The mean of each value over the ranks (one all-reduce of a float64 vector); ``values`` with one process."""
     if world_size() == 1 or not values:
         return values
-    out = torch.tensor(values, dtype=torch.float64)
+    out = torch.tensor(values, dtype=torch.float64, device=_comm_device())
     dist.all_reduce(out)
     return (out / world_size()).tolist()
 
@@ -151,7 +162,7 @@ def any_rank(flag: bool) -> bool:
     """True when ``flag`` is true on some rank (a stop that one rank's signal asked for reaches them all)."""
     if world_size() == 1:
         return flag
-    out = torch.tensor([1 if flag else 0], dtype=torch.int32)
+    out = torch.tensor([1 if flag else 0], dtype=torch.int32, device=_comm_device())
     dist.all_reduce(out, op=dist.ReduceOp.MAX)
     return bool(out.item())
 
