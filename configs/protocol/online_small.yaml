@@ -40,6 +40,9 @@ tasks:
             online.episodes_per_round=1, online.max_steps=150, online.model_updates=100, online.policy_updates=100,
             online.buffer_start=empty, online.eval_interval_steps=300, eval.interval=0]
 scratch: [dreamerv2_scratch]
+# reference lines: the zero-action and uniform-random policies on every task x seed, on the agents' evaluation
+# episodes (added after the first 15 runs had finished; they change none of them)
+references: [zero, random]
 seeds: [0, 1, 2]
 common: [preset=cpu_bench, env.image_size=32, eval.max_steps=150]
 data_root: data/protocol/cpu_small_32px

@@ -15,7 +15,12 @@ import pytest
 
 from veorl_torchrl.benchmarking import Protocol, ProtocolError, datasets, expand, load_protocol, run_protocol
 from veorl_torchrl.benchmarking.aggregate import write_results
-from veorl_torchrl.benchmarking.online_curves import collect_online, online_curves, write_online_curves
+from veorl_torchrl.benchmarking.online_curves import (
+    collect_online,
+    online_curves,
+    reference_levels,
+    write_online_curves,
+)
 from veorl_torchrl.benchmarking.protocol import quote, target_dir
 
 ONLINE = ["online.enabled=true", "online.rounds=3", "online.max_steps=10", "schedule.policy_updates=0"]
@@ -421,6 +426,32 @@ def test_online_curves_match_a_hand_computation(tmp_path):
     assert write_online_curves(tmp_path / "nothing") == {}  # no online runs: no files
 
 
+def test_reference_policies_are_levels_on_the_finetuning_tasks(tmp_path):
+    out = tmp_path / "out"
+    _online_run(out, "a", 0, [_e(0, 0.0, 1.0), _e(300, 0.2, 5.0)])
+    _online_run(out, "a", 1, [_e(0, 0.0, 3.0), _e(300, 0.4, 7.0)])
+    for seed, ret in ((0, 2.0), (1, 4.0)):  # zero_action on soccer, 2 seeds; and on the pretraining task
+        for task in ("soccer", "handle-press"):
+            run_dir = out / "runs" / "zero_action" / task / f"seed{seed}"
+            run_dir.mkdir(parents=True)
+            final = {"episodes": 10, "return_mean": ret, "return_std": 0.0, "success_rate": 0.0}
+            record = {"status": "finished", "reference": "zero", "seed": seed, "final_eval": final}
+            (run_dir / "metrics.json").write_text(json.dumps({**record, "evaluations": [final]}))
+    levels = reference_levels(out, ["soccer"], n_boot=1000)
+    assert [(r["algorithm"], r["task"], r["n_seeds"], r["start"]) for r in levels] == [
+        ("zero_action", "soccer", 2, "reference")
+    ]
+    assert levels[0]["return_mean"] == pytest.approx(3.0) and levels[0]["return_std"] == pytest.approx(2**0.5)
+    assert (levels[0]["return_ci_low"], levels[0]["return_ci_high"]) == pytest.approx(_hand_ci([2.0, 4.0], 1000))
+    paths = write_online_curves(out, n_boot=1000)
+    markdown = paths["online_curves.md"].read_text()
+    assert "| zero_action | soccer | 2 | 0.000 ± 0.000 | [0.000, 0.000] | 3.0 ± 1.4 |" in markdown
+    assert "handle-press" not in markdown  # the pretraining task has no curve, so no level
+    with open(paths["online_curves.csv"]) as f:
+        assert [r["start"] for r in csv.DictReader(f)] == ["pretrained", "pretrained", "reference"]
+    assert paths["online_curves.png"].read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+
 # --- the named protocols --------------------------------------------------------------------------------------
 
 
@@ -451,10 +482,12 @@ def test_named_online_protocols_load_and_their_runs_compose(tmp_path):
     ]
     assert small.tasks["soccer"].pretrained_on == "handle-press" and small.tasks["soccer"].env == "metaworld_soccer"
     runs = expand(small, tmp_path)
-    assert len(runs) == 3 * 5
+    assert len([r for r in runs if r.command == "train"]) == 3 * 5
+    references = [(r.algorithm, r.task) for r in runs if r.command == "reference" and r.seed == 0]
+    assert sorted(references) == [(p, t) for p in ("random_action", "zero_action") for t in ("handle-press", "soccer")]
     register_configs()
     with initialize_config_dir(config_dir=str(config_dir()), version_base=None):
-        configs = {(r.algorithm, r.task): _compose(r) for r in runs if r.seed == 0}
+        configs = {(r.algorithm, r.task): _compose(r) for r in runs if r.seed == 0 and r.command == "train"}
         for algorithm in ("veorl", "dreamerv2"):
             pre, fine = configs[algorithm, "handle-press"], configs[algorithm, "soccer"]
             assert not pre.online.enabled and pre.env.image_size == 32 and pre.schedule.world_model_updates > 0

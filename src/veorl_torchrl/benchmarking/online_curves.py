@@ -12,7 +12,10 @@ over seeds (:func:`~veorl_torchrl.benchmarking.aggregate.bootstrap_ci`, a genera
 point). :func:`write_online_curves` writes ``online_curves.csv``, ``online_curves.md`` and ``online_curves.png``
 (nothing when no run has an online phase); ``results.*`` keep the final evaluation of every run as for offline
 runs. In the plot, a row whose runs all started from scratch (no pretrained run loaded) is also drawn, dashed, in
-the panel of every other task with the same env: the floor of each finetuning task.
+the panel of every other task with the same env: the floor of each finetuning task. The protocol's reference
+policies on a finetuning task (``references:``, runs ``zero_action`` / ``random_action``, which evaluate on the
+same episodes as the agents of each seed) are horizontal dotted lines with their interval over seeds, and a table
+in ``online_curves.md`` (:func:`reference_levels`).
 """
 
 from __future__ import annotations
@@ -38,7 +41,7 @@ from veorl_torchrl.benchmarking.aggregate import (
 )
 from veorl_torchrl.trainers.report import save_figure
 
-__all__ = ["CURVE_COLUMNS", "collect_online", "online_curves", "write_online_curves"]
+__all__ = ["CURVE_COLUMNS", "collect_online", "online_curves", "reference_levels", "write_online_curves"]
 
 CURVE_COLUMNS = (
     "algorithm", "task", "env", "start", "env_steps", "n_seeds", "seeds",
@@ -109,14 +112,60 @@ def online_curves(
     return table
 
 
+def reference_levels(
+    out_dir: str | os.PathLike, tasks: Sequence[str], *, n_boot: int = 10000, seed: int = 0, ci: float = 0.95
+) -> list[dict[str, Any]]:
+    """The reference policies' final evaluations on ``tasks`` (finished runs of ``metrics.json`` with a
+    ``reference`` entry): per (reference, task), the mean, std and bootstrap interval over seeds of the success rate
+    and the return, with the columns of :data:`CURVE_COLUMNS` but ``env_steps`` (None) and ``start``
+    (``reference``)."""
+    groups: dict[tuple[str, str], list[tuple[int, dict[str, Any]]]] = {}
+    for path, run_seed, metrics in _run_metrics(out_dir, "finished"):
+        identity = _run_identity(path, run_seed)
+        if metrics.get("reference") is None or identity["task"] not in tasks:
+            continue
+        final = metrics.get("final_eval") or {}
+        groups.setdefault((identity["algorithm"], identity["task"]), []).append((run_seed, final))
+    levels = []
+    for (algorithm, task), members in groups.items():
+        successes = [float(f["success_rate"]) for _, f in members if f.get("success_rate") is not None]
+        returns = [float(f["return_mean"]) for _, f in members if f.get("return_mean") is not None]
+        s_mean, s_std, s_low, s_high = _spread(successes, n_boot=n_boot, seed=seed, ci=ci)
+        r_mean, r_std, r_low, r_high = _spread(returns, n_boot=n_boot, seed=seed, ci=ci)
+        levels.append({
+            "algorithm": algorithm, "task": task, "env": None, "start": "reference", "env_steps": None,
+            "n_seeds": len(members), "seeds": sorted(s for s, _ in members),
+            "success_mean": s_mean, "success_std": s_std, "success_ci_low": s_low, "success_ci_high": s_high,
+            "return_mean": r_mean, "return_std": r_std, "return_ci_low": r_low, "return_ci_high": r_high,
+        })  # fmt: skip
+    return levels
+
+
 def _start(members: Sequence[dict[str, Any]]) -> str:
     """``pretrained`` (every run loaded a pretrained run), ``from scratch`` (none did) or ``mixed``."""
     loaded = [bool(m.get("pretrained")) for m in members]
     return "pretrained" if all(loaded) else "from scratch" if not any(loaded) else "mixed"
 
 
+def _metric_cells(r: dict[str, Any]) -> list[str]:
+    """The success and return cells of a table row: mean ± std, then the interval (n/a without a value)."""
+    cells = []
+    for metric, digits in (("success", 3), ("return", 1)):
+        mean, std = r[f"{metric}_mean"], r[f"{metric}_std"]
+        low, high = r[f"{metric}_ci_low"], r[f"{metric}_ci_high"]
+        cells += ["n/a", "n/a"] if mean is None else [
+            f"{mean:.{digits}f} ± {std:.{digits}f}", f"[{_fmt(low, digits)}, {_fmt(high, digits)}]"]  # fmt: skip
+    return cells
+
+
 def _markdown(
-    table: Sequence[dict[str, Any]], rows: Sequence[dict[str, Any]], *, name: str, n_boot: int, ci: float
+    table: Sequence[dict[str, Any]],
+    rows: Sequence[dict[str, Any]],
+    *,
+    name: str,
+    n_boot: int,
+    ci: float,
+    levels: Sequence[dict[str, Any]] = (),
 ) -> str:
     level = f"{100 * ci:g}%"
     lines = [
@@ -131,13 +180,19 @@ def _markdown(
         "| --- | --- | ---: | ---: | ---: | ---: | ---: | ---: |",
     ]
     for r in table:
-        cells = [r["algorithm"], r["task"], str(r["env_steps"]), str(r["n_seeds"])]
-        for metric, digits in (("success", 3), ("return", 1)):
-            mean, std = r[f"{metric}_mean"], r[f"{metric}_std"]
-            low, high = r[f"{metric}_ci_low"], r[f"{metric}_ci_high"]
-            cells += ["n/a", "n/a"] if mean is None else [
-                f"{mean:.{digits}f} ± {std:.{digits}f}", f"[{_fmt(low, digits)}, {_fmt(high, digits)}]"]  # fmt: skip
+        cells = [r["algorithm"], r["task"], str(r["env_steps"]), str(r["n_seeds"]), *_metric_cells(r)]
         lines.append("| " + " | ".join(cells) + " |")
+    if levels:
+        lines += [
+            "",
+            "Reference policies on the finetuning tasks (no learning: the lines the curves should rise above), "
+            "each evaluated on the same episodes as the agents of its seed:",
+            "",
+            f"| reference | task | seeds | success rate | success {level} CI | return | return {level} CI |",
+            "| --- | --- | ---: | ---: | ---: | ---: | ---: |",
+        ]
+        for r in levels:
+            lines.append("| " + " | ".join([r["algorithm"], r["task"], str(r["n_seeds"]), *_metric_cells(r)]) + " |")
     lines += [
         "",
         "Collected episodes (the exploring actor's, not the evaluation's): per row, episodes and env steps per run, "
@@ -162,10 +217,10 @@ def _markdown(
     return "\n".join(lines) + "\n"
 
 
-def _plot(table: Sequence[dict[str, Any]], path: Path, *, ci: float) -> Path:
+def _plot(table: Sequence[dict[str, Any]], path: Path, *, ci: float, levels: Sequence[dict[str, Any]] = ()) -> Path:
     """Success rate (top) and return (bottom) against online env steps, one column per task, one line per
     algorithm (mean over seeds) with its bootstrap interval as a band; dashed, the from-scratch rows of other tasks
-    with the same env."""
+    with the same env; dotted, the reference policies' levels on the task."""
     tasks = list(dict.fromkeys(r["task"] for r in table))
     envs = {r["task"]: r["env"] for r in table}
     colors = {a: f"C{i % 10}" for i, a in enumerate(dict.fromkeys(r["algorithm"] for r in table))}
@@ -193,6 +248,11 @@ def _plot(table: Sequence[dict[str, Any]], path: Path, *, ci: float) -> Path:
                 low = [p[f"{metric}_ci_low"] for p in points]
                 high = [p[f"{metric}_ci_high"] for p in points]
                 ax.fill_between(x, low, high, color=color, alpha=0.1 if floor else 0.2)
+            for k, level in enumerate(r for r in levels if r["task"] == task and r[f"{metric}_mean"] is not None):
+                gray = f"{0.2 + 0.3 * k:.1f}"
+                ax.axhline(level[f"{metric}_mean"], color=gray, linestyle=":",
+                           label=f"{level['algorithm']} ({level['n_seeds']})")  # fmt: skip
+                ax.axhspan(level[f"{metric}_ci_low"], level[f"{metric}_ci_high"], color=gray, alpha=0.08)
             ax.set_title(f"{task}: {label} (mean, {100 * ci:g}% bootstrap CI)", fontsize=10)
             ax.set_xlabel("online env steps")
             if metric == "success":
@@ -219,11 +279,13 @@ def write_online_curves(
     if not rows:
         return {}
     table = online_curves(rows, n_boot=n_boot, seed=seed, ci=ci)
+    levels = reference_levels(out_dir, list(dict.fromkeys(r["task"] for r in rows)), n_boot=n_boot, seed=seed, ci=ci)
     name = str(_protocol_order(out_dir).get("name") or out_dir.name)
+    markdown = _markdown(table, rows, name=name, n_boot=n_boot, ci=ci, levels=levels)
     return {
-        "online_curves.csv": write_text_atomic(results_dir / "online_curves.csv", _csv(CURVE_COLUMNS, table)),
-        "online_curves.md": write_text_atomic(
-            results_dir / "online_curves.md", _markdown(table, rows, name=name, n_boot=n_boot, ci=ci)
+        "online_curves.csv": write_text_atomic(
+            results_dir / "online_curves.csv", _csv(CURVE_COLUMNS, [*table, *levels])
         ),
-        "online_curves.png": _plot(table, results_dir / "online_curves.png", ci=ci),
+        "online_curves.md": write_text_atomic(results_dir / "online_curves.md", markdown),
+        "online_curves.png": _plot(table, results_dir / "online_curves.png", ci=ci, levels=levels),
     }
