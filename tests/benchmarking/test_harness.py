@@ -487,6 +487,35 @@ def test_write_results_has_reference_rows_and_permutation_tests_and_keeps_saved_
     assert json.loads(again["results.json"].read_text())["results"] == saved["results"]
 
 
+def test_runs_as_submitit_jobs_give_the_records_of_local_processes(tmp_path, launcher):
+    pytest.importorskip("submitit")
+    protocol = _protocol()
+    local = run_protocol(protocol, tmp_path / "local", workers=2, threads_per_run=1, progress=False, launcher=launcher)
+    jobs = run_protocol(protocol, tmp_path / "jobs", workers=2, threads_per_run=1, progress=False, launcher=launcher,
+                        runner="submitit-local", runner_options={"timeout_min": 5})  # fmt: skip
+    assert [(r["algorithm"], r["seed"], r["status"], r["returncode"]) for r in jobs] == [
+        (r["algorithm"], r["seed"], r["status"], r["returncode"]) for r in local
+    ]
+    assert "fake train" in open(jobs[0]["log"]).read()  # the job's output went to the run's own log
+    assert any((tmp_path / "jobs" / "submitit").iterdir())  # submitit's job files
+    with pytest.raises(ValueError, match=r"--launcher-opt .*nonsense"):
+        run_protocol(protocol, tmp_path / "bad", progress=False, launcher=launcher, runner="submitit-local",
+                     runner_options={"nonsense": 1})  # fmt: skip
+    assert not (tmp_path / "bad").exists()  # refused before anything is written
+    with pytest.raises(ValueError, match=r"--launcher local takes none"):
+        run_protocol(protocol, tmp_path / "bad", progress=False, launcher=launcher, runner_options={"x": 1})
+
+
+def test_launcher_options_parse_and_a_malformed_one_is_named():
+    from veorl_torchrl.benchmarking.launchers import parse_launcher_options
+
+    assert parse_launcher_options(["slurm_partition=gpu", "timeout_min=600", "mem_gb=3.5", "x=true"]) == {
+        "slurm_partition": "gpu", "timeout_min": 600, "mem_gb": 3.5, "x": True
+    }  # fmt: skip
+    with pytest.raises(ValueError, match=r"--launcher-opt 'gpu': expected key=value"):
+        parse_launcher_options(["gpu"])
+
+
 def test_run_protocol_resumes_skips_finished_and_reports_failures(tmp_path, launcher, capsys):
     protocol, out = _protocol(), tmp_path / "out"
     records = run_protocol(protocol, out, workers=2, threads_per_run=1, progress=False, launcher=launcher)

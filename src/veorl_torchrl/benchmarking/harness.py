@@ -18,7 +18,8 @@ has finished (with ``--workers N``, the other runs go on meanwhile; a free slot 
 :func:`expand` order whose pretraining run is done), and when the pretraining run failed, stopped or was gated it
 is not run at all: its record has status ``skipped`` and the reason. Running the protocol again tries it again.
 
-Command line: ``veorl benchmark <protocol name or path> [--out DIR] [--workers N] [--dry-run] [--aggregate-only]``
+Command line: ``veorl benchmark <protocol name or path> [--out DIR] [--workers N] [--dry-run] [--aggregate-only]
+[--launcher local|submitit-slurm|submitit-local] [--launcher-opt KEY=VALUE ...]``
 (:func:`main`).
 """
 
@@ -28,9 +29,7 @@ import argparse
 import json
 import os
 import shlex
-import subprocess
 import sys
-import threading
 import time
 from collections.abc import Sequence
 from concurrent.futures import FIRST_COMPLETED, Future, ThreadPoolExecutor, wait
@@ -42,6 +41,7 @@ from omegaconf import OmegaConf
 from tqdm.auto import tqdm
 
 from veorl_torchrl.atomic_files import write_text_atomic
+from veorl_torchrl.benchmarking.launchers import LAUNCHERS, make_runner, parse_launcher_options
 from veorl_torchrl.benchmarking.protocol import (
     FIELDS,
     DatasetSpec,
@@ -135,44 +135,6 @@ def _default_threads(workers: int) -> int:
     return max(1, cpus // workers)
 
 
-class _Processes:
-    """Starts commands with their output in a log file and can stop all that are running."""
-
-    def __init__(self, threads: int):
-        self._running: set[subprocess.Popen] = set()
-        self._lock = threading.Lock()
-        self._env = {**os.environ, "PYTHONUNBUFFERED": "1"}
-        self._env.setdefault("OMP_NUM_THREADS", str(threads))
-
-    def run(self, command: list[str], log: Path) -> int:
-        log.parent.mkdir(parents=True, exist_ok=True)
-        with open(log, "a") as out:
-            out.write(f"\n=== {time.strftime('%Y-%m-%d %H:%M:%S')} {shlex.join(command)}\n")
-            out.flush()
-            proc = subprocess.Popen(command, stdout=out, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL,
-                                    env=self._env)  # fmt: skip
-            with self._lock:
-                self._running.add(proc)
-            try:
-                return proc.wait()
-            except BaseException:  # e.g. Ctrl-C while waiting in the main thread: stop the command too
-                proc.terminate()
-                proc.wait()
-                raise
-            finally:
-                with self._lock:
-                    self._running.discard(proc)
-
-    def stop_all(self) -> None:
-        """SIGTERM to every running command (a train run writes a checkpoint and stops), then wait for them."""
-        with self._lock:
-            running = list(self._running)
-        for proc in running:
-            proc.terminate()
-        for proc in running:
-            proc.wait()
-
-
 def _record(spec: RunSpec, status: str, **extra: Any) -> dict[str, Any]:
     return {
         "algorithm": spec.algorithm,
@@ -255,6 +217,8 @@ def run_protocol(
     dry_run: bool = False,
     progress: bool = True,
     launcher: Sequence[str] = DEFAULT_LAUNCHER,
+    runner: str = "local",
+    runner_options: dict[str, Any] | None = None,
 ) -> list[dict[str, Any]]:
     """Build the protocol's datasets, then run every run of :func:`expand`, at most ``workers`` at a time.
 
@@ -263,6 +227,8 @@ def run_protocol(
         dry_run: print the commands (and which runs are already finished) and change nothing.
         progress: a progress bar over the runs.
         launcher: the argv prefix of the commands (default: ``python -m veorl_torchrl``); tests put a fake here.
+        runner, runner_options: where the commands run (:mod:`~veorl_torchrl.benchmarking.launchers`: ``local``
+            processes, or ``submitit-slurm`` / ``submitit-local`` jobs with ``executor.update_parameters`` options).
 
     Returns one record per run, in :func:`expand` order: ``algorithm``, ``task``, ``seed``, ``run_dir``, ``log``,
     ``status`` (``finished``; ``gated``: stopped by the BAN gate after stage 1; ``stopped``: ended without
@@ -307,9 +273,9 @@ def run_protocol(
         print(_summary(protocol, records))
         return records
 
+    processes = make_runner(runner, threads=threads, out_dir=out_dir, options=runner_options)  # bad options: now
     out_dir.mkdir(parents=True, exist_ok=True)
     write_text_atomic(out_dir / PROTOCOL_FILE, protocol.to_yaml())
-    processes = _Processes(threads)
     records_by_spec: dict[RunSpec, dict[str, Any]] = {}
     pending = [spec for spec in specs if not done[spec]]
     for spec in specs:
@@ -425,6 +391,19 @@ def _parser() -> argparse.ArgumentParser:
     parser.add_argument("--dry-run", action="store_true", help="print the commands, run nothing")
     parser.add_argument("--aggregate-only", action="store_true", help="only aggregate the finished runs")
     parser.add_argument("--no-progress", action="store_true", help="no progress bar")
+    parser.add_argument(
+        "--launcher",
+        default="local",
+        choices=LAUNCHERS,
+        help="where the runs go: local processes (default) or submitit jobs (SLURM, or local)",
+    )
+    parser.add_argument(
+        "--launcher-opt",
+        action="append",
+        default=None,
+        metavar="KEY=VALUE",
+        help="a submitit executor parameter, e.g. slurm_partition=gpu, timeout_min=600 (repeat it)",
+    )
     return parser
 
 
@@ -446,6 +425,8 @@ def main(argv: Sequence[str] | None = None) -> int:
                 threads_per_run=args.threads,
                 dry_run=args.dry_run,
                 progress=not args.no_progress,
+                runner=args.launcher,
+                runner_options=parse_launcher_options(args.launcher_opt),
             )
             if args.dry_run:
                 return 0
