@@ -4,6 +4,7 @@ with another number of ranks is refused naming both, and what several ranks cann
 
 from __future__ import annotations
 
+import json
 import os
 import shutil
 import subprocess
@@ -53,6 +54,9 @@ def test_two_ranks_train_write_once_and_resume_exactly(data, tmp_path):
     names = {p.relative_to(tmp_path / "one") for p in (tmp_path / "one").rglob("*") if "logs" not in p.parts}
     assert names == {p.relative_to(tmp_path / "straight") for p in (tmp_path / "straight").rglob("*")
                      if "logs" not in p.parts}  # fmt: skip
+    record = json.loads((tmp_path / "straight" / "metrics.json").read_text())["distributed"]
+    assert record["world_size"] == 2 and record["backend"] == "gloo" and record["allreduce_calls"] >= 12
+    assert record["allreduce_bytes"] == pytest.approx(record["allreduce_calls"] * record["bytes_per_call"])
     state = torch.load(tmp_path / "straight" / "checkpoint.pt", weights_only=True)
     assert state["world_size"] == 2 and len(state["rank_rng"]) == 2
 

@@ -483,9 +483,22 @@ def _train(cfg: DictConfig, *, progress: bool | None, ctx: DistContext) -> dict[
         "wall_time_s": time.perf_counter() - started,
         "resumed_at_update": resumed_at,
         "files": files,
+        **({"distributed": _distributed_record(ctx, trainer)} if ctx.enabled else {}),
     }  # fmt: skip
     write_metrics(run_dir / "metrics.json", metrics)
     return metrics
+
+
+def _distributed_record(ctx: DistContext, trainer: VeoRLTrainer) -> dict[str, Any]:
+    """The ranks, and the gradient all-reduces of this session on rank 0 (every rank reduces the same bytes)."""
+    averager = trainer.averager
+    return {
+        "world_size": ctx.world_size,
+        "backend": ctx.backend,
+        "allreduce_calls": averager.calls,
+        "allreduce_bytes": averager.bytes_reduced,
+        "bytes_per_call": averager.bytes_reduced / averager.calls if averager.calls else None,
+    }
 
 
 def evaluate_checkpoint(cfg: DictConfig | dict, *, checkpoint: str | None = None, out: str | None = None) -> dict:
