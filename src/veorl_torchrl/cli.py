@@ -174,6 +174,12 @@ def command_help(command: str, directory: Path) -> str:
     extra = {"evaluate": "checkpoint=PATH out=PATH", "reference": "policy=zero|random"}.get(command)
     if extra:
         lines += ["", f"this command also takes: {extra}"]
+    if command == "train":
+        lines += [
+            "",
+            "sweeps: veorl train -m key=a,b other=1,2 run_dir=DIR [--workers N] [--launcher local|submitit-slurm|"
+            "submitit-local] [--launcher-opt K=V ...]: every combination a run in DIR/<k> (DIR/sweep.json lists them)",
+        ]
     lines += ["", f"e.g. veorl {command} --print-config   (every key and its value)"]
     return "\n".join(lines)
 
@@ -387,6 +393,55 @@ def _warning_line(command: str, message, category, filename, lineno, line=None) 
     return f"veorl {command}: {kind}: {message}\n"
 
 
+def _sweep(rest: list[str]) -> int:
+    """``veorl train -m <overrides with a,b values> run_dir=<folder> [--workers N] [--launcher L]
+    [--launcher-opt K=V ...]``: every combination a run (:mod:`veorl_torchrl.benchmarking.sweep`); exit status 1
+    when a run failed."""
+    from veorl_torchrl.benchmarking.launchers import LAUNCHERS, parse_launcher_options
+    from veorl_torchrl.benchmarking.sweep import run_sweep
+    from veorl_torchrl.config import to_train_config
+
+    values = {"--workers": "1", "--launcher": "local"}
+    options: list[str] = []
+    kept: list[str] = []
+    i = 0
+    while i < len(rest):
+        arg, name = rest[i], rest[i].split("=", 1)[0]
+        if name in (*values, "--launcher-opt"):
+            if "=" in arg:
+                value, i = arg.split("=", 1)[1], i + 1
+            elif i + 1 < len(rest):
+                value, i = rest[i + 1], i + 2
+            else:
+                raise ConfigError(f"{arg} needs a value")
+            if name == "--launcher-opt":
+                options.append(value)
+            else:
+                values[name] = value
+            continue
+        kept.append(arg)
+        i += 1
+    if not values["--workers"].isdigit() or int(values["--workers"]) < 1:
+        raise ConfigError(f"--workers {values['--workers']!r}: expected an integer >= 1.")
+    if values["--launcher"] not in LAUNCHERS:
+        raise ConfigError(f"--launcher {values['--launcher']!r}: choose one of {', '.join(LAUNCHERS)}.")
+    directory, _, _, overrides = _split_options(kept)
+    register_configs()
+
+    def validate(job: list[str]) -> None:
+        to_train_config(_compose(directory, "train", job))
+
+    records = run_sweep(
+        overrides,
+        workers=int(values["--workers"]),
+        launcher=values["--launcher"],
+        launcher_options=parse_launcher_options(options),
+        validate=validate,
+        extra=() if directory == config_dir() else ("--config-dir", str(directory)),
+    )
+    return 1 if any(r["status"] == "failed" for r in records) else 0
+
+
 def _run(command: str, rest: list[str]) -> int:
     """Run ``command`` with its arguments (``--debug`` removed); errors propagate to :func:`main`."""
     if command == "benchmark":  # its own options (not hydra overrides)
@@ -398,6 +453,8 @@ def _run(command: str, rest: list[str]) -> int:
         return harness.main(rest)
     if command == "analyze":
         return _analyze(rest)
+    if command == "train" and ("-m" in rest or "--multirun" in rest):
+        return _sweep([arg for arg in rest if arg not in ("-m", "--multirun")])
     directory, show, wants_help, overrides = _split_options(rest)
     if wants_help:
         print(command_help(command, directory))
