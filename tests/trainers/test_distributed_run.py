@@ -20,8 +20,10 @@ from veorl_torchrl.trainers.run import check_distributed
 
 pytestmark = pytest.mark.skipif(not torch.distributed.is_available(), reason="torch.distributed is not built")
 
+# dead_code_steps=1: codes restart from each rank's own rows at every update, so the ranks stay equal only because
+# rank 0's batch-dependent state is broadcast after each update (without it: RanksOutOfSync at the first checkpoint)
 ARGS = ("env=synthetic_reach", "preset=debug", "env.image_size=32", "eval.record=0", "eval.imagined_video=false",
-        "logger.progress=false")  # fmt: skip
+        "logger.progress=false", "model.dead_code_steps=1")  # fmt: skip
 
 
 @pytest.fixture(scope="module")

@@ -28,12 +28,14 @@ __all__ = [
     "any_rank",
     "barrier",
     "broadcast_modules",
+    "broadcast_tensors",
     "check_in_sync",
     "context_from_env",
     "gather_batch",
     "gather_objects",
     "global_sum",
     "mean_over_ranks",
+    "rank0_state",
     "shard_rows",
     "world_size",
 ]
@@ -195,6 +197,39 @@ def _tensors(modules: dict[str, object]) -> list[Tensor]:
     """The parameters and buffers of the ``nn.Module`` entries (other stateful entries, such as a counter, hold no
     tensors that training changes differently per rank)."""
     return [t for m in modules.values() if isinstance(m, torch.nn.Module) for t in [*m.parameters(), *m.buffers()]]
+
+
+def rank0_state(modules: dict[str, object]) -> list[Tensor]:
+    """The tensors an update may change from one rank's share of the batch, outside the averaged gradient step: every
+    buffer (running statistics, usage counters) and the codebook of every vector quantizer (dead-code restarts
+    rewrite its rows from the rank's own inputs). :func:`broadcast_tensors` gives every rank rank 0's."""
+    from veorl_torchrl.modules.quantizer import VectorQuantizer
+
+    out: list[Tensor] = []
+    for m in modules.values():
+        if isinstance(m, torch.nn.Module):
+            out += list(m.buffers())
+            out += [q.codebook for q in m.modules() if isinstance(q, VectorQuantizer)]
+    return out
+
+
+def broadcast_tensors(tensors: list[Tensor]) -> int:
+    """Overwrite ``tensors`` in place with rank 0's (one broadcast per dtype and device, coalesced); the bytes
+    sent (0 with one process)."""
+    if world_size() == 1 or not tensors:
+        return 0
+    groups: dict[tuple, list[Tensor]] = {}
+    for t in tensors:
+        groups.setdefault((t.dtype, t.device), []).append(t)
+    sent = 0
+    with torch.no_grad():
+        for group in groups.values():
+            flat = _flatten_dense_tensors([t.data for t in group])
+            dist.broadcast(flat, src=0)
+            sent += flat.numel() * flat.element_size()
+            for t, value in zip(group, _unflatten_dense_tensors(flat, [t.data for t in group]), strict=True):
+                t.data.copy_(value)
+    return sent
 
 
 class RanksOutOfSync(RuntimeError):

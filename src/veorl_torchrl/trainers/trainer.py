@@ -58,9 +58,11 @@ from veorl_torchrl.trainers.distributed import (
     GradientAverager,
     any_rank,
     barrier,
+    broadcast_tensors,
     check_in_sync,
     gather_objects,
     mean_over_ranks,
+    rank0_state,
     shard_rows,
 )
 from veorl_torchrl.trainers.divergence import DivergenceGuard
@@ -191,6 +193,7 @@ class VeoRLTrainer(TorchRLContract):
         self.keep_previous = keep_previous
         self.dist = dist if dist is not None else DistContext()
         self.averager = GradientAverager()
+        self._rank0_state: list[torch.Tensor] | None = None
         self._collective, self._rank_rng = True, None
         self._ops: dict[str, list[tuple[Callable, dict]]] = {name: [] for name in OP_LISTS}
         # position and history (checkpointed)
@@ -471,6 +474,10 @@ class VeoRLTrainer(TorchRLContract):
                 scalars[f"{step.name}/grad_norm"] = norm
         for _, fn in stage.after_update:
             fn()
+        if self.dist.enabled:  # batch-dependent state (restarted codes, counters): rank 0's, on every rank
+            if self._rank0_state is None:
+                self._rank0_state = rank0_state(self.modules)
+            self.averager.bytes_reduced += broadcast_tensors(self._rank0_state)
         return scalars, batch, optim_batch
 
     # ------------------------------------------------------------------ logging
