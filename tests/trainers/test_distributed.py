@@ -124,3 +124,54 @@ def test_one_process_runs_no_collective():
     x = torch.ones(3)
     assert global_sum(x) is x and gather_batch(x) is x
     assert DistContext().is_main and not DistContext().enabled and DistContext(rank=1, world_size=2).enabled
+
+
+# --- batch-coupled statistics inside a sharded update: the global batch's values and gradients ---------------
+
+
+def _coupled_loss(net, x, mask, src):
+    from veorl_torchrl.objectives.functional import masked_mean, mmd_kernel, mmd_linear
+
+    z = net(x)
+    kl_like = masked_mean((z**2).sum(-1), mask).clamp_min(0.3)  # a clamp of a mean over an uneven mask
+    plain = masked_mean(z.sum(-1)).clamp_min(-10.0)  # no mask: the mean over every position
+    s = net(src)
+    return kl_like + plain + mmd_linear(s, z) + mmd_kernel(s, z, bandwidths=(1.0,))
+
+
+def _coupled_inputs():
+    g = torch.Generator().manual_seed(5)
+    x, src = torch.randn(8, 3, generator=g), torch.randn(8, 3, generator=g) + 0.5
+    mask = torch.tensor([True, True, True, False, True, False, False, False])  # 3 kept in one half, 1 in the other
+    return x, mask, src
+
+
+def _sharded_main(rank: int, store: str, out: str) -> None:
+    from veorl_torchrl.sharding import sharded
+
+    torch.set_num_threads(1)
+    dist.init_process_group("gloo", init_method=f"file://{store}", rank=rank, world_size=WORLD)
+    try:
+        net = _models()[0]
+        x, mask, src = (t.chunk(WORLD)[rank] for t in _coupled_inputs())
+        with sharded(rank, WORLD):
+            loss = _coupled_loss(net, x, mask, src)
+            loss.backward()
+        GradientAverager()(list(net.parameters()))
+        values = mean_over_ranks([float(loss.detach())])
+        torch.save({"grads": [p.grad.clone() for p in net.parameters()], "loss": values[0]}, f"{out}.{rank}")
+    finally:
+        dist.destroy_process_group()
+
+
+def test_coupled_statistics_in_a_sharded_update_equal_the_full_batch(tmp_path):
+    os.environ.pop("WORLD_SIZE", None)
+    mp.spawn(_sharded_main, args=(str(tmp_path / "store"), str(tmp_path / "out")), nprocs=WORLD, join=True)
+    net = _models()[0]
+    loss = _coupled_loss(net, *_coupled_inputs())
+    loss.backward()
+    for rank in range(WORLD):
+        got = torch.load(Path(f"{tmp_path / 'out'}.{rank}"), weights_only=True)
+        assert got["loss"] == pytest.approx(float(loss), rel=1e-5)
+        for g, p in zip(got["grads"], net.parameters(), strict=True):
+            torch.testing.assert_close(g, p.grad, rtol=1e-4, atol=1e-6)

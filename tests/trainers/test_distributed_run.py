@@ -79,6 +79,26 @@ def test_two_ranks_train_write_once_and_resume_exactly(data, tmp_path):
     assert "written by 2 rank(s) and this run has 1" in refused.stderr and "--nproc_per_node=2" in refused.stderr
 
 
+@pytest.mark.parametrize("algorithm", ["veorl", "dreamerv2"])
+def test_two_ranks_with_half_batches_give_the_parameters_of_one_process(data, tmp_path, algorithm):
+    """One update of each stage: 2 ranks x batch B/2 and 1 process x batch B end with the same parameters to fp32
+    tolerance (the noise and the batch statistics are the global batch's; without the sharded noise the largest
+    difference is about 1e-3, with it about 5e-8)."""
+    stages = ("schedule.ban_updates=1", "schedule.world_model_updates=1", "schedule.policy_updates=1")
+    one_update = (*stages, "model.dead_code_steps=0", "eval.episodes=1", "eval.max_steps=2", f"algorithm={algorithm}")
+    runs = {n: _train(data, tmp_path / f"r{n}", *one_update, ranks=n) for n in (1, 2)}
+    for n, proc in runs.items():
+        assert proc.returncode == 0, (n, proc.stderr[-3000:])
+    a, b = _modules(tmp_path / "r1"), _modules(tmp_path / "r2")
+    assert a.keys() == b.keys()
+    for name in a:
+        for key, value in a[name].items():
+            if value.is_floating_point():
+                torch.testing.assert_close(b[name][key], value, rtol=1e-5, atol=1e-6, msg=f"{name}.{key}")
+            else:
+                assert torch.equal(b[name][key], value), (name, key)
+
+
 def test_what_several_ranks_cannot_do_is_refused_by_key(compose, tmp_path):
     cfg = compose("preset=debug", f"run_dir={tmp_path}")
     check_distributed(cfg, DistContext())  # one process: anything goes

@@ -26,6 +26,7 @@ from tensordict.utils import NestedKey
 from torch import Tensor, nn
 
 from veorl_torchrl.modules.gru_gates import gru_gates
+from veorl_torchrl.sharding import shard_randn_like
 
 __all__ = ["RSSM", "LayerNormGRUCell", "RSSMObserver"]
 
@@ -150,7 +151,7 @@ class RSSM(nn.Module):
         """Draw (``sample=True``, reparameterised / straight-through) or take the mode of ``z``, flattened."""
         if self.stoch_type == "gaussian":
             loc, scale = stats
-            return loc + scale * torch.randn_like(scale) if sample else loc
+            return loc + scale * shard_randn_like(scale) if sample else loc  # sharded: the global batch's draw
         logits = stats[0]
         probs = logits.float().softmax(-1)
         if sample:

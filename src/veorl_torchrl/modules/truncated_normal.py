@@ -26,6 +26,8 @@ import torch
 from torch import Tensor
 from torch.distributions import Distribution, constraints
 
+from veorl_torchrl.sharding import shard_uniform
+
 __all__ = ["TruncatedNormal"]
 
 _EPS = 1e-6
@@ -118,7 +120,7 @@ class TruncatedNormal(Distribution):
 
     def rsample(self, sample_shape: torch.Size | tuple = ()) -> Tensor:
         shape = self._extended_shape(torch.Size(sample_shape))
-        u = self._alpha.new_empty(shape).uniform_(_EPS, 1.0 - _EPS)
+        u = shard_uniform(self._alpha, shape, _EPS, 1.0 - _EPS)  # sharded: the global batch's draw
         y = (self._get("cdf_alpha") + u * self._get("mass")).clamp(_EPS, 1.0 - _EPS)
         sample = math.sqrt(2.0) * (2.0 * y - 1.0).erfinv() * self.scale + self.loc
         clipped = torch.maximum(torch.minimum(sample.detach(), self.high), self.low)

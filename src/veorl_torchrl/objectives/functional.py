@@ -16,6 +16,8 @@ import torch
 from torch import Tensor
 
 from veorl_torchrl.modules.functorch_state import functorch_active
+from veorl_torchrl.sharding import active as sharding_active
+from veorl_torchrl.sharding import gather_rows, global_max, global_mean
 
 __all__ = [
     "RefinedShortcuts",
@@ -49,7 +51,8 @@ def masked_mean(value: Tensor, mask: Tensor | None = None) -> Tensor:
         A scalar. With an all-false mask the result is 0 (not NaN), so padded batches stay finite.
     """
     if mask is None:
-        return value.mean()
+        # sharded (several ranks): the mean over the global batch (veorl_torchrl.sharding); else value.mean()
+        return global_mean(value.sum(), value.numel()) if sharding_active() else value.mean()
     if mask.dim() == value.dim() + 1 and mask.shape[-1] == 1:
         mask = mask.squeeze(-1)
     if mask.dim() != value.dim():
@@ -58,6 +61,8 @@ def masked_mean(value: Tensor, mask: Tensor | None = None) -> Tensor:
             "mask the same number of dims (size-1 dims broadcast)."
         )
     mask = mask.to(value.dtype).expand_as(value)
+    if sharding_active():  # the count differs between the ranks' shares: the global sum over the global count
+        return global_mean((value * mask).sum(), mask.sum().detach(), min_count=1.0)
     return (value * mask).sum() / mask.sum().clamp_min(1.0)
 
 
@@ -106,6 +111,10 @@ def mmd_linear(source: Tensor, target: Tensor) -> Tensor:
         A scalar, 0 for identical batches.
     """
     source, target = _flat_pair(source, target, "mmd_linear")
+    if sharding_active():  # the means over the global batch (a squared distance of means is not a mean)
+        source, target = source.float(), target.float()
+        delta = global_mean(source.sum(0), source.shape[0]) - global_mean(target.sum(0), target.shape[0])
+        return delta.pow(2).sum()
     delta = source.float().mean(0) - target.float().mean(0)
     return delta.pow(2).sum()
 
@@ -121,7 +130,7 @@ def mmd_kernel(source: Tensor, target: Tensor, *, bandwidths: tuple[float, ...] 
         A non-negative scalar, 0 for identical batches.
     """
     source, target = _flat_pair(source, target, "mmd_kernel")
-    source, target = source.float(), target.float()
+    source, target = gather_rows(source.float()), gather_rows(target.float())  # sharded: every pair of the batch
     joint = torch.cat([source, target], 0)
     sq = torch.cdist(joint, joint).pow(2)
     if bandwidths is None:
@@ -352,7 +361,7 @@ def refine_shortcuts(
         length = num_changes
     full = mask.shape[1]
     limit = min(full, max_length) if max_length is not None else full
-    limit = min(limit, int(length.max()))
+    limit = min(limit, global_max(int(length.max())))  # sharded: the same padded length on every rank
     truncated_length = length.clamp_max(limit)
     return RefinedShortcuts(
         frame_index=frame_index[:, :limit],

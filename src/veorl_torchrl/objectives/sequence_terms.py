@@ -16,6 +16,8 @@ from veorl_torchrl.modules.encoders import preprocess_pixels
 from veorl_torchrl.modules.heads import BehaviorCloningHead
 from veorl_torchrl.modules.rssm import RSSM
 from veorl_torchrl.objectives.functional import gaussian_nll, kl_balanced, masked_mean
+from veorl_torchrl.sharding import active as sharding_active
+from veorl_torchrl.sharding import global_mean
 
 __all__ = ["PlanSequence", "PlanTerms", "image_nll", "plan_sequence_terms", "shift_left"]
 
@@ -40,10 +42,14 @@ def image_nll(decoder: nn.Module, features: Tensor, pixels: Tensor, mask: Tensor
     if mask is not None:
         features, pixels = features[mask], pixels[mask]
         if features.shape[0] == 0:
-            return features.sum() * 0.0
+            # sharded: this rank's share has no position, the others may (every rank joins the global mean)
+            return global_mean(features.sum() * 0.0, 0, min_count=1.0) if sharding_active() else features.sum() * 0.0
     pred = decoder(features)
     target = preprocess_pixels(pixels, float_range=getattr(decoder, "pixel_range", "centered"))
-    return gaussian_nll(pred, target, event_dims=target.dim() - features.dim() + 1).mean()
+    nll = gaussian_nll(pred, target, event_dims=target.dim() - features.dim() + 1)
+    if mask is not None and sharding_active():  # a mean over the kept positions of the global batch
+        return global_mean(nll.sum(), nll.numel(), min_count=1.0)
+    return nll.mean()
 
 
 class PlanSequence(NamedTuple):

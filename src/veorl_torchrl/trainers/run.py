@@ -80,8 +80,6 @@ __all__ = [
 ]
 
 EVAL_SEED_OFFSET = 10_000
-RANK_SEED_STRIDE = 1_000_003
-"""Rank ``r > 0`` of a data-parallel run draws its model noise from ``seed + RANK_SEED_STRIDE * r``."""
 CHECKPOINT = "checkpoint.pt"
 DATA_NOTES = "data_notes"  # prepare_run's notes of an allowed data change, handed to the trainer's records
 
@@ -347,9 +345,9 @@ def _train(cfg: DictConfig, *, progress: bool | None, ctx: DistContext) -> dict[
         barrier()
     progress = (cfg.logger.progress if progress is None else progress) and ctx.is_main
     if ctx.enabled:
-        broadcast_modules(run.modules())  # the same start on every rank
-        if ctx.rank:  # each rank its own model noise (rank 0 keeps the one-process stream)
-            torch.manual_seed(cfg.seed + RANK_SEED_STRIDE * ctx.rank)
+        # the same start on every rank; the random streams stay the same on every rank too: inside an update each
+        # draws the noise of the global batch and keeps its rows (veorl_torchrl.sharding)
+        broadcast_modules(run.modules())
     run_dir = Path(cfg.run_dir)
     if ctx.is_main:
         run_dir.mkdir(parents=True, exist_ok=True)

@@ -46,6 +46,7 @@ from torch import nn
 from tqdm import tqdm
 
 from veorl_torchrl.modules.world_model import VeoRLWorldModel
+from veorl_torchrl.sharding import sharded
 from veorl_torchrl.trainers.checkpoint import (
     CheckpointMismatch,
     load_checkpoint,
@@ -428,7 +429,12 @@ class VeoRLTrainer(TorchRLContract):
         return TensorDict(members, batch_size=[]).to(self.device)
 
     def _update(self, stage: Stage) -> tuple[dict[str, float], TensorDictBase, TensorDictBase]:
-        """One update; returns its scalars, its (collected) batch and its optimisation batch."""
+        """One update; returns its scalars, its (collected) batch and its optimisation batch. With several ranks it
+        runs :func:`~veorl_torchrl.sharding.sharded`: the noise and the batch statistics are the global batch's."""
+        with sharded(self.dist.rank, self.dist.world_size):
+            return self._sharded_update(stage)
+
+    def _sharded_update(self, stage: Stage) -> tuple[dict[str, float], TensorDictBase, TensorDictBase]:
         batch = self._before_optim(self._sample(stage), collected=bool(stage.members))
         optim_batch = self._optim_batch(batch)
         data = stage.prepare(optim_batch) if stage.prepare is not None else optim_batch

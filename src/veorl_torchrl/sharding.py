@@ -1,0 +1,109 @@
+"""Batch sharding inside a data-parallel update: random draws and batch statistics that see the whole batch.
+
+While :func:`sharded` is active (the trainer turns it on for each update when several ranks train), each rank
+holds a contiguous block of rows of the global batch (rank ``r`` of ``N``: rows ``[r b, (r + 1) b)``, where ``b``
+is its share). Then:
+
+* :func:`shard_randn_like` / :func:`shard_uniform` draw the noise of the *global* batch from the rank's generator
+  (every rank's generator is in the same state) and keep the rank's rows, so each row gets the number it gets in
+  one process with the whole batch;
+* :func:`global_mean` gives the mean over the global batch as its value on every rank, with a gradient that,
+  averaged over the ranks (what the trainer does), is the gradient of the global mean: a mean over a mask whose
+  count differs between shards, and any non-linear function of a mean (a clamp, a squared distance), come out as
+  in one process;
+* :func:`global_max` and :func:`gather_rows` give the maximum and the rows of the whole batch.
+
+Outside :func:`sharded`, or with one rank, every function is the one-process operation itself (``randn_like``,
+``sum / count``, ...), so the one-process path is unchanged bit for bit.
+"""
+
+from __future__ import annotations
+
+import contextlib
+from collections.abc import Iterator
+from contextvars import ContextVar
+
+import torch
+import torch.distributed as dist
+from torch import Tensor
+
+__all__ = ["active", "gather_rows", "global_max", "global_mean", "shard_randn_like", "shard_uniform", "sharded"]
+
+_SHARD: ContextVar[tuple[int, int] | None] = ContextVar("veorl_shard", default=None)
+
+
+@contextlib.contextmanager
+def sharded(rank: int, world_size: int) -> Iterator[None]:
+    """Within the block, the leading dim of the batch tensors is rank ``rank``'s block of ``world_size``."""
+    token = _SHARD.set((rank, world_size) if world_size > 1 else None)
+    try:
+        yield
+    finally:
+        _SHARD.reset(token)
+
+
+def active() -> tuple[int, int] | None:
+    """``(rank, world_size)`` inside :func:`sharded` with several ranks, else None."""
+    return _SHARD.get()
+
+
+def shard_randn_like(x: Tensor) -> Tensor:
+    """``torch.randn_like(x)``; sharded: rows of a draw for the global batch (leading dim ``x.shape[0] * N``)."""
+    shard = active()
+    if shard is None:
+        return torch.randn_like(x)
+    rank, world = shard
+    rows = x.shape[0]
+    full = torch.randn((rows * world, *x.shape[1:]), dtype=x.dtype, device=x.device)
+    return full[rank * rows : (rank + 1) * rows]
+
+
+def shard_uniform(like: Tensor, shape: torch.Size, low: float, high: float) -> Tensor:
+    """``like.new_empty(shape).uniform_(low, high)``; sharded: rows of a draw for the global batch."""
+    shard = active()
+    if shard is None:
+        return like.new_empty(shape).uniform_(low, high)
+    rank, world = shard
+    rows = shape[0]
+    full = like.new_empty((rows * world, *shape[1:])).uniform_(low, high)
+    return full[rank * rows : (rank + 1) * rows]
+
+
+def global_mean(total: Tensor, count: Tensor | float, *, min_count: float = 0.0) -> Tensor:
+    """``total / max(count, min_count)``; sharded: the global ``sum(total) / max(sum(count), min_count)`` over the
+    ranks as the value, with ``N * d total / sum(count)`` as the gradient (so that the ranks' average is the global
+    mean's gradient). ``total`` may have any shape (e.g. a sum of embeddings); ``count`` is a number of samples (no
+    gradient). Every rank must call it (it is a collective when sharded)."""
+    shard = active()
+    if shard is None:
+        if min_count:
+            count = torch.as_tensor(count, dtype=total.dtype, device=total.device).clamp_min(min_count)
+        return total / count
+    _, world = shard
+    count = torch.as_tensor(count, dtype=torch.float64, device=total.device).reshape(1)
+    packed = torch.cat([total.detach().reshape(-1).double(), count.detach().double()])
+    dist.all_reduce(packed)
+    summed, counted = packed[:-1].reshape(total.shape).to(total.dtype), packed[-1].to(total.dtype)
+    counted = counted.clamp_min(min_count) if min_count else counted
+    local = total * world / counted
+    return local + (summed / counted - local).detach()
+
+
+def global_max(value: int) -> int:
+    """``value``; sharded: its maximum over the ranks."""
+    if active() is None:
+        return value
+    out = torch.tensor([value], dtype=torch.int64)
+    if dist.get_backend() == "nccl":
+        out = out.cuda()
+    dist.all_reduce(out, op=dist.ReduceOp.MAX)
+    return int(out.item())
+
+
+def gather_rows(x: Tensor) -> Tensor:
+    """``x``; sharded: every rank's rows in rank order (differentiable; the shares must have the same shape)."""
+    if active() is None:
+        return x
+    from torch.distributed.nn.functional import all_gather
+
+    return torch.cat(all_gather(x.contiguous()), dim=0)
