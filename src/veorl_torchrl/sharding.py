@@ -4,9 +4,9 @@ While :func:`sharded` is active (the trainer turns it on for each update when se
 holds a contiguous block of rows of the global batch (rank ``r`` of ``N``: rows ``[r b, (r + 1) b)``, where ``b``
 is its share). Then:
 
-* :func:`shard_randn_like` / :func:`shard_uniform` draw the noise of the *global* batch from the rank's generator
-  (every rank's generator is in the same state) and keep the rank's rows, so each row gets the number it gets in
-  one process with the whole batch;
+* :func:`shard_randn_like`, :func:`shard_uniform` and :func:`shard_multinomial` draw the noise of the *global*
+  batch from the rank's generator (every rank's generator is in the same state) and keep the rank's rows, so each
+  row gets the number it gets in one process with the whole batch;
 * :func:`global_mean` gives the mean over the global batch as its value on every rank, with a gradient that,
   averaged over the ranks (what the trainer does), is the gradient of the global mean: a mean over a mask whose
   count differs between shards, and any non-linear function of a mean (a clamp, a squared distance), come out as
@@ -27,7 +27,16 @@ import torch
 import torch.distributed as dist
 from torch import Tensor
 
-__all__ = ["active", "gather_rows", "global_max", "global_mean", "shard_randn_like", "shard_uniform", "sharded"]
+__all__ = [
+    "active",
+    "gather_rows",
+    "global_max",
+    "global_mean",
+    "shard_multinomial",
+    "shard_randn_like",
+    "shard_uniform",
+    "sharded",
+]
 
 _SHARD: ContextVar[tuple[int, int] | None] = ContextVar("veorl_shard", default=None)
 
@@ -67,6 +76,20 @@ def shard_uniform(like: Tensor, shape: torch.Size, low: float, high: float) -> T
     rows = shape[0]
     full = like.new_empty((rows * world, *shape[1:])).uniform_(low, high)
     return full[rank * rows : (rank + 1) * rows]
+
+
+def shard_multinomial(probs: Tensor, *, replacement: bool = False) -> Tensor:
+    """``torch.multinomial(probs, 1, replacement)`` of ``probs [rows, C]``; sharded: the draw for the global batch
+    with this rank's rows in its block (the others uniform), sliced: the draws depend only on the shape, so each row
+    gets what it gets in one process."""
+    shard = active()
+    if shard is None:
+        return torch.multinomial(probs, 1, replacement)
+    rank, world = shard
+    rows, classes = probs.shape
+    full = probs.new_full((rows * world, classes), 1.0 / classes)
+    full[rank * rows : (rank + 1) * rows] = probs.detach()
+    return torch.multinomial(full, 1, replacement)[rank * rows : (rank + 1) * rows]
 
 
 def global_mean(total: Tensor, count: Tensor | float, *, min_count: float = 0.0) -> Tensor:

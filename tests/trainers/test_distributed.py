@@ -146,6 +146,25 @@ def _coupled_inputs():
     return x, mask, src
 
 
+def _draw_logits() -> torch.Tensor:
+    return torch.randn(6, 4, generator=torch.Generator().manual_seed(9))
+
+
+def _draws(logits: torch.Tensor) -> dict[str, torch.Tensor]:
+    """Every sharded draw site once, from the same random state on every rank."""
+    from veorl_torchrl.modules.actor_critic import _ShardedOneHotCategorical
+    from veorl_torchrl.sharding import shard_multinomial, shard_randn_like, shard_uniform
+
+    torch.manual_seed(3)
+    actor = _ShardedOneHotCategorical(logits=logits)
+    return {
+        "randn": shard_randn_like(logits),
+        "uniform": shard_uniform(logits, logits.shape, 0.0, 1.0),
+        "multinomial": shard_multinomial(logits.softmax(-1)),
+        "one_hot": actor.sample(),
+    }
+
+
 def _sharded_main(rank: int, store: str, out: str) -> None:
     from veorl_torchrl.sharding import sharded
 
@@ -157,9 +176,12 @@ def _sharded_main(rank: int, store: str, out: str) -> None:
         with sharded(rank, WORLD):
             loss = _coupled_loss(net, x, mask, src)
             loss.backward()
+            draws = _draws(_draw_logits().chunk(WORLD)[rank])
         GradientAverager()(list(net.parameters()))
         values = mean_over_ranks([float(loss.detach())])
-        torch.save({"grads": [p.grad.clone() for p in net.parameters()], "loss": values[0]}, f"{out}.{rank}")
+        draws = {k: torch.cat(gather_objects(v)) for k, v in draws.items()}
+        torch.save({"grads": [p.grad.clone() for p in net.parameters()], "loss": values[0], "draws": draws},
+                   f"{out}.{rank}")  # fmt: skip
     finally:
         dist.destroy_process_group()
 
@@ -170,8 +192,11 @@ def test_coupled_statistics_in_a_sharded_update_equal_the_full_batch(tmp_path):
     net = _models()[0]
     loss = _coupled_loss(net, *_coupled_inputs())
     loss.backward()
+    whole = _draws(_draw_logits())  # one process, the whole batch: each rank's rows are these rows
     for rank in range(WORLD):
         got = torch.load(Path(f"{tmp_path / 'out'}.{rank}"), weights_only=True)
+        assert got["draws"].keys() == whole.keys()
+        assert all(torch.equal(got["draws"][k], whole[k]) for k in whole), {k: got["draws"][k] for k in whole}
         assert got["loss"] == pytest.approx(float(loss), rel=1e-5)
         for g, p in zip(got["grads"], net.parameters(), strict=True):
             torch.testing.assert_close(g, p.grad, rtol=1e-4, atol=1e-6)

@@ -79,13 +79,17 @@ def test_two_ranks_train_write_once_and_resume_exactly(data, tmp_path):
     assert "written by 2 rank(s) and this run has 1" in refused.stderr and "--nproc_per_node=2" in refused.stderr
 
 
-@pytest.mark.parametrize("algorithm", ["veorl", "dreamerv2"])
-def test_two_ranks_with_half_batches_give_the_parameters_of_one_process(data, tmp_path, algorithm):
+@pytest.mark.parametrize(
+    ("algorithm", "latents"), [("veorl", "gaussian"), ("dreamerv2", "categorical")]
+)  # fmt: skip
+def test_two_ranks_with_half_batches_give_the_parameters_of_one_process(data, tmp_path, algorithm, latents):
     """One update of each stage: 2 ranks x batch B/2 and 1 process x batch B end with the same parameters to fp32
     tolerance (the noise and the batch statistics are the global batch's; without the sharded noise the largest
-    difference is about 1e-3, with it about 5e-8)."""
+    difference is about 1e-3, with it about 5e-8). Gaussian latents with VeoRL, categorical ones (multinomial
+    draws) with DreamerV2; the one-hot actor's draw is tested in test_distributed.py."""
     stages = ("schedule.ban_updates=1", "schedule.world_model_updates=1", "schedule.policy_updates=1")
-    one_update = (*stages, "model.dead_code_steps=0", "eval.episodes=1", "eval.max_steps=2", f"algorithm={algorithm}")
+    one_update = (*stages, "model.dead_code_steps=0", "eval.episodes=1", "eval.max_steps=2", f"algorithm={algorithm}",
+                  f"model.stoch_type={latents}")  # fmt: skip
     runs = {n: _train(data, tmp_path / f"r{n}", *one_update, ranks=n) for n in (1, 2)}
     for n, proc in runs.items():
         assert proc.returncode == 0, (n, proc.stderr[-3000:])

@@ -40,6 +40,8 @@ from torchrl.modules.distributions import OneHotCategorical, ReparamGradientStra
 
 from veorl_torchrl.modules.encoders import MLP
 from veorl_torchrl.modules.truncated_normal import TruncatedNormal
+from veorl_torchrl.sharding import active as sharding_active
+from veorl_torchrl.sharding import shard_multinomial
 
 __all__ = ["LatentActor", "LatentCritic", "SlowCopy", "make_latent_actor_policy", "make_latent_value_operator"]
 
@@ -137,7 +139,7 @@ class LatentActor(nn.Module):
         kept)."""
         out = out if out.dtype == torch.float64 else out.float()  # float32 distributions, float64 ones kept
         if self.discrete:
-            return OneHotCategorical(logits=out, grad_method=ReparamGradientStrategy.PassThrough)
+            return _ShardedOneHotCategorical(logits=out, grad_method=ReparamGradientStrategy.PassThrough)
         mean_raw, std_raw = out.chunk(2, -1)
         low, high = self.low.to(out.dtype), self.high.to(out.dtype)
         half = (high - low) / 2
@@ -225,6 +227,19 @@ class _EvalTruncatedNormal(TruncatedNormal):
     @property
     def deterministic_sample(self) -> Tensor:
         return self.loc
+
+
+class _ShardedOneHotCategorical(OneHotCategorical):
+    """TorchRL's one-hot categorical whose draw, inside a data-parallel update (:mod:`veorl_torchrl.sharding`), is
+    this rank's rows of the global batch's draw; elsewhere it is TorchRL's own."""
+
+    def sample(self, sample_shape=None):
+        sample_shape = torch.Size(sample_shape) if sample_shape is not None else torch.Size()
+        if sharding_active() is None or len(sample_shape) > 0:
+            return super().sample(sample_shape)
+        probs = self.probs
+        index = shard_multinomial(probs.reshape(-1, probs.shape[-1]), replacement=True).reshape(probs.shape[:-1])
+        return torch.nn.functional.one_hot(index, probs.shape[-1]).to(probs)
 
 
 class _EvalOneHotCategorical(OneHotCategorical):

@@ -26,7 +26,7 @@ from tensordict.utils import NestedKey
 from torch import Tensor, nn
 
 from veorl_torchrl.modules.gru_gates import gru_gates
-from veorl_torchrl.sharding import shard_randn_like
+from veorl_torchrl.sharding import shard_multinomial, shard_randn_like
 
 __all__ = ["RSSM", "LayerNormGRUCell", "RSSMObserver"]
 
@@ -155,7 +155,7 @@ class RSSM(nn.Module):
         logits = stats[0]
         probs = logits.float().softmax(-1)
         if sample:
-            index = torch.multinomial(probs.reshape(-1, self.num_classes), 1).reshape(probs.shape[:-1])
+            index = shard_multinomial(probs.reshape(-1, self.num_classes)).reshape(probs.shape[:-1])
         else:
             index = probs.argmax(-1)
         one_hot = nn.functional.one_hot(index, self.num_classes).to(probs.dtype)
