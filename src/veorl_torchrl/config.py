@@ -103,6 +103,7 @@ _CHOICES = {
     "algorithm.behavior.target_update": ("hard", "soft"),
     "schedule.kind": ("sequential", "alternating"),
     "online.exploration": ("sample", "noise"),
+    "optim.precision": ("fp32", "bf16", "fp16"),
     "online.buffer_start": ("offline", "empty"),
     "logger.backend": ("csv", "tensorboard", "wandb", "none"),
 }

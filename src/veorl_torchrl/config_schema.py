@@ -222,6 +222,9 @@ class OptimConfig:
     eps: float = 1e-5
     grad_clip: float = 100.0
     guard: GuardConfig = field(default_factory=GuardConfig)
+    # fp32 | bf16 (autocast of each loss step's forward) | fp16 (autocast plus a GradScaler: a step whose scaled
+    # gradients overflow is skipped and the scale lowered, as torch.amp does)
+    precision: str = "fp32"
 
 
 @dataclass

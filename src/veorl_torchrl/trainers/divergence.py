@@ -70,15 +70,18 @@ class DivergenceGuard:
         if self.window < 1:
             raise ValueError(f"DivergenceGuard: window={self.window!r}; expected >= 1.")
 
-    def check(self, step: str, update: int, terms: dict[str, float], grad_norm: float) -> None:
+    def check(self, step: str, update: int, terms: dict[str, float], grad_norm: float | None) -> None:
         """Raise :class:`TrainingDiverged` if ``terms`` (``{"loss_x": value}``, with the step's total under
         ``"loss"``) or ``grad_norm`` of loss step ``step`` at (1-based) ``update`` cross a bound; else remember
-        the norm."""
+        the norm. ``grad_norm=None``: no norm to judge (an fp16 step whose scaled gradients overflowed, which the
+        scaler skips); the terms are still checked."""
         for term, value in terms.items():
             if not math.isfinite(value):
                 self._stop(step, update, term, value, None, "is not finite")
             if self.max_loss is not None and abs(value) > self.max_loss:
                 self._stop(step, update, term, value, self.max_loss, f"exceeds max_loss={self.max_loss:g}")
+        if grad_norm is None:
+            return
         if not math.isfinite(grad_norm):
             self._stop(step, update, "grad_norm", grad_norm, None, "is not finite")
         if self.max_grad_norm is not None and grad_norm > self.max_grad_norm:

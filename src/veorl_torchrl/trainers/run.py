@@ -374,6 +374,7 @@ def _train(cfg: DictConfig, *, progress: bool | None, ctx: DistContext) -> dict[
         guard=_guard(cfg),
         keep_previous=cfg.checkpoint.keep_previous,
         dist=ctx,
+        precision=cfg.optim.precision,
     )
     log_config(trainer.logger, config)  # the resolved config, as config.yaml
     for name, module in run.modules().items():

@@ -67,6 +67,7 @@ from veorl_torchrl.trainers.distributed import (
     shard_rows,
 )
 from veorl_torchrl.trainers.divergence import DivergenceGuard
+from veorl_torchrl.trainers.mixed_precision import MixedPrecision
 from veorl_torchrl.trainers.stages import HandOver, Phase, Stage, StopTraining
 from veorl_torchrl.trainers.torchrl_contract import HOOK_POINTS, OP_LISTS, TORCHRL_HOOK_POINTS, TorchRLContract
 
@@ -163,6 +164,7 @@ class VeoRLTrainer(TorchRLContract):
         guard: DivergenceGuard | None = None,
         keep_previous: bool = False,
         dist: DistContext | None = None,
+        precision: str = "fp32",
     ) -> None:
         for phase in schedule:
             if phase.stage not in stages:
@@ -193,6 +195,7 @@ class VeoRLTrainer(TorchRLContract):
         self.saved_update: int | None = None  # the update of the last checkpoint written (or loaded)
         self.keep_previous = keep_previous
         self.dist = dist if dist is not None else DistContext()
+        self.precision = MixedPrecision(precision, self.device)
         self.averager = GradientAverager()
         self._rank0_state: list[torch.Tensor] | None = None
         self._collective, self._rank_rng = True, None
@@ -239,6 +242,7 @@ class VeoRLTrainer(TorchRLContract):
             "train_time_s": float(self.train_time_s),
             "torchrl": self.torchrl_state(),
             "guard": json.dumps(self.guard.state_dict()),
+            "amp": self.precision.state_dict(),
             **self._rank_state(),
         }
 
@@ -280,6 +284,7 @@ class VeoRLTrainer(TorchRLContract):
         self.train_time_s = state["train_time_s"]
         self.load_torchrl_state(state.get("torchrl"))  # absent in checkpoints written before it
         self.guard.load_state_dict(json.loads(state.get("guard", "{}")))
+        self.precision.load_state_dict(state.get("amp") or {})
         self.saved_update = self.update
 
     def save(self, *, collective: bool = True) -> Path | None:
@@ -443,7 +448,8 @@ class VeoRLTrainer(TorchRLContract):
         with _frozen_parts(self.world_model, stage.trainable):
             for index, step in enumerate(stage.steps):
                 source = data if step.reads == "batch" else outputs[step.reads]
-                out = step.loss(source)
+                with self.precision.autocast():
+                    out = step.loss(source)
                 self._call("post_loss", step.name, out)
                 if index == len(stage.steps) - 1:
                     self._torchrl_post_loss(data)
@@ -458,18 +464,21 @@ class VeoRLTrainer(TorchRLContract):
                 loss = sum(out[k] for k in term_keys)
                 optimizer = self.optimizers[step.optimizer]
                 optimizer.zero_grad(set_to_none=True)
-                loss.backward()
+                self.precision.backward(loss)
                 if self.dist.enabled:  # the mean gradient over the ranks' shares, before the clip
                     self.averager([p for group in optimizer.param_groups for p in group["params"]])
+                self.precision.unscale(optimizer)  # fp16: the true gradients, for the clip and the guard
                 params = [p for group in optimizer.param_groups for p in group["params"] if p.grad is not None]
                 grad_norm = torch.nn.utils.clip_grad_norm_(params, self.grad_clip) if params else torch.zeros(())
                 # each scalar read once (a host sync on a GPU): for the guard, then for the logged row; with several
                 # ranks their means, so that every rank's guard takes the same decision
                 values = mean_over_ranks([float(out[k].detach()) for k in term_keys] + [float(loss.detach())])
                 named, total, norm = dict(zip(term_keys, values[:-1], strict=True)), values[-1], float(grad_norm)
-                # stop before the step: the parameters and the last checkpoint stay those of the last good update
-                self.guard.check(step.name, self.update + 1, {**named, "loss": total}, norm)
-                optimizer.step()
+                # stop before the step: the parameters and the last checkpoint stay those of the last good update;
+                # fp16: an overflow of the scaled gradients is the scaler's to handle (the step is skipped)
+                overflow = self.precision.overflowed(optimizer)
+                self.guard.check(step.name, self.update + 1, {**named, "loss": total}, None if overflow else norm)
+                self.precision.step(optimizer)
                 outputs[step.name] = out
                 for key, value in out.items():
                     if key in named:
@@ -478,6 +487,8 @@ class VeoRLTrainer(TorchRLContract):
                         scalars[f"{step.name}/{key}"] = float(value.detach())
                 scalars[f"{step.name}/loss"] = total
                 scalars[f"{step.name}/grad_norm"] = norm
+                if self.precision.scaler is not None:
+                    scalars[f"{step.name}/amp_skipped"] = float(overflow)
         for _, fn in stage.after_update:
             fn()
         if self.dist.enabled:  # batch-dependent state (restarted codes, counters): rank 0's, on every rank
