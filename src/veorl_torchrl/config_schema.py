@@ -66,6 +66,9 @@ class ModelConfig:
     # the image decoder's stride-2 transposed-conv kernels, e.g. [4, 4, 4, 6] for 48 px; null: 5s and 6s chosen for
     # env.image_size (DreamerV2's [5, 5, 6, 6] at 64 px, [5, 6, 6] at 32 px)
     decoder_kernels: list[int] | None = None
+    # torch.compile (nn.Module.compile: the state dict keys stay) of the RSSM cells (the recurrent step of every
+    # observe and imagination loop) and of the actor's and critic's MLPs; the first updates pay the compile time
+    compile: bool = False
     # floating pixels in [-0.5, 0.5] (centered) or [0, 1] (unit: TorchRL's ToTensorImage); uint8 is [0, 255] always
     pixel_range: str = "centered"
     deter_dim: int = 200

@@ -13,6 +13,7 @@ from pathlib import Path
 
 import torch
 from omegaconf import DictConfig
+from torch import nn
 
 from veorl_torchrl.config import ConfigError
 from veorl_torchrl.data.cache import DatasetCache
@@ -31,7 +32,7 @@ __all__ = [
     "load_ban",
 ]
 
-_MODEL_ONLY = ("actor_layers", "critic_layers")  # keys of cfg.model that size the actor / critic, not the world model
+_MODEL_ONLY = ("actor_layers", "critic_layers", "compile")  # cfg.model keys that are not make_world_model arguments
 
 
 @dataclass
@@ -135,7 +136,25 @@ def build_models(
     world_model.to(device)
     actor.to(device)
     critic.to(device)
+    if model.get("compile", False):
+        compile_hot_paths(world_model, actor, critic)
     return Models(world_model, actor, critic)
+
+
+def compile_hot_paths(world_model: nn.Module, actor: nn.Module, critic: nn.Module) -> list[str]:
+    """``model.compile=true``: ``nn.Module.compile()`` (in place, so checkpoints keep their keys) of every RSSM's
+    recurrent cell and of the actor's and critic's MLPs; returns the compiled modules' names."""
+    from veorl_torchrl.modules.rssm import RSSM
+
+    names = []
+    for name, module in world_model.named_modules():
+        if isinstance(module, RSSM):
+            module.cell.compile()
+            names.append(f"world_model.{name}.cell")
+    for prefix, head in (("actor", actor), ("critic", critic)):
+        head.net.compile()
+        names.append(f"{prefix}.net")
+    return names
 
 
 def build_world_model_run(cfg: DictConfig, caches: dict[str, DatasetCache]) -> WorldModelRun:
