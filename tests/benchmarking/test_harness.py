@@ -487,15 +487,16 @@ def test_write_results_has_reference_rows_and_permutation_tests_and_keeps_saved_
     assert json.loads(again["results.json"].read_text())["results"] == saved["results"]
 
 
-def test_runs_as_submitit_jobs_give_the_records_of_local_processes(tmp_path, launcher):
+def test_runs_as_submitit_jobs_give_the_records_local_processes_give(tmp_path, launcher):
     pytest.importorskip("submitit")
     protocol = _protocol()
-    local = run_protocol(protocol, tmp_path / "local", workers=2, threads_per_run=1, progress=False, launcher=launcher)
     jobs = run_protocol(protocol, tmp_path / "jobs", workers=2, threads_per_run=1, progress=False, launcher=launcher,
                         runner="submitit-local", runner_options={"timeout_min": 5})  # fmt: skip
-    assert [(r["algorithm"], r["seed"], r["status"], r["returncode"]) for r in jobs] == [
-        (r["algorithm"], r["seed"], r["status"], r["returncode"]) for r in local
-    ]
+    # what local processes give (test_run_protocol_resumes_skips_finished_and_reports_failures)
+    assert {(r["algorithm"], r["seed"]): (r["status"], r["returncode"]) for r in jobs} == {
+        ("good", 0): ("finished", 0), ("bad", 0): ("finished", 0),
+        ("good", 1): ("finished", 0), ("bad", 1): ("failed", 2),
+    }  # fmt: skip
     assert "fake train" in open(jobs[0]["log"]).read()  # the job's output went to the run's own log
     assert any((tmp_path / "jobs" / "submitit").iterdir())  # submitit's job files
     with pytest.raises(ValueError, match=r"--launcher-opt .*nonsense"):
