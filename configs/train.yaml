@@ -52,6 +52,9 @@ optim:
     max_grad_norm: 1.0e6
     growth: 1.0e3
     window: 200
+  # fp32 | bf16 (autocast of each loss step's forward; fast on GPUs and on CPUs with AMX) | fp16 (autocast and a
+  # GradScaler: a step whose scaled gradients overflow is skipped and the scale lowered)
+  precision: fp32
 
 schedule:
   # sequential: BAN, then world model, then policy (reference code; the paper gives no round sizes) |

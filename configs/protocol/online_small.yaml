@@ -18,7 +18,8 @@
 # COST (2-core CPU, --workers 2, 1 thread per run), from the seed-100 runs' wall times: pretraining VeoRL 28 min,
 # DreamerV2 16 min; finetuning VeoRL 11-19 min, DreamerV2 8-13 min, scratch 11 min. 15 runs on 2 slots: about
 # 110 min (plus ~15 min of dataset builds unless data/protocol/cpu_small_32px already holds cpu_small's), within
-# the issue's 2.5 h. The paper finetunes for 100k+ env steps; this is 900.
+# the issue's 2.5 h; MEASURED 101 min (2026-12-18, the datasets already built), plus 2 min for the 12 reference
+# runs. The paper finetunes for 100k+ env steps; this is 900.
 name: online_small
 algorithms:
   veorl: [algorithm=veorl]

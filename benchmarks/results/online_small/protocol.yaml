@@ -58,5 +58,8 @@ common:
 - eval.max_steps=150
 data_root: data/protocol/cpu_small_32px
 eval_seeds_note: 'Each run evaluates on eval.episodes episodes (10 with preset=cpu_bench) of 150 steps of an env seeded with the training seed + 10000: the same episodes for every algorithm with the same seed, different between seeds. Online episode k of a run is collected in the env seeded with the training seed + 20000 + k. The handle-press datasets (collect seed 0, source seed 0; the cpu_small protocol''s) are shared by all runs; the soccer runs read them too.'
+references:
+- zero
+- random
 scratch:
 - dreamerv2_scratch
