@@ -79,9 +79,13 @@ def test_two_ranks_train_write_once_and_resume_exactly(data, tmp_path):
     assert "written by 2 rank(s) and this run has 1" in refused.stderr and "--nproc_per_node=2" in refused.stderr
 
 
+_SLOW = pytest.mark.skipif(not os.environ.get("VEORL_BENCH_TESTS"), reason="two more runs (~20 s); VEORL_BENCH_TESTS=1")
+
+
 @pytest.mark.parametrize(
-    ("algorithm", "latents"), [("veorl", "gaussian"), ("dreamerv2", "categorical")]
-)  # fmt: skip
+    ("algorithm", "latents"),
+    [("veorl", "gaussian"), pytest.param("dreamerv2", "categorical", marks=[pytest.mark.slow, _SLOW])],
+)  # the categorical (multinomial) draws are also unit-tested on 2 ranks in test_distributed.py
 def test_two_ranks_with_half_batches_give_the_parameters_of_one_process(data, tmp_path, algorithm, latents):
     """One update of each stage: 2 ranks x batch B/2 and 1 process x batch B end with the same parameters to fp32
     tolerance (the noise and the batch statistics are the global batch's; without the sharded noise the largest
