@@ -29,6 +29,8 @@ from torch import Tensor
 
 __all__ = [
     "active",
+    "all_gather_rows",
+    "comm_device",
     "gather_rows",
     "global_max",
     "global_mean",
@@ -56,6 +58,26 @@ def active() -> tuple[int, int] | None:
     return _SHARD.get()
 
 
+def _own_rows(full: Tensor, rank: int, rows: int) -> Tensor:
+    return full[rank * rows : (rank + 1) * rows]
+
+
+def comm_device() -> torch.device:
+    """Where a collective's own small tensors live: this rank's GPU under NCCL (which reduces GPU tensors only),
+    else the CPU."""
+    if dist.get_backend() == "nccl":
+        return torch.device("cuda", torch.cuda.current_device())
+    return torch.device("cpu")
+
+
+def all_gather_rows(x: Tensor) -> Tensor:
+    """Every rank's ``x`` concatenated along dim 0 in rank order, differentiable (the backward sums over the ranks,
+    so after the trainer's gradient average each rank's rows get the full batch's gradient); a collective."""
+    from torch.distributed.nn.functional import all_gather
+
+    return torch.cat(all_gather(x.contiguous()), dim=0)
+
+
 def shard_randn_like(x: Tensor) -> Tensor:
     """``torch.randn_like(x)``; sharded: rows of a draw for the global batch (leading dim ``x.shape[0] * N``)."""
     shard = active()
@@ -63,8 +85,7 @@ def shard_randn_like(x: Tensor) -> Tensor:
         return torch.randn_like(x)
     rank, world = shard
     rows = x.shape[0]
-    full = torch.randn((rows * world, *x.shape[1:]), dtype=x.dtype, device=x.device)
-    return full[rank * rows : (rank + 1) * rows]
+    return _own_rows(torch.randn((rows * world, *x.shape[1:]), dtype=x.dtype, device=x.device), rank, rows)
 
 
 def shard_uniform(like: Tensor, shape: torch.Size, low: float, high: float) -> Tensor:
@@ -74,8 +95,7 @@ def shard_uniform(like: Tensor, shape: torch.Size, low: float, high: float) -> T
         return like.new_empty(shape).uniform_(low, high)
     rank, world = shard
     rows = shape[0]
-    full = like.new_empty((rows * world, *shape[1:])).uniform_(low, high)
-    return full[rank * rows : (rank + 1) * rows]
+    return _own_rows(like.new_empty((rows * world, *shape[1:])).uniform_(low, high), rank, rows)
 
 
 def shard_multinomial(probs: Tensor, *, replacement: bool = False) -> Tensor:
@@ -88,8 +108,8 @@ def shard_multinomial(probs: Tensor, *, replacement: bool = False) -> Tensor:
     rank, world = shard
     rows, classes = probs.shape
     full = probs.new_full((rows * world, classes), 1.0 / classes)
-    full[rank * rows : (rank + 1) * rows] = probs.detach()
-    return torch.multinomial(full, 1, replacement)[rank * rows : (rank + 1) * rows]
+    _own_rows(full, rank, rows).copy_(probs.detach())
+    return _own_rows(torch.multinomial(full, 1, replacement), rank, rows)
 
 
 def global_mean(total: Tensor, count: Tensor | float, *, min_count: float = 0.0) -> Tensor:
@@ -116,17 +136,11 @@ def global_max(value: int) -> int:
     """``value``; sharded: its maximum over the ranks."""
     if active() is None:
         return value
-    out = torch.tensor([value], dtype=torch.int64)
-    if dist.get_backend() == "nccl":
-        out = out.cuda()
+    out = torch.tensor([value], dtype=torch.int64, device=comm_device())
     dist.all_reduce(out, op=dist.ReduceOp.MAX)
     return int(out.item())
 
 
 def gather_rows(x: Tensor) -> Tensor:
     """``x``; sharded: every rank's rows in rank order (differentiable; the shares must have the same shape)."""
-    if active() is None:
-        return x
-    from torch.distributed.nn.functional import all_gather
-
-    return torch.cat(all_gather(x.contiguous()), dim=0)
+    return x if active() is None else all_gather_rows(x)

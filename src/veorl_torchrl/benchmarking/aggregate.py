@@ -477,13 +477,18 @@ def _plot_learning_curves(
             data = (datasets or {}).get(task, {})
             if data.get(key) is not None:  # the behaviour policy that collected the target data
                 ax.axhline(float(data[key]), color="gray", linestyle=":", label="target dataset")
-            ax.set_title(f"{task}: {label}", fontsize=10)
-            ax.set_xlabel("policy updates")
-            if key == "success_rate":
-                ax.set_ylim(-0.05, 1.05)
-            if ax.lines:
-                ax.legend(fontsize=8, title="algorithm (seeds)", title_fontsize=8)
+            _finish_panel(ax, f"{task}: {label}", "policy updates", success=key == "success_rate")
     return save_figure(fig, path)
+
+
+def _finish_panel(ax, title: str, xlabel: str, *, success: bool) -> None:
+    """A learning-curve panel's title, x label, the success rate's [0, 1] range and the legend of its lines."""
+    ax.set_title(title, fontsize=10)
+    ax.set_xlabel(xlabel)
+    if success:
+        ax.set_ylim(-0.05, 1.05)
+    if ax.lines:
+        ax.legend(fontsize=8, title="algorithm (seeds)", title_fontsize=8)
 
 
 def write_results(

@@ -32,6 +32,7 @@ from matplotlib.figure import Figure
 from veorl_torchrl.atomic_files import write_text_atomic
 from veorl_torchrl.benchmarking.aggregate import (
     _csv,
+    _finish_panel,
     _fmt,
     _in_protocol_order,
     _protocol_order,
@@ -253,12 +254,8 @@ def _plot(table: Sequence[dict[str, Any]], path: Path, *, ci: float, levels: Seq
                 ax.axhline(level[f"{metric}_mean"], color=gray, linestyle=":",
                            label=f"{level['algorithm']} ({level['n_seeds']})")  # fmt: skip
                 ax.axhspan(level[f"{metric}_ci_low"], level[f"{metric}_ci_high"], color=gray, alpha=0.08)
-            ax.set_title(f"{task}: {label} (mean, {100 * ci:g}% bootstrap CI)", fontsize=10)
-            ax.set_xlabel("online env steps")
-            if metric == "success":
-                ax.set_ylim(-0.05, 1.05)
-            if ax.lines:
-                ax.legend(fontsize=8, title="algorithm (seeds)", title_fontsize=8)
+            title = f"{task}: {label} (mean, {100 * ci:g}% bootstrap CI)"
+            _finish_panel(ax, title, "online env steps", success=metric == "success")
     return save_figure(fig, path)
 
 

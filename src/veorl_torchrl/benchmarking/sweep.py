@@ -23,13 +23,12 @@ from pathlib import Path
 from typing import Any
 
 from veorl_torchrl.atomic_files import write_text_atomic
+from veorl_torchrl.benchmarking.harness import DONE_STATUSES, LOG_FILE, run_status
 from veorl_torchrl.benchmarking.launchers import make_runner
 
 __all__ = ["SWEEP_FILE", "expand_sweep", "run_sweep"]
 
 SWEEP_FILE = "sweep.json"
-LOG_FILE = "train.log"
-_DONE = ("finished", "gated")
 
 
 def expand_sweep(overrides: list[str]) -> list[list[str]]:
@@ -58,13 +57,6 @@ def _run_dir(overrides: list[str]) -> tuple[str | None, list[str]]:
     """The sweep's ``run_dir=`` (None when absent) and the other overrides."""
     base = [o.split("=", 1)[1] for o in overrides if o.startswith("run_dir=")]
     return (base[-1] if base else None), [o for o in overrides if not o.startswith("run_dir=")]
-
-
-def _status(run_dir: Path) -> str | None:
-    try:
-        return json.loads((run_dir / "metrics.json").read_text()).get("status")
-    except (OSError, ValueError):
-        return None
 
 
 def run_sweep(
@@ -113,13 +105,14 @@ def run_sweep(
 
     def launch(entry: dict[str, Any]) -> dict[str, Any]:
         run_dir = Path(entry["run_dir"])
-        if _status(run_dir) in _DONE:
-            return {**entry, "status": _status(run_dir), "skipped": True, "returncode": None, "wall_s": None}
+        before = run_status(run_dir)
+        if before in DONE_STATUSES:
+            return {**entry, "status": before, "skipped": True, "returncode": None, "wall_s": None}
         started = time.perf_counter()
         argv = [*command, "train", *extra, *entry["overrides"], f"run_dir={run_dir}"]
         code = runner.run(argv, run_dir / LOG_FILE)
-        status = _status(run_dir)
-        status = "failed" if code != 0 else status if status in _DONE else "stopped"
+        status = run_status(run_dir)
+        status = "failed" if code != 0 else status if status in DONE_STATUSES else "stopped"
         return {**entry, "status": status, "skipped": False, "returncode": code,
                 "wall_s": time.perf_counter() - started}  # fmt: skip
 

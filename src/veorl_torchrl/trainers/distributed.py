@@ -21,6 +21,8 @@ import torch.distributed as dist
 from torch import Tensor
 from torch._utils import _flatten_dense_tensors, _unflatten_dense_tensors
 
+from veorl_torchrl.sharding import all_gather_rows, comm_device
+
 __all__ = [
     "DistContext",
     "GradientAverager",
@@ -127,11 +129,7 @@ def gather_batch(x: Tensor) -> Tensor:
     """``x`` of every rank concatenated along dim 0, in rank order, with gradients flowing back to each rank's own
     rows (``torch.distributed.nn.functional.all_gather``); ``x`` itself with one process. The ranks' shares must
     have the same shape."""
-    if world_size() == 1:
-        return x
-    from torch.distributed.nn.functional import all_gather
-
-    return torch.cat(all_gather(x.contiguous()), dim=0)
+    return x if world_size() == 1 else all_gather_rows(x)
 
 
 def global_sum(x: Tensor) -> Tensor:
@@ -143,19 +141,11 @@ def global_sum(x: Tensor) -> Tensor:
     return out
 
 
-def _comm_device() -> torch.device:
-    """Where a collective's own tensors live: this rank's GPU under NCCL (which reduces GPU tensors only), else
-    the CPU."""
-    if dist.get_backend() == "nccl":
-        return torch.device("cuda", torch.cuda.current_device())
-    return torch.device("cpu")
-
-
 def mean_over_ranks(values: list[float]) -> list[float]:
     """The mean of each value over the ranks (one all-reduce of a float64 vector); ``values`` with one process."""
     if world_size() == 1 or not values:
         return values
-    out = torch.tensor(values, dtype=torch.float64, device=_comm_device())
+    out = torch.tensor(values, dtype=torch.float64, device=comm_device())
     dist.all_reduce(out)
     return (out / world_size()).tolist()
 
@@ -164,7 +154,7 @@ def any_rank(flag: bool) -> bool:
     """True when ``flag`` is true on some rank (a stop that one rank's signal asked for reaches them all)."""
     if world_size() == 1:
         return flag
-    out = torch.tensor([1 if flag else 0], dtype=torch.int32, device=_comm_device())
+    out = torch.tensor([1 if flag else 0], dtype=torch.int32, device=comm_device())
     dist.all_reduce(out, op=dist.ReduceOp.MAX)
     return bool(out.item())
 
@@ -186,11 +176,7 @@ def barrier() -> None:
 
 def broadcast_modules(modules: dict[str, object]) -> None:
     """Give every rank rank 0's parameters and buffers (in place)."""
-    if world_size() == 1:
-        return
-    with torch.no_grad():
-        for tensor in _tensors(modules):
-            dist.broadcast(tensor.data, src=0)
+    broadcast_tensors(_tensors(modules))
 
 
 def _tensors(modules: dict[str, object]) -> list[Tensor]:

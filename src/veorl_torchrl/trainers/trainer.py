@@ -198,7 +198,7 @@ class VeoRLTrainer(TorchRLContract):
         self.precision = MixedPrecision(precision, self.device)
         self.averager = GradientAverager()
         self._rank0_state: list[torch.Tensor] | None = None
-        self._collective, self._rank_rng = True, None
+        self._rank_rng = None  # every rank's RNG state at the last collective save
         self._ops: dict[str, list[tuple[Callable, dict]]] = {name: [] for name in OP_LISTS}
         # position and history (checkpointed)
         self.phase_index, self.phase_update, self.update = 0, 0, 0
@@ -226,7 +226,9 @@ class VeoRLTrainer(TorchRLContract):
         return sum(p.updates for p in self.schedule)
 
     # ------------------------------------------------------------------ state
-    def state_dict(self) -> dict[str, Any]:
+    def state_dict(self, *, collective: bool = True) -> dict[str, Any]:
+        """The checkpointed state; with several ranks every rank must call it (its random states are gathered)
+        unless ``collective=False`` (see :meth:`_rank_state`)."""
         return {
             "position": {"phase_index": self.phase_index, "phase_update": self.phase_update, "update": self.update},
             "stage_updates": dict(self.stage_updates),
@@ -243,17 +245,17 @@ class VeoRLTrainer(TorchRLContract):
             "torchrl": self.torchrl_state(),
             "guard": json.dumps(self.guard.state_dict()),
             "amp": self.precision.state_dict(),
-            **self._rank_state(),
+            **self._rank_state(collective),
         }
 
-    def _rank_state(self) -> dict[str, Any]:
+    def _rank_state(self, collective: bool) -> dict[str, Any]:
         """With several ranks: the world size and every rank's torch RNG state, gathered (collective: every rank
         calls it) unless the save is rank 0's alone (then the states of the last collective save, which are
         current when the other ranks have stopped updating). The data generators need nothing: every rank samples
         the same full batch and keeps its rows."""
         if not self.dist.enabled:
             return {}
-        if self._collective or self._rank_rng is None:
+        if collective or self._rank_rng is None:
             self._rank_rng = gather_objects(rng_state())
         return {"world_size": self.dist.world_size, "rank_rng": self._rank_rng}
 
@@ -299,11 +301,7 @@ class VeoRLTrainer(TorchRLContract):
         self._check_finite_weights()
         if collective:
             check_in_sync(self.modules, where=f"checkpoint at update {self.update}")
-        self._collective = collective
-        try:
-            state = self.state_dict()
-        finally:
-            self._collective = True
+        state = self.state_dict(collective=collective)
         path = None
         if self.dist.is_main:  # rank 0 alone writes
             path = save_checkpoint(self.checkpoint_path, state, self.config or {}, keep_previous=self.keep_previous)
