@@ -36,6 +36,8 @@ data:
   window_length: 200
   # the first fraction of the source clips (an ablation: 0.25, 0.5, 1)
   source_fraction: 1.0
+  # device=cuda: copy each sampled batch through pinned host memory without blocking the host
+  pin_memory: true
 
 optim:
   model_lr: 3.0e-4

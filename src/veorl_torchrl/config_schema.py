@@ -55,6 +55,7 @@ class DataConfig:
     source_length: int = 25  # source clip length
     window_length: int | None = 200  # stage-2 target window the shortcut sequences are refined from
     source_fraction: float = 1.0  # use the first fraction of the source clips (an ablation: 0.25, 0.5, 1)
+    pin_memory: bool = True  # device=cuda: copy each batch through pinned host memory, without blocking
 
 
 @dataclass

@@ -476,3 +476,24 @@ def test_feature_distance_second_derivatives_and_torch_func():
     grads = torch.func.vmap(torch.func.grad(lambda x, y: feature_distance(x, y).sum()))(a.detach(), b.detach())
     diff = (a - b).detach()
     torch.testing.assert_close(grads, diff / diff.norm(dim=-1, keepdim=True))
+
+
+@pytest.mark.parametrize("shape", [(5,), (3, 4), (2, 3, 2)])
+def test_mask_index_selects_what_boolean_indexing_selects_with_one_host_read(shape):
+    from veorl_torchrl.objectives.functional import mask_index
+    from veorl_torchrl.testing.host_syncs import HostReads
+
+    gen = torch.Generator().manual_seed(0)
+    mask = torch.rand(shape, generator=gen) > 0.4
+    x = torch.randn(*shape, 3, generator=gen, requires_grad=True)
+    y = torch.randn(*shape, 2, generator=gen)
+    with HostReads() as reads:
+        index = mask_index(mask)
+        picked_x, picked_y = x.flatten(0, mask.dim() - 1)[index], y.flatten(0, mask.dim() - 1)[index]
+    assert reads.total == 1  # the count, once, for both tensors (boolean indexing reads it per tensor)
+    assert torch.equal(picked_x, x[mask]) and torch.equal(picked_y, y[mask])
+    (picked_x * torch.arange(3.0)).sum().backward()
+    expected = torch.zeros_like(x)
+    expected[mask] = torch.arange(3.0)
+    assert torch.equal(x.grad, expected)
+    assert mask_index(torch.zeros(shape, dtype=torch.bool)).shape == (0,)

@@ -21,7 +21,7 @@ from veorl_torchrl.trainers.distributed import (
     gather_batch,
     gather_objects,
     global_sum,
-    mean_over_ranks,
+    read_scalars,
 )
 
 WORLD = 2
@@ -69,9 +69,10 @@ def _rank_main(rank: int, store: str, out: str) -> None:
             out_of_sync = None
         except RanksOutOfSync as err:
             out_of_sync = str(err)
+        scalars = [torch.tensor(float(rank)), torch.tensor(2.0)]
         torch.save(
             {"grads": grads, "bytes": averager.bytes_reduced, "calls": averager.calls, "count": counts,
-             "out_of_sync": out_of_sync, "mean": mean_over_ranks([float(rank), 2.0]), "any": any_rank(rank == 1),
+             "out_of_sync": out_of_sync, "mean": read_scalars(scalars, scalars[:1]), "any": any_rank(rank == 1),
              "none": any_rank(False), "objects": gather_objects({"rank": rank})},
             f"{out}.{rank}",
         )  # fmt: skip
@@ -106,7 +107,7 @@ def test_averaged_gradients_equal_the_full_batch_ones_and_match_across_ranks(two
     assert two_ranks[0]["count"].item() == len(x)  # global_sum: the ranks' counts added
     for rank in range(WORLD):  # the small collectives agree on every rank
         got = two_ranks[rank]
-        assert got["mean"] == [0.5, 2.0] and got["any"] and not got["none"]
+        assert got["mean"] == ([0.5, 2.0], [float(rank)]) and got["any"] and not got["none"]
         assert got["objects"] == [{"rank": 0}, {"rank": 1}]
     for rank in range(WORLD):  # parameters that differ between ranks are named, on every rank
         message = two_ranks[rank]["out_of_sync"]
@@ -178,7 +179,7 @@ def _sharded_main(rank: int, store: str, out: str) -> None:
             loss.backward()
             draws = _draws(_draw_logits().chunk(WORLD)[rank])
         GradientAverager()(list(net.parameters()))
-        values = mean_over_ranks([float(loss.detach())])
+        values, _ = read_scalars([loss])
         draws = {k: torch.cat(gather_objects(v)) for k, v in draws.items()}
         torch.save({"grads": [p.grad.clone() for p in net.parameters()], "loss": values[0], "draws": draws},
                    f"{out}.{rank}")  # fmt: skip

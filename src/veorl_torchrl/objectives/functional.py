@@ -28,6 +28,7 @@ __all__ = [
     "gaussian_nll",
     "kl_balanced",
     "lambda_return",
+    "mask_index",
     "masked_mean",
     "mmd_kernel",
     "mmd_linear",
@@ -37,6 +38,15 @@ __all__ = [
 ]
 
 _LOG_2PI = math.log(2.0 * math.pi)
+
+
+def mask_index(mask: Tensor) -> Tensor:
+    """The flat indices ``[N]`` of the true positions of a boolean ``mask`` (row-major, as ``x[mask]`` orders them).
+
+    ``x.flatten(0, mask.dim() - 1)[mask_index(mask)]`` equals ``x[mask]``; computing the index once serves several
+    tensors with one host read of the count (a GPU sync) instead of one per boolean-mask indexing.
+    """
+    return mask.reshape(-1).nonzero().squeeze(1)
 
 
 def masked_mean(value: Tensor, mask: Tensor | None = None) -> Tensor:

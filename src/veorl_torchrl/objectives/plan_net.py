@@ -12,7 +12,7 @@ from torch import Tensor
 
 from veorl_torchrl.data import keys
 from veorl_torchrl.modules.world_model import VeoRLWorldModel
-from veorl_torchrl.objectives.functional import RefinedShortcuts, refine_shortcuts
+from veorl_torchrl.objectives.functional import RefinedShortcuts, mask_index, refine_shortcuts
 from veorl_torchrl.objectives.keyed_loss import KeyedLoss
 from veorl_torchrl.objectives.loss_terms import scaled_terms
 from veorl_torchrl.objectives.sequence_terms import PlanSequence, plan_sequence_terms, shift_left
@@ -101,8 +101,10 @@ def build_shortcut_sequence(
     refined = refine_shortcuts(labels, form=form, max_length=max_length)
     rows = torch.arange(pixels.shape[0], device=pixels.device)[:, None]
     frames = pixels[rows, refined.frame_index]
-    valid_embed = wm.encoder(frames[refined.mask])
-    embed = valid_embed.new_zeros(*refined.mask.shape, valid_embed.shape[-1]).index_put((refined.mask,), valid_embed)
+    kept = mask_index(refined.mask)  # one host read serves the encoder's input and the scatter back
+    valid_embed = wm.encoder(frames.flatten(0, 1)[kept])
+    embed = valid_embed.new_zeros(refined.mask.numel(), valid_embed.shape[-1]).index_copy(0, kept, valid_embed)
+    embed = embed.view(*refined.mask.shape, -1)
     codebook = wm.ban.codebook.detach()
     action_codes = labels.gather(1, refined.action_index)
     behavior = codebook[action_codes] * refined.action_valid[..., None].to(codebook.dtype)

@@ -15,7 +15,7 @@ from torch import Tensor, nn
 from veorl_torchrl.modules.encoders import preprocess_pixels
 from veorl_torchrl.modules.heads import BehaviorCloningHead
 from veorl_torchrl.modules.rssm import RSSM
-from veorl_torchrl.objectives.functional import gaussian_nll, kl_balanced, masked_mean
+from veorl_torchrl.objectives.functional import gaussian_nll, kl_balanced, mask_index, masked_mean
 from veorl_torchrl.sharding import active as sharding_active
 from veorl_torchrl.sharding import global_mean
 
@@ -39,8 +39,9 @@ def image_nll(decoder: nn.Module, features: Tensor, pixels: Tensor, mask: Tensor
             unless the decoder says ``"unit"``).
         mask: boolean ``[*]`` or None.
     """
-    if mask is not None:
-        features, pixels = features[mask], pixels[mask]
+    if mask is not None:  # one index for both tensors: one host read
+        index = mask_index(mask)
+        features, pixels = features.flatten(0, mask.dim() - 1)[index], pixels.flatten(0, mask.dim() - 1)[index]
         if features.shape[0] == 0:
             # sharded: this rank's share has no position, the others may (every rank joins the global mean)
             return global_mean(features.sum() * 0.0, 0, min_count=1.0) if sharding_active() else features.sum() * 0.0

@@ -14,6 +14,7 @@ so the single-process path is the reference and runs no collective.
 from __future__ import annotations
 
 import os
+from collections.abc import Sequence
 from dataclasses import dataclass
 
 import torch
@@ -36,7 +37,7 @@ __all__ = [
     "gather_batch",
     "gather_objects",
     "global_sum",
-    "mean_over_ranks",
+    "read_scalars",
     "rank0_state",
     "shard_rows",
     "world_size",
@@ -141,13 +142,20 @@ def global_sum(x: Tensor) -> Tensor:
     return out
 
 
-def mean_over_ranks(values: list[float]) -> list[float]:
-    """The mean of each value over the ranks (one all-reduce of a float64 vector); ``values`` with one process."""
-    if world_size() == 1 or not values:
-        return values
-    out = torch.tensor(values, dtype=torch.float64, device=comm_device())
-    dist.all_reduce(out)
-    return (out / world_size()).tolist()
+def read_scalars(averaged: Sequence[Tensor], local: Sequence[Tensor] = ()) -> tuple[list[float], list[float]]:
+    """The values of one-element tensors, read to the host together (one sync on a GPU): ``averaged`` as their
+    means over the ranks (one all-reduce of a float64 vector), ``local`` as this rank's own."""
+    tensors = [*averaged, *local]
+    if not tensors:
+        return [], []
+    flat = torch.cat([t.detach().reshape(1).to(torch.float64) for t in tensors])
+    n = len(averaged)
+    if world_size() > 1 and n:
+        head = flat[:n].to(comm_device())
+        dist.all_reduce(head)
+        flat = torch.cat([(head / world_size()).to(flat.device), flat[n:]])
+    values = flat.tolist()
+    return values[:n], values[n:]
 
 
 def any_rank(flag: bool) -> bool:

@@ -375,6 +375,7 @@ def _train(cfg: DictConfig, *, progress: bool | None, ctx: DistContext) -> dict[
         keep_previous=cfg.checkpoint.keep_previous,
         dist=ctx,
         precision=cfg.optim.precision,
+        pin_memory=cfg.data.pin_memory,
     )
     log_config(trainer.logger, config)  # the resolved config, as config.yaml
     for name, module in run.modules().items():

@@ -62,8 +62,8 @@ from veorl_torchrl.trainers.distributed import (
     broadcast_tensors,
     check_in_sync,
     gather_objects,
-    mean_over_ranks,
     rank0_state,
+    read_scalars,
     shard_rows,
 )
 from veorl_torchrl.trainers.divergence import DivergenceGuard
@@ -124,6 +124,8 @@ class VeoRLTrainer(TorchRLContract):
         stop_after: stop after this many updates in all (a checkpoint is written; ``train`` returns False).
         progress: show a progress bar per phase.
         device: where the sampled batches go (the modules must be there already).
+        pin_memory: with a CUDA ``device``, each sampled batch is copied through pinned host memory without blocking
+            the host (tensordict's ``non_blocking_pin``); ignored on a CPU.
         annotate: ``(member, sample) -> sample`` applied to each member's replay-buffer sample while it still
             holds the buffer's ``index`` (e.g. :meth:`~veorl_torchrl.trainers.label_cache.BanLabelCache.attach`,
             which adds the cached BAN labels), or None.
@@ -165,6 +167,7 @@ class VeoRLTrainer(TorchRLContract):
         keep_previous: bool = False,
         dist: DistContext | None = None,
         precision: str = "fp32",
+        pin_memory: bool = True,
     ) -> None:
         for phase in schedule:
             if phase.stage not in stages:
@@ -196,6 +199,7 @@ class VeoRLTrainer(TorchRLContract):
         self.keep_previous = keep_previous
         self.dist = dist if dist is not None else DistContext()
         self.precision = MixedPrecision(precision, self.device)
+        self.pin_memory = pin_memory and self.device.type == "cuda"
         self.averager = GradientAverager()
         self._rank0_state: list[torch.Tensor] | None = None
         self._rank_rng = None  # every rank's RNG state at the last collective save
@@ -429,7 +433,10 @@ class VeoRLTrainer(TorchRLContract):
         if self.annotate is not None:
             members = {m: self.annotate(m, sample) for m, sample in members.items()}
         members = {m: sample.exclude(*_BOOKKEEPING) for m, sample in members.items()}
-        return TensorDict(members, batch_size=[]).to(self.device)
+        batch = TensorDict(members, batch_size=[])
+        if self.pin_memory:  # pinned, then copied without blocking: the host goes on to the loss forward
+            return batch.to(self.device, non_blocking_pin=True)
+        return batch.to(self.device)
 
     def _update(self, stage: Stage) -> tuple[dict[str, float], TensorDictBase, TensorDictBase]:
         """One update; returns its scalars, its (collected) batch and its optimisation batch. With several ranks it
@@ -467,22 +474,29 @@ class VeoRLTrainer(TorchRLContract):
                     self.averager([p for group in optimizer.param_groups for p in group["params"]])
                 self.precision.unscale(optimizer)  # fp16: the true gradients, for the clip and the guard
                 params = [p for group in optimizer.param_groups for p in group["params"] if p.grad is not None]
-                grad_norm = torch.nn.utils.clip_grad_norm_(params, self.grad_clip) if params else torch.zeros(())
-                # each scalar read once (a host sync on a GPU): for the guard, then for the logged row; with several
-                # ranks their means, so that every rank's guard takes the same decision
-                values = mean_over_ranks([float(out[k].detach()) for k in term_keys] + [float(loss.detach())])
-                named, total, norm = dict(zip(term_keys, values[:-1], strict=True)), values[-1], float(grad_norm)
+                if params:
+                    grad_norm = torch.nn.utils.clip_grad_norm_(params, self.grad_clip)
+                else:
+                    grad_norm = torch.zeros((), device=loss.device)
+                # every scalar of the step read at once (one host sync on a GPU), for the guard and the logged row;
+                # the loss terms as their means over the ranks, so that every rank's guard takes the same decision
+                extra_keys = [
+                    k for k, v in out.items() if k not in term_keys and isinstance(v, torch.Tensor) and v.numel() == 1
+                ]
+                values, local = read_scalars(
+                    [out[k] for k in term_keys] + [loss], [grad_norm] + [out[k] for k in extra_keys]
+                )
+                named, total, norm = dict(zip(term_keys, values[:-1], strict=True)), values[-1], local[0]
                 # stop before the step: the parameters and the last checkpoint stay those of the last good update;
                 # fp16: an overflow of the scaled gradients is the scaler's to handle (the step is skipped)
                 overflow = self.precision.overflowed(optimizer)
                 self.guard.check(step.name, self.update + 1, {**named, "loss": total}, None if overflow else norm)
                 self.precision.step(optimizer)
                 outputs[step.name] = out
-                for key, value in out.items():
-                    if key in named:
-                        scalars[f"{step.name}/{key}"] = named[key]
-                    elif isinstance(value, torch.Tensor) and value.numel() == 1:
-                        scalars[f"{step.name}/{key}"] = float(value.detach())
+                extras = dict(zip(extra_keys, local[1:], strict=True))
+                for key in out.keys():
+                    if key in named or key in extras:
+                        scalars[f"{step.name}/{key}"] = named[key] if key in named else extras[key]
                 scalars[f"{step.name}/loss"] = total
                 scalars[f"{step.name}/grad_norm"] = norm
                 if self.precision.scaler is not None:
