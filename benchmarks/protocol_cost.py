@@ -92,6 +92,13 @@ def parse_args(argv=None) -> argparse.Namespace:
     parser.add_argument(
         "--gpu-op-us", type=float, nargs=2, default=(8.0, 20.0), help="assumed GPU time per dispatched op (us)"
     )
+    parser.add_argument(
+        "--override",
+        action="append",
+        default=[],
+        metavar="KEY=VALUE",
+        help="a config override after the protocol's own (repeatable), e.g. --override device=cpu",
+    )
     parser.add_argument("--seed", type=int, default=0)
     return parser.parse_args(argv)
 
@@ -161,6 +168,7 @@ def compose_run_config(args, algorithm: str, root: Path):
         f"run_dir={root / 'run'}",
         f"threads={args.threads}",
         "logger.progress=false",
+        *args.override,
     ]
     register_configs()
     with initialize_config_dir(config_dir=str(config_dir()), version_base=None):
@@ -203,8 +211,15 @@ def time_stage(run, cfg, stage: str, updates: int, *, count: bool = False) -> di
             if key in out.keys():
                 lengths.setdefault(key, []).append(float(out[key]))
 
-    trainer.register_op("pre_stage", lambda phase: stamps.append(time.perf_counter()))
-    trainer.register_op("post_optim", lambda: stamps.append(time.perf_counter()))
+    cuda = torch.device(cfg.device).type == "cuda"
+
+    def stamp(*_) -> None:  # on a GPU, after the update's kernels have run
+        if cuda:
+            torch.cuda.synchronize()
+        stamps.append(time.perf_counter())
+
+    trainer.register_op("pre_stage", stamp)
+    trainer.register_op("post_optim", stamp)
     trainer.register_op("post_loss", record_lengths)
     if not count:
         trainer.train()
@@ -313,6 +328,8 @@ def spawn_one(args, algorithm: str) -> subprocess.Popen:
         value = getattr(args, name)
         if value is not None:
             cmd += [f"--{name.replace('_', '-')}", str(value)]
+    for override in args.override:
+        cmd += ["--override", override]
     env = {**os.environ, "OMP_NUM_THREADS": str(args.threads)}
     return subprocess.Popen(cmd, stdout=subprocess.PIPE, text=True, env=env)
 

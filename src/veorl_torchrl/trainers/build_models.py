@@ -141,9 +141,12 @@ def build_models(
     return Models(world_model, actor, critic)
 
 
-def compile_hot_paths(world_model: nn.Module, actor: nn.Module, critic: nn.Module) -> list[str]:
+def compile_hot_paths(
+    world_model: nn.Module, actor: nn.Module | None = None, critic: nn.Module | None = None
+) -> list[str]:
     """``model.compile=true``: ``nn.Module.compile()`` (in place, so checkpoints keep their keys) of every RSSM's
-    recurrent cell and of the actor's and critic's MLPs; returns the compiled modules' names."""
+    recurrent cell and of the actor's and critic's MLPs (those given: the world-model benchmark has neither);
+    returns the compiled modules' names."""
     from veorl_torchrl.modules.rssm import RSSM
 
     names = []
@@ -152,6 +155,8 @@ def compile_hot_paths(world_model: nn.Module, actor: nn.Module, critic: nn.Modul
             module.cell.compile()
             names.append(f"world_model.{name}.cell")
     for prefix, head in (("actor", actor), ("critic", critic)):
+        if head is None:
+            continue
         head.net.compile()
         names.append(f"{prefix}.net")
     return names
