@@ -79,6 +79,7 @@ class ConfigError(ValueError):
 
 
 BENCHMARKS = ("metaworld", "highway", "crafter", "synthetic")
+COMPILE_MODES = ("default", "reduce-overhead", "max-autotune", "max-autotune-no-cudagraphs")
 _CHOICES = {
     "env.benchmark": BENCHMARKS,
     "model.stoch_type": ("gaussian", "categorical"),
@@ -104,6 +105,7 @@ _CHOICES = {
     "schedule.kind": ("sequential", "alternating"),
     "online.exploration": ("sample", "noise"),
     "optim.precision": ("fp32", "bf16", "fp16"),
+    "model.compile_mode": COMPILE_MODES,
     "online.buffer_start": ("offline", "empty"),
     "logger.backend": ("csv", "tensorboard", "wandb", "none"),
 }

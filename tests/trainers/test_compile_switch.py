@@ -46,3 +46,34 @@ def test_a_compiled_debug_run_ends_with_the_parameters_of_a_plain_one(compose, s
         for key, value in a[name].items():
             if value.is_floating_point():
                 torch.testing.assert_close(b[name][key], value, rtol=1e-5, atol=1e-6)
+
+
+def test_compile_mode_reaches_every_compiled_module_and_a_bad_mode_is_refused_by_key(monkeypatch, compose, tmp_path):
+    from veorl_torchrl.config import ConfigError
+    from veorl_torchrl.trainers.build_models import compile_hot_paths
+
+    seen = []
+    monkeypatch.setattr(torch.nn.Module, "compile", lambda self, **kw: seen.append((type(self).__name__, kw)))
+    plain = _models(False)
+    names = compile_hot_paths(plain.world_model, plain.actor, plain.critic, mode="reduce-overhead")
+    assert len(seen) == len(names) >= 4 and all(kw == {"mode": "reduce-overhead"} for _, kw in seen)
+    seen.clear()
+    compile_hot_paths(plain.world_model, mode="default")  # default: torch.compile's own defaults, no mode passed
+    assert seen and all(kw == {} for _, kw in seen)
+    with pytest.raises(ConfigError, match=r"model\.compile_mode"):
+        compose("preset=debug", "model.compile_mode=fast", f"run_dir={tmp_path}")
+
+
+def test_reduce_overhead_marks_each_update_as_a_new_cuda_graph_step(monkeypatch, compose, synthetic, tmp_path):
+    from veorl_torchrl.trainers.run import train
+
+    steps = []
+    monkeypatch.setattr(torch.nn.Module, "compile", lambda self, **kw: None)  # the mode's wiring, not compiling
+    monkeypatch.setattr(torch.compiler, "cudagraph_mark_step_begin", lambda: steps.append(1))
+    common = ("env=synthetic_reach", "preset=debug", "env.image_size=32", f"data.target_dir={synthetic['target']}",
+              f"data.source_dir={synthetic['source']}", "eval.record=0", "eval.imagined_video=false",
+              "model.compile=true")  # fmt: skip
+    metrics = train(compose(*common, "model.compile_mode=reduce-overhead", f"run_dir={tmp_path / 'graphs'}"))
+    assert metrics["status"] == "finished" and len(steps) == metrics["updates"] == 12
+    steps.clear()
+    assert train(compose(*common, f"run_dir={tmp_path / 'plain'}"))["status"] == "finished" and not steps

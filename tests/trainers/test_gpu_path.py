@@ -78,10 +78,12 @@ def test_mixed_precision_trains_on_cuda(compose, synthetic, tmp_path, precision)
     assert (state["amp"]["scale"] <= 65536.0) if precision == "fp16" else state["amp"] == {}
 
 
-def test_a_compiled_run_on_cuda_finishes_with_finite_weights(compose, synthetic, tmp_path):
+@pytest.mark.parametrize("mode", ["default", "reduce-overhead"])  # reduce-overhead: CUDA graphs of the compiled steps
+def test_a_compiled_run_on_cuda_finishes_with_finite_weights(compose, synthetic, tmp_path, mode):
     from veorl_torchrl.trainers.run import train
 
-    assert train(_cfg(compose, synthetic, tmp_path, "model.compile=true"))["status"] == "finished"
+    cfg = _cfg(compose, synthetic, tmp_path, "model.compile=true", f"model.compile_mode={mode}")
+    assert train(cfg)["status"] == "finished"
     assert _finite(torch.load(tmp_path / "checkpoint.pt", weights_only=False))
 
 

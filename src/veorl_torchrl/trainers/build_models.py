@@ -32,7 +32,12 @@ __all__ = [
     "load_ban",
 ]
 
-_MODEL_ONLY = ("actor_layers", "critic_layers", "compile")  # cfg.model keys that are not make_world_model arguments
+_MODEL_ONLY = (
+    "actor_layers",
+    "critic_layers",
+    "compile",
+    "compile_mode",
+)  # cfg.model keys that are not make_world_model arguments
 
 
 @dataclass
@@ -137,27 +142,29 @@ def build_models(
     actor.to(device)
     critic.to(device)
     if model.get("compile", False):
-        compile_hot_paths(world_model, actor, critic)
+        compile_hot_paths(world_model, actor, critic, mode=model.get("compile_mode", "default"))
     return Models(world_model, actor, critic)
 
 
 def compile_hot_paths(
-    world_model: nn.Module, actor: nn.Module | None = None, critic: nn.Module | None = None
+    world_model: nn.Module, actor: nn.Module | None = None, critic: nn.Module | None = None, *, mode: str = "default"
 ) -> list[str]:
     """``model.compile=true``: ``nn.Module.compile()`` (in place, so checkpoints keep their keys) of every RSSM's
-    recurrent cell and of the actor's and critic's MLPs (those given: the world-model benchmark has neither);
-    returns the compiled modules' names."""
+    recurrent cell and of the actor's and critic's MLPs (those given: the world-model benchmark has neither), in
+    torch.compile's ``mode`` (``model.compile_mode``; ``reduce-overhead`` records CUDA graphs on a GPU); returns the
+    compiled modules' names."""
+    options = {} if mode == "default" else {"mode": mode}
     from veorl_torchrl.modules.rssm import RSSM
 
     names = []
     for name, module in world_model.named_modules():
         if isinstance(module, RSSM):
-            module.cell.compile()
+            module.cell.compile(**options)
             names.append(f"world_model.{name}.cell")
     for prefix, head in (("actor", actor), ("critic", critic)):
         if head is None:
             continue
-        head.net.compile()
+        head.net.compile(**options)
         names.append(f"{prefix}.net")
     return names
 

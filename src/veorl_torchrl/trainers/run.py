@@ -377,6 +377,9 @@ def _train(cfg: DictConfig, *, progress: bool | None, ctx: DistContext) -> dict[
         precision=cfg.optim.precision,
         pin_memory=cfg.data.pin_memory,
     )
+    if cfg.model.compile and cfg.model.compile_mode == "reduce-overhead":
+        # CUDA graphs: each update starts a new graph step, so that the last update's outputs may be overwritten
+        trainer.register_op("pre_optim_steps", torch.compiler.cudagraph_mark_step_begin)
     log_config(trainer.logger, config)  # the resolved config, as config.yaml
     for name, module in run.modules().items():
         trainer.register_module(name, module)
