@@ -3,6 +3,7 @@
 #
 #   bash scripts/test.sh                 # everything
 #   bash scripts/test.sh -m "not slow"   # extra arguments go to pytest
+#   bash scripts/test.sh -n 0            # in one process (the default spreads the tests over PYTEST_WORKERS=2)
 #
 # Honours the same environment variables as scripts/setup.sh (VENV, TORCH_SPEC, EXTRAS, ...).
 set -euo pipefail
@@ -34,5 +35,7 @@ else
     echo "[test] no source directories to lint"
 fi
 
-echo "[test] pytest $*"
-exec "$PY" -m pytest "$@"
+# pytest-xdist: the tests in PYTEST_WORKERS processes (2: this project's CI machines have 2 cores); a later -n wins
+workers=(-n "${PYTEST_WORKERS:-2}")
+echo "[test] pytest ${workers[*]} $*"
+exec "$PY" -m pytest "${workers[@]}" "$@"
