@@ -135,3 +135,17 @@ def test_on_cuda_the_synchronizations_are_the_counted_host_reads(monkeypatch, co
             assert len(syncs) <= reads, f"{stage}: {len(syncs)} CUDA syncs, {reads} host reads counted:\n" + "\n".join(
                 syncs
             )
+
+
+def test_read_scalars_reads_every_value_once_exactly_and_in_order():
+    from veorl_torchrl.trainers.distributed import read_scalars
+
+    loss = torch.tensor(1.2345678, requires_grad=True) * 3
+    averaged = [loss, torch.tensor([0.1])]
+    local = [torch.tensor(7, dtype=torch.int64), torch.tensor(True), torch.tensor(2.5, dtype=torch.bfloat16)]
+    with HostReads() as reads:
+        values, local_values = read_scalars(averaged, local)
+    assert reads.total == 1
+    assert values == [float(loss.detach()), float(torch.tensor(0.1))]  # float32 values, exactly
+    assert local_values == [7.0, 1.0, 2.5]
+    assert read_scalars([], []) == ([], [])

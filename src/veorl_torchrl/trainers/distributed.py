@@ -148,7 +148,8 @@ def read_scalars(averaged: Sequence[Tensor], local: Sequence[Tensor] = ()) -> tu
     tensors = [*averaged, *local]
     if not tensors:
         return [], []
-    flat = torch.cat([t.detach().reshape(1).to(torch.float64) for t in tensors])
+    device = tensors[0].device  # a diagnostic kept on another device (a host counter) joins the first's
+    flat = torch.cat([t.detach().reshape(1).to(device=device, dtype=torch.float64) for t in tensors])
     n = len(averaged)
     if world_size() > 1 and n:
         head = flat[:n].to(comm_device())
