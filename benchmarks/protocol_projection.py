@@ -279,13 +279,17 @@ def project_runs(specs, results: dict, plans: dict, workers: int, *, fastest: bo
 
 # ---------------------------------------------------------------------------------------------- the report
 def print_measurements(results: dict[str, dict]) -> None:
-    print("algorithm  stage         updates   s/update   min s   GFLOP/update  aten ops/update   hours   all (s)")
+    print(
+        "algorithm  stage         updates   s/update   min s  updates/s   GFLOP/update  aten ops/update   hours"
+        "   all (s; the first 12)"
+    )
     for name, r in results.items():
         for stage, s in r["stages"].items():
             hours = s["updates"] * s["s"] / SECONDS_PER_HOUR
+            shown = " ".join(f"{x:.2f}" for x in s["s_all"][:12]) + (" ..." if len(s["s_all"]) > 12 else "")
             print(
-                f"{name:<10} {stage:<12} {s['updates']:>8} {s['s']:>10.3f} {s['s_min']:>7.3f} {s['gflop']:>14.2f}"
-                f" {s['ops']:>16.0f} {hours:>7.2f}   {' '.join(f'{x:.2f}' for x in s['s_all'])}"
+                f"{name:<10} {stage:<12} {s['updates']:>8} {s['s']:>10.3f} {s['s_min']:>7.3f} {1 / s['s']:>10.2f}"
+                f" {s['gflop']:>14.2f} {s['ops']:>16.0f} {hours:>7.2f}   {shown}"
             )
             if s.get("lengths"):
                 lengths = ", ".join(f"{k} {v:.1f}" for k, v in s["lengths"].items())
