@@ -397,34 +397,11 @@ def _sweep(rest: list[str]) -> int:
     """``veorl train -m <overrides with a,b values> run_dir=<folder> [--workers N] [--launcher L]
     [--launcher-opt K=V ...]``: every combination a run (:mod:`veorl_torchrl.benchmarking.sweep`); exit status 1
     when a run failed."""
-    from veorl_torchrl.benchmarking.launchers import LAUNCHERS, parse_launcher_options
-    from veorl_torchrl.benchmarking.sweep import run_sweep
+    from veorl_torchrl.benchmarking.launchers import parse_launcher_options
+    from veorl_torchrl.benchmarking.sweep import run_sweep, split_sweep_options
     from veorl_torchrl.config import to_train_config
 
-    values = {"--workers": "1", "--launcher": "local"}
-    options: list[str] = []
-    kept: list[str] = []
-    i = 0
-    while i < len(rest):
-        arg, name = rest[i], rest[i].split("=", 1)[0]
-        if name in (*values, "--launcher-opt"):
-            if "=" in arg:
-                value, i = arg.split("=", 1)[1], i + 1
-            elif i + 1 < len(rest):
-                value, i = rest[i + 1], i + 2
-            else:
-                raise ConfigError(f"{arg} needs a value")
-            if name == "--launcher-opt":
-                options.append(value)
-            else:
-                values[name] = value
-            continue
-        kept.append(arg)
-        i += 1
-    if not values["--workers"].isdigit() or int(values["--workers"]) < 1:
-        raise ConfigError(f"--workers {values['--workers']!r}: expected an integer >= 1.")
-    if values["--launcher"] not in LAUNCHERS:
-        raise ConfigError(f"--launcher {values['--launcher']!r}: choose one of {', '.join(LAUNCHERS)}.")
+    options, kept = split_sweep_options(rest)
     directory, _, _, overrides = _split_options(kept)
     register_configs()
 
@@ -433,9 +410,9 @@ def _sweep(rest: list[str]) -> int:
 
     records = run_sweep(
         overrides,
-        workers=int(values["--workers"]),
-        launcher=values["--launcher"],
-        launcher_options=parse_launcher_options(options),
+        workers=options.workers,
+        launcher=options.launcher,
+        launcher_options=parse_launcher_options(options.launcher_options),
         validate=validate,
         extra=() if directory == config_dir() else ("--config-dir", str(directory)),
     )

@@ -73,3 +73,18 @@ def test_the_cli_refuses_a_bad_sweep_before_running(tmp_path, capsys):
     assert not root.exists()
     assert main(["train", "-m", "seed=0,1", f"run_dir={root}", "--workers", "0"]) == 1
     assert "--workers '0': expected an integer >= 1." in capsys.readouterr().err
+
+
+def test_the_sweep_options_are_taken_out_of_the_command_line_in_either_form():
+    from veorl_torchrl.benchmarking.sweep import SweepOptions, split_sweep_options
+    from veorl_torchrl.config import ConfigError
+
+    args = ["seed=0,1", "--workers", "2", "--launcher=submitit-local", "--launcher-opt", "a=1", "run_dir=r",
+            "--launcher-opt=b=x"]  # fmt: skip
+    options, kept = split_sweep_options(args)
+    assert options == SweepOptions(2, "submitit-local", ("a=1", "b=x")) and kept == ["seed=0,1", "run_dir=r"]
+    assert split_sweep_options(["seed=0"]) == (SweepOptions(), ["seed=0"])
+    with pytest.raises(ConfigError, match="--launcher-opt needs a value"):
+        split_sweep_options(["seed=0", "--launcher-opt"])
+    with pytest.raises(ConfigError, match=r"--launcher 'slurm': choose one of local, "):
+        split_sweep_options(["--launcher", "slurm"])

@@ -20,15 +20,54 @@ import sys
 import time
 from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
-from typing import Any
+from typing import Any, NamedTuple
 
 from veorl_torchrl.atomic_files import write_text_atomic
 from veorl_torchrl.benchmarking.harness import DONE_STATUSES, LOG_FILE, run_status
-from veorl_torchrl.benchmarking.launchers import make_runner
+from veorl_torchrl.benchmarking.launchers import LAUNCHERS, make_runner
 
-__all__ = ["SWEEP_FILE", "expand_sweep", "run_sweep"]
+__all__ = ["SWEEP_FILE", "SweepOptions", "expand_sweep", "run_sweep", "split_sweep_options"]
 
 SWEEP_FILE = "sweep.json"
+
+
+class SweepOptions(NamedTuple):
+    workers: int = 1
+    launcher: str = "local"
+    launcher_options: tuple[str, ...] = ()
+
+
+def split_sweep_options(args: list[str]) -> tuple[SweepOptions, list[str]]:
+    """Take ``--workers N``, ``--launcher L`` and ``--launcher-opt K=V`` (repeatable; each also as
+    ``--name=value``) out of a ``veorl train -m`` command line: ``(options, the other arguments)``. A missing or bad
+    value raises :class:`~veorl_torchrl.config.ConfigError` naming the option."""
+    from veorl_torchrl.config import ConfigError
+
+    values = {"--workers": "1", "--launcher": "local"}
+    launcher_options: list[str] = []
+    kept: list[str] = []
+    i = 0
+    while i < len(args):
+        arg, name = args[i], args[i].split("=", 1)[0]
+        if name not in (*values, "--launcher-opt"):
+            kept.append(arg)
+            i += 1
+            continue
+        if "=" in arg:
+            value, i = arg.split("=", 1)[1], i + 1
+        elif i + 1 < len(args):
+            value, i = args[i + 1], i + 2
+        else:
+            raise ConfigError(f"{arg} needs a value")
+        if name == "--launcher-opt":
+            launcher_options.append(value)
+        else:
+            values[name] = value
+    if not values["--workers"].isdigit() or int(values["--workers"]) < 1:
+        raise ConfigError(f"--workers {values['--workers']!r}: expected an integer >= 1.")
+    if values["--launcher"] not in LAUNCHERS:
+        raise ConfigError(f"--launcher {values['--launcher']!r}: choose one of {', '.join(LAUNCHERS)}.")
+    return SweepOptions(int(values["--workers"]), values["--launcher"], tuple(launcher_options)), kept
 
 
 def expand_sweep(overrides: list[str]) -> list[list[str]]:
