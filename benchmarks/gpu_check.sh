@@ -96,8 +96,10 @@ run_step() {  # run_step NAME LIMIT COMMAND...
     [ "$rc" -eq 124 ] && log "## $name: ran out of its ${limit} s"
 }
 
+# only the files that hold gpu tests: a GPU image may lack a simulator that another test file imports
+mapfile -t gpu_files < <(grep -rl --include='test_*.py' "pytest.mark.gpu" tests | sort)
 run_step "gpu tests" "${limits[0]}" \
-    "$PYTHON" -m pytest tests -m gpu -q -p no:cacheprovider -o addopts= -rs
+    "$PYTHON" -m pytest "${gpu_files[@]}" -m gpu -q -p no:cacheprovider -o addopts= -rs
 run_step "world-model update" "${limits[1]}" \
     "$PYTHON" benchmarks/world_model_update.py --device "$device" --threads "$threads" "${modes[@]}" "${wm_size[@]}"
 run_step "behaviour update" "${limits[2]}" \
