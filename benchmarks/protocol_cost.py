@@ -177,6 +177,7 @@ def compose_run_config(args, algorithm: str, root: Path):
 
 def make_trainer(run, cfg, stage: str, updates: int, checkpoint_path: Path | None = None):
     """The run's trainer (as ``veorl train`` builds it, without logger and hand-overs) on one phase of ``stage``."""
+    from veorl_torchrl.config import CUDA_GRAPH_MODES
     from veorl_torchrl.trainers.stages import Phase
     from veorl_torchrl.trainers.trainer import VeoRLTrainer
 
@@ -193,9 +194,13 @@ def make_trainer(run, cfg, stage: str, updates: int, checkpoint_path: Path | Non
         device=cfg.device,
         annotate=run.label_cache.attach if run.label_cache is not None else None,
         checkpoint_path=checkpoint_path,
+        precision=cfg.optim.precision,
+        pin_memory=cfg.data.pin_memory,
     )
     for name, module in run.modules().items():
         trainer.register_module(name, module)
+    if cfg.model.compile and cfg.model.compile_mode in CUDA_GRAPH_MODES:  # as veorl train does
+        trainer.register_op("pre_optim_steps", torch.compiler.cudagraph_mark_step_begin)
     return trainer
 
 
@@ -206,10 +211,10 @@ def time_stage(run, cfg, stage: str, updates: int, *, count: bool = False) -> di
     stamps: list[float] = []
     lengths: dict[str, list[float]] = {}
 
-    def record_lengths(step_name, out):
+    def record_lengths(step_name, out):  # kept on the device; read after the timed updates
         for key in PLAN_LENGTHS:
             if key in out.keys():
-                lengths.setdefault(key, []).append(float(out[key]))
+                lengths.setdefault(key, []).append(out[key].detach())
 
     cuda = torch.device(cfg.device).type == "cuda"
 
@@ -224,7 +229,7 @@ def time_stage(run, cfg, stage: str, updates: int, *, count: bool = False) -> di
     if not count:
         trainer.train()
         seconds = [b - a for a, b in zip(stamps, stamps[1:], strict=False)]
-        return {"seconds": seconds, "lengths": {k: statistics.mean(v) for k, v in lengths.items()}}
+        return {"seconds": seconds, "lengths": {k: statistics.mean(map(float, v)) for k, v in lengths.items()}}
     ops = OpCounter()
     with flop_counter() as flops, ops:
         trainer.train()

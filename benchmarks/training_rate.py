@@ -6,8 +6,8 @@ policy updates).
     python benchmarks/training_rate.py RUN_DIR --preset mw_medium # project another preset's schedule
 
 The rate of a stage comes from its logged rows (``history.csv``, one every ``logger.interval`` updates): the stage
-updates between two consecutive rows of that stage over the ``train_time_s`` between them (the update loop only:
-sampling, the losses, backward, the optimizer steps and the logging, without evaluations and checkpoints). The
+updates between two consecutive rows of that stage over the ``train_time_s`` between them (the updates only:
+sampling, the losses, backward and the optimizer steps, without the hooks, logging, evaluations and checkpoints). The
 first logged interval of each phase is left out: it holds the warm-up (allocations, cuDNN autotuning, the
 ``torch.compile`` compilations). The projection covers the updates only; evaluation episodes and checkpoint writes
 come on top (``benchmarks/protocol_cost.py`` measures them).

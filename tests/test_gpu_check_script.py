@@ -1,5 +1,6 @@
 """benchmarks/gpu_check.sh: without CUDA it falls back to the CPU at CI size with a notice, runs its four steps and
-writes one results file; a failing step is recorded, the next ones still run, and the exit status says so."""
+writes one results file; a failing step is recorded, the next ones still run, and the exit status says so; a
+relative --out is the caller's."""
 
 from __future__ import annotations
 
@@ -12,7 +13,7 @@ import torch
 
 ROOT = Path(__file__).resolve().parents[1]
 SCRIPT = ROOT / "benchmarks" / "gpu_check.sh"
-STEPS = ("gpu tests", "world-model update", "behaviour update", "paper-size training")
+STEPS = ("gpu tests", "world-model update", "behaviour update", "compiled world_model stage1", "paper-size training")
 
 
 def _run(*args: str, **env: str) -> subprocess.CompletedProcess:
@@ -33,7 +34,7 @@ def test_without_cuda_it_runs_every_step_on_the_cpu_at_ci_size_and_writes_one_re
     for step in STEPS:
         assert f"## {step} (limit" in text
         assert any(line.startswith(step) and line.endswith("ok") for line in summary.splitlines()), summary
-    assert "stage2" in text and "veorl" in text  # the two update benchmarks' rows
+    assert "stage2" in text and "veorl" in text and "fp32+c" in text  # the update benchmarks' rows, one compiled
     assert "protocol paper: 36 runs" in text  # the projection of the paper protocol from the measured updates
 
 
@@ -46,6 +47,15 @@ def test_a_failing_step_is_recorded_and_the_others_still_run(tmp_path):
     assert summary.count("FAILED (exit 1)") == len(STEPS)
 
 
-def test_an_unknown_option_is_refused_by_name():
+def test_an_unknown_option_or_a_missing_value_is_refused_by_name():
     proc = _run("--gpu")
     assert proc.returncode == 2 and "unknown option '--gpu'" in proc.stderr and "--ci" in proc.stderr
+    proc = _run("--out")
+    assert proc.returncode == 2 and "--out needs a file name" in proc.stderr
+
+
+def test_a_relative_out_is_taken_from_where_the_script_is_called(tmp_path):
+    environ = {**os.environ, "PYTHON": "false"}
+    proc = subprocess.run(["bash", str(SCRIPT), "--ci", "--out", "rel/check.txt"], cwd=tmp_path, env=environ,
+                          capture_output=True, text=True, timeout=120)  # fmt: skip
+    assert proc.returncode == 1 and (tmp_path / "rel" / "check.txt").is_file()

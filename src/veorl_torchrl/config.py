@@ -80,6 +80,7 @@ class ConfigError(ValueError):
 
 BENCHMARKS = ("metaworld", "highway", "crafter", "synthetic")
 COMPILE_MODES = ("default", "reduce-overhead", "max-autotune", "max-autotune-no-cudagraphs")
+CUDA_GRAPH_MODES = ("reduce-overhead", "max-autotune")  # torch.compile's modes that record CUDA graphs on a GPU
 _CHOICES = {
     "env.benchmark": BENCHMARKS,
     "model.stoch_type": ("gaussian", "categorical"),

@@ -27,6 +27,7 @@ RESUMABLE_FIELDS = (
     "eval.imagined_video",
     "threads",
     "device",
+    "data.pin_memory",  # how a batch is copied to the GPU, not what it holds
     "online.workers",  # the online episodes are the same for any number of workers
     "run_dir",
     "optim.model_lr",

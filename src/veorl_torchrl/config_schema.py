@@ -71,7 +71,8 @@ class ModelConfig:
     # observe and imagination loop) and of the actor's and critic's MLPs; the first updates pay the compile time
     compile: bool = False
     # torch.compile's mode for model.compile: default | reduce-overhead (CUDA graphs of the compiled steps on a GPU; the
-    # trainer marks each update as a new graph step) | max-autotune | max-autotune-no-cudagraphs
+    # trainer marks each update as a new graph step) | max-autotune (autotuned kernels, CUDA graphs too) |
+    # max-autotune-no-cudagraphs
     compile_mode: str = "default"
     # floating pixels in [-0.5, 0.5] (centered) or [0, 1] (unit: TorchRL's ToTensorImage); uint8 is [0, 255] always
     pixel_range: str = "centered"

@@ -64,7 +64,8 @@ def test_compile_mode_reaches_every_compiled_module_and_a_bad_mode_is_refused_by
         compose("preset=debug", "model.compile_mode=fast", f"run_dir={tmp_path}")
 
 
-def test_reduce_overhead_marks_each_update_as_a_new_cuda_graph_step(monkeypatch, compose, synthetic, tmp_path):
+@pytest.mark.parametrize("mode", ["reduce-overhead", "max-autotune"])  # both record CUDA graphs on a GPU
+def test_a_cuda_graph_mode_marks_each_update_as_a_new_graph_step(monkeypatch, compose, synthetic, tmp_path, mode):
     from veorl_torchrl.trainers.run import train
 
     steps = []
@@ -73,7 +74,7 @@ def test_reduce_overhead_marks_each_update_as_a_new_cuda_graph_step(monkeypatch,
     common = ("env=synthetic_reach", "preset=debug", "env.image_size=32", f"data.target_dir={synthetic['target']}",
               f"data.source_dir={synthetic['source']}", "eval.record=0", "eval.imagined_video=false",
               "model.compile=true")  # fmt: skip
-    metrics = train(compose(*common, "model.compile_mode=reduce-overhead", f"run_dir={tmp_path / 'graphs'}"))
+    metrics = train(compose(*common, f"model.compile_mode={mode}", f"run_dir={tmp_path / 'graphs'}"))
     assert metrics["status"] == "finished" and len(steps) == metrics["updates"] == 12
     steps.clear()
     assert train(compose(*common, f"run_dir={tmp_path / 'plain'}"))["status"] == "finished" and not steps

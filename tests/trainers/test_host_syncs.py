@@ -42,8 +42,29 @@ def test_host_reads_counts_value_reads_and_mask_indexing_only():
             float(y)
     assert reads.counts == collections.Counter(__float__=1, item=1, __bool__=1, __getitem__=1, tolist=1)
     assert reads.total == 5
+    mask, codes = torch.tensor([True, False, True]), torch.tensor([0, 3, 3, 1])
+    with HostReads() as shapes:
+        torch.where(mask, 1.0, 0.0)  # the three-argument form: elementwise, no read
+        torch.where(mask)
+        torch.bincount(codes, minlength=5)
+        torch.equal(codes, codes)
+        torch.zeros(3)[mask] = torch.ones(2)
+        torch.zeros(3)[mask] = 1.0  # a scalar: masked_fill, no read
+        torch.repeat_interleave(torch.tensor([1, 2]))
+    assert shapes.counts == collections.Counter(where=1, bincount=1, equal=1, __setitem__=1, repeat_interleave=1)
     assert "test_host_syncs.py" not in reads.report()  # attributed to the package; outside it shows as such
     assert "<outside the package>" in reads.report()
+
+
+def test_code_counts_equal_bincount_without_a_host_read():
+    from veorl_torchrl.modules.quantizer import code_counts
+
+    codes = torch.randint(0, 7, (4, 9), generator=torch.Generator().manual_seed(0))
+    with HostReads() as reads:
+        counts = code_counts(codes, 7)
+    assert reads.total == 0 and counts.dtype == torch.long
+    assert torch.equal(counts, torch.bincount(codes.reshape(-1), minlength=7))
+    assert torch.equal(code_counts(torch.zeros(0, dtype=torch.long), 3), torch.zeros(3, dtype=torch.long))
 
 
 def test_cuda_syncs_refuses_without_cuda():

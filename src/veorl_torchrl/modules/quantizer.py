@@ -29,12 +29,20 @@ from typing import Literal, NamedTuple
 import torch
 from torch import Tensor, nn
 
-__all__ = ["RESTART_RULES", "QuantizerOutput", "VectorQuantizer", "kmeans_centres"]
+__all__ = ["RESTART_RULES", "QuantizerOutput", "VectorQuantizer", "code_counts", "kmeans_centres"]
 
 RESTART_RULES = ("steps", "ema")
 
 
 @torch.no_grad()
+def code_counts(index: Tensor, num_codes: int) -> Tensor:
+    """How often each of ``num_codes`` codes occurs in ``index`` (any shape, values in ``[0, num_codes)``): ``[K]``
+    long. ``torch.bincount(index, minlength=K)`` without its host reads: bincount sizes its output from the data,
+    which on a GPU reads the index's minimum and maximum back (two syncs), while this output size is known."""
+    flat = index.reshape(-1)
+    return torch.zeros(num_codes, dtype=torch.long, device=index.device).scatter_add_(0, flat, torch.ones_like(flat))
+
+
 def kmeans_centres(
     points: Tensor,
     k: int,
@@ -66,7 +74,7 @@ def kmeans_centres(
     for _ in range(iterations):
         assign = torch.cdist(x, centres).argmin(1)
         sums = torch.zeros_like(centres).index_add_(0, assign, x)
-        sizes = torch.bincount(assign, minlength=k)
+        sizes = code_counts(assign, k)
         filled = sizes > 0
         centres[filled] = sums[filled] / sizes[filled, None].float()
     return centres
@@ -203,7 +211,7 @@ class VectorQuantizer(nn.Module):
 
     def usage_stats(self, index: Tensor) -> dict[str, Tensor]:
         """Perplexity ``exp(H(usage))`` and number of distinct codes used in an index tensor."""
-        counts = torch.bincount(index.reshape(-1), minlength=self.num_codes).float()
+        counts = code_counts(index, self.num_codes).float()
         probs = counts / counts.sum().clamp_min(1.0)
         entropy = -(probs * probs.clamp_min(1e-12).log()).sum()
         return {"perplexity": entropy.exp(), "codes_in_use": (counts > 0).sum()}
@@ -217,7 +225,7 @@ class VectorQuantizer(nn.Module):
 
     @torch.no_grad()
     def _track_usage(self, index: Tensor) -> None:
-        counts = torch.bincount(index.reshape(-1), minlength=self.num_codes)
+        counts = code_counts(index, self.num_codes)
         self.unused_steps.add_(1).masked_fill_(counts > 0, 0)
         if self.restart == "ema" and index.numel() > 0:
             share = counts.to(self.usage_ema.dtype) / index.numel()

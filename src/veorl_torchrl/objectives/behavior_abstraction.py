@@ -14,6 +14,7 @@ from tensordict import TensorDictBase
 from tensordict.utils import NestedKey
 
 from veorl_torchrl.data import keys
+from veorl_torchrl.modules.quantizer import code_counts
 from veorl_torchrl.modules.world_model import VeoRLWorldModel
 from veorl_torchrl.objectives.functional import embedding_stats
 from veorl_torchrl.objectives.keyed_loss import KeyedLoss
@@ -211,8 +212,8 @@ class BehaviorAbstractionLoss(KeyedLoss):
 def _shared_codes(wm: VeoRLWorldModel, target_index: torch.Tensor, source_embed: torch.Tensor) -> dict:
     """``source_codes_in_use`` and ``codes_shared`` (used by both batches) as float scalars, no gradient."""
     num_codes = wm.ban.num_codes
-    source_used = torch.bincount(wm.ban.label(source_embed).reshape(-1), minlength=num_codes) > 0
-    target_used = torch.bincount(target_index.reshape(-1), minlength=num_codes) > 0
+    source_used = code_counts(wm.ban.label(source_embed), num_codes) > 0
+    target_used = code_counts(target_index, num_codes) > 0
     return {
         "source_codes_in_use": source_used.sum().float(),
         "codes_shared": (source_used & target_used).sum().float(),

@@ -39,6 +39,11 @@ def image_nll(decoder: nn.Module, features: Tensor, pixels: Tensor, mask: Tensor
             unless the decoder says ``"unit"``).
         mask: boolean ``[*]`` or None.
     """
+    if mask is not None and (features.shape[: mask.dim()] != mask.shape or pixels.shape[: mask.dim()] != mask.shape):
+        raise ValueError(
+            f"image_nll: mask {tuple(mask.shape)} must match the leading dimensions of features "
+            f"{tuple(features.shape)} and pixels {tuple(pixels.shape)}."
+        )
     if mask is not None:  # one index for both tensors: one host read
         index = mask_index(mask)
         features, pixels = features.flatten(0, mask.dim() - 1)[index], pixels.flatten(0, mask.dim() - 1)[index]

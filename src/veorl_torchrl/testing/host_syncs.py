@@ -44,8 +44,14 @@ _READS = frozenset(
         "masked_select",
         "unique",
         "unique_consecutive",
+        "bincount",  # its output length is read from the data (the index's max; on CUDA also its min)
+        "histc",
+        "equal",  # a Python bool
+        "allclose",
     }
 )
+# read only in some forms: one-argument where (nonzero); repeat_interleave without output_size; mask assignment of a
+# tensor (index_put with a boolean index)
 
 
 def _is_mask(index) -> bool:
@@ -56,11 +62,16 @@ def _is_mask(index) -> bool:
 def _reads_host(name: str, args, kwargs) -> bool:
     if name in _READS:
         return True
+    kwargs = kwargs or {}
     if name == "__getitem__" and len(args) > 1:  # boolean-mask indexing: a data-dependent shape
         return _is_mask(args[1])
-    if name == "repeat_interleave":  # tensor repeats without output_size: the output length is read
-        repeats = args[1] if len(args) > 1 else (kwargs or {}).get("repeats")
-        return isinstance(repeats, torch.Tensor) and (kwargs or {}).get("output_size") is None
+    if name == "__setitem__" and len(args) > 2:  # x[mask] = tensor: index_put with the mask's true positions
+        return _is_mask(args[1]) and isinstance(args[2], torch.Tensor) and args[2].numel() > 1
+    if name == "where":
+        return len(args) + len(kwargs) == 1
+    if name == "repeat_interleave":  # tensor repeats (or the one-argument form) without output_size
+        repeats = args[1] if len(args) > 1 else kwargs.get("repeats", args[0] if len(args) == 1 else None)
+        return isinstance(repeats, torch.Tensor) and kwargs.get("output_size") is None
     return False
 
 

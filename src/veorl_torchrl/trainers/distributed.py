@@ -149,7 +149,7 @@ def read_scalars(averaged: Sequence[Tensor], local: Sequence[Tensor] = ()) -> tu
     if not tensors:
         return [], []
     device = tensors[0].device  # a diagnostic kept on another device (a host counter) joins the first's
-    flat = torch.cat([t.detach().reshape(1).to(device=device, dtype=torch.float64) for t in tensors])
+    flat = torch.cat([t.detach().reshape(1).to(device=device, dtype=torch.float64, non_blocking=True) for t in tensors])
     n = len(averaged)
     if world_size() > 1 and n:
         head = flat[:n].to(comm_device())

@@ -34,7 +34,7 @@ import numpy as np
 import torch
 from omegaconf import DictConfig, OmegaConf
 
-from veorl_torchrl.config import RESUMABLE_FIELDS, ConfigError, as_dict, to_train_config
+from veorl_torchrl.config import CUDA_GRAPH_MODES, RESUMABLE_FIELDS, ConfigError, as_dict, to_train_config
 from veorl_torchrl.data.replay import make_sequence_buffer
 from veorl_torchrl.envs.registry import env_config, make_torchrl_env
 from veorl_torchrl.modules.acting_policy import VeoRLActingPolicy
@@ -377,7 +377,7 @@ def _train(cfg: DictConfig, *, progress: bool | None, ctx: DistContext) -> dict[
         precision=cfg.optim.precision,
         pin_memory=cfg.data.pin_memory,
     )
-    if cfg.model.compile and cfg.model.compile_mode == "reduce-overhead":
+    if cfg.model.compile and cfg.model.compile_mode in CUDA_GRAPH_MODES:
         # CUDA graphs: each update starts a new graph step, so that the last update's outputs may be overwritten
         trainer.register_op("pre_optim_steps", torch.compiler.cudagraph_mark_step_begin)
     log_config(trainer.logger, config)  # the resolved config, as config.yaml
