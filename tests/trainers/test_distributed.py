@@ -166,7 +166,18 @@ def _draws(logits: torch.Tensor) -> dict[str, torch.Tensor]:
     }
 
 
+def _rewards() -> tuple[torch.Tensor, torch.Tensor]:
+    g = torch.Generator().manual_seed(12)
+    return torch.randn(6, 5, generator=g).exp(), torch.randn(6, 5, generator=g) * torch.arange(1.0, 7.0)[:, None]
+
+
+def _returns() -> torch.Tensor:
+    return torch.randn(6, 5, generator=torch.Generator().manual_seed(11)) ** 3  # skewed: the shares' spreads differ
+
+
 def _sharded_main(rank: int, store: str, out: str) -> None:
+    from veorl_torchrl.objectives.actor_loss import _task_scaled
+    from veorl_torchrl.objectives.return_scale import percentile_spread
     from veorl_torchrl.sharding import sharded
 
     torch.set_num_threads(1)
@@ -178,11 +189,14 @@ def _sharded_main(rank: int, store: str, out: str) -> None:
             loss = _coupled_loss(net, x, mask, src)
             loss.backward()
             draws = _draws(_draw_logits().chunk(WORLD)[rank])
+            spread = percentile_spread(_returns().chunk(WORLD)[rank])
+            intrinsic, task = (t.chunk(WORLD)[rank] for t in _rewards())
+            scaled, scale = _task_scaled(intrinsic, task)
         GradientAverager()(list(net.parameters()))
         values, _ = read_scalars([loss])
         draws = {k: torch.cat(gather_objects(v)) for k, v in draws.items()}
-        torch.save({"grads": [p.grad.clone() for p in net.parameters()], "loss": values[0], "draws": draws},
-                   f"{out}.{rank}")  # fmt: skip
+        torch.save({"grads": [p.grad.clone() for p in net.parameters()], "loss": values[0], "draws": draws,
+                    "spread": spread, "scaled": scaled, "scale": scale}, f"{out}.{rank}")  # fmt: skip
     finally:
         dist.destroy_process_group()
 
@@ -194,10 +208,21 @@ def test_coupled_statistics_in_a_sharded_update_equal_the_full_batch(tmp_path):
     loss = _coupled_loss(net, *_coupled_inputs())
     loss.backward()
     whole = _draws(_draw_logits())  # one process, the whole batch: each rank's rows are these rows
+    from veorl_torchrl.objectives.actor_loss import _task_scaled
+    from veorl_torchrl.objectives.return_scale import percentile_spread
+
     for rank in range(WORLD):
         got = torch.load(Path(f"{tmp_path / 'out'}.{rank}"), weights_only=True)
         assert got["draws"].keys() == whole.keys()
         assert all(torch.equal(got["draws"][k], whole[k]) for k in whole), {k: got["draws"][k] for k in whole}
         assert got["loss"] == pytest.approx(float(loss), rel=1e-5)
+        # the return scale's P95 - P5 (return_norm=percentile, entropy_scale=return_scale): the whole batch's
+        assert torch.equal(got["spread"], percentile_spread(_returns()))
+        assert not torch.equal(percentile_spread(_returns().chunk(WORLD)[rank]), percentile_spread(_returns()))
+        # intrinsic_norm=task: the intrinsic reward moved to the task reward's spread with the whole batch's statistics
+        scaled, scale = _task_scaled(*_rewards())
+        torch.testing.assert_close(got["scale"], scale)
+        torch.testing.assert_close(got["scaled"], scaled.chunk(WORLD)[rank])
+        assert not torch.allclose(_task_scaled(*(t.chunk(WORLD)[rank] for t in _rewards()))[1], scale)
         for g, p in zip(got["grads"], net.parameters(), strict=True):
             torch.testing.assert_close(g, p.grad, rtol=1e-4, atol=1e-6)

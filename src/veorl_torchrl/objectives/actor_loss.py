@@ -30,6 +30,7 @@ from veorl_torchrl.objectives.loss_terms import scaled_terms
 from veorl_torchrl.objectives.return_scale import ReturnScale, percentile_spread
 from veorl_torchrl.objectives.target_critic import TargetCritic
 from veorl_torchrl.objectives.value_estimators import ImaginationValueEstimators
+from veorl_torchrl.sharding import gather_rows
 
 __all__ = ["ImaginationActorLoss", "frozen"]
 
@@ -479,7 +480,8 @@ class ImaginationActorLoss(ImaginationValueEstimators, TargetCritic, KeyedLoss):
 def _task_scaled(intrinsic: Tensor, task: Tensor, eps: float = 1e-8) -> tuple[Tensor, Tensor]:
     """``((intrinsic - mean) * scale, scale)`` with ``scale = std(task) / (std(intrinsic) + eps)``: ``intrinsic``
     moved to zero mean and ``task``'s std. The statistics are over all entries (population std), in float32, and
-    detached, so the gradient reaches ``intrinsic`` multiplied by ``scale``; ``scale`` is a detached 0-d tensor."""
-    std, mean = torch.std_mean(intrinsic.detach().float(), correction=0)
-    scale = task.detach().float().std(correction=0) / (std + eps)
+    detached, so the gradient reaches ``intrinsic`` multiplied by ``scale``; ``scale`` is a detached 0-d tensor. In a
+    sharded update (several ranks) the statistics are over every rank's entries (gathered)."""
+    std, mean = torch.std_mean(gather_rows(intrinsic.detach().float().reshape(-1)), correction=0)
+    scale = gather_rows(task.detach().float().reshape(-1)).std(correction=0) / (std + eps)
     return (intrinsic - mean.to(intrinsic.dtype)) * scale.to(intrinsic.dtype), scale

@@ -6,6 +6,8 @@ from __future__ import annotations
 import torch
 from torch import Tensor, nn
 
+from veorl_torchrl.sharding import gather_rows
+
 __all__ = ["ReturnScale", "percentile_spread"]
 
 
@@ -13,9 +15,10 @@ def percentile_spread(returns: Tensor, low: float = 0.05, high: float = 0.95) ->
     """``Per(R, 95) - Per(R, 5)`` of all the (detached) entries of ``returns``, in float32: a 0-d tensor.
 
     Linear interpolation between order statistics (numpy's default ``percentile``), from one sort, so without
-    ``torch.quantile``'s 16M-element limit.
+    ``torch.quantile``'s 16M-element limit. In a sharded update (several ranks, :mod:`veorl_torchrl.sharding`) the
+    percentiles are those of every rank's returns (gathered; the ranks' shares have the same shape).
     """
-    flat = returns.detach().float().reshape(-1)
+    flat = gather_rows(returns.detach().float().reshape(-1))
     if flat.numel() == 0:
         raise ValueError("percentile_spread: no returns (an empty tensor).")
     ordered = flat.sort().values
