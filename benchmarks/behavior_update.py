@@ -78,6 +78,7 @@ from typing import NamedTuple
 
 import torch
 from subprocess_runs import (
+    add_run_options,
     check_device,
     clock,
     count_flops,
@@ -85,9 +86,10 @@ from subprocess_runs import (
     merge,
     mode_label,
     modes,
-    peak_mb,
+    parse_run_args,
     peak_text,
     reset_peak,
+    result_record,
     spawn,
     warm_up,
     warmup_count,
@@ -125,20 +127,8 @@ def parse_args(argv=None) -> argparse.Namespace:
         action="store_true",
         help="step torch's default (unfused) Adam in both configurations instead of the trainer's fused one",
     )
-    parser.add_argument("--bf16", action="store_true", help="also run under bf16 autocast (with --only: bf16 only)")
-    parser.add_argument(
-        "--compile", action="store_true", help="also run with the hot modules compiled (with --only: compiled only)"
-    )
-    parser.add_argument("--device", choices=("cpu", "cuda"), default="cpu", help="where everything runs (cpu)")
-    parser.add_argument("--json", metavar="PATH", help="also write the result rows and the run's header to PATH")
-    parser.add_argument("--only", choices=CONFIGS, help="run one configuration in this process")
-    parser.add_argument("--threads", type=int, default=2, help="torch intra-op threads (2)")
-    parser.add_argument("--rounds", type=int, default=1, help="repeat all configurations, interleaved (1)")
-    parser.add_argument("--seed", type=int, default=0)
-    args = parser.parse_args(argv)
-    if args.compile:  # every mode, eager too, warms up as long as a compiled one (the same updates are timed)
-        args.warmup = max(args.warmup, 3)
-    return args
+    add_run_options(parser, CONFIGS)
+    return parse_run_args(parser, argv)
 
 
 class Pieces(NamedTuple):
@@ -378,28 +368,12 @@ def run_one(args, device: torch.device) -> dict:
     flops = count_flops(update, args.compile)
     reset_peak(device)
     parts = [update() for _ in range(args.iters)]
-    times = [a + v for a, v in parts]
-    median = statistics.median(times)
-    peak, peak_kind = peak_mb(device)
+    record = result_record(args, device, [a + v for a, v in parts], flops, warmup, first, pieces.compiled)
     return {
-        "config": args.only,
-        "precision": "bf16" if args.bf16 else "fp32",
-        "ms": median,
-        "ms_all": [round(x, 1) for x in times],
-        "round_ms": [round(median, 1)],
+        **record,
+        "round_ms": [round(record["ms"], 1)],
         "actor_ms_all": [round(a, 1) for a, _ in parts],
         "value_ms_all": [round(v, 1) for _, v in parts],
-        "gflop": flops / 1e9,
-        "gflops": flops / 1e9 / (median / 1e3),
-        "peak_mb": peak,
-        "compiled": args.compile,
-        "mode": mode_label(args.bf16, args.compile),
-        "device": device.type,
-        "peak_kind": peak_kind,
-        "warmup": warmup,
-        "first_ms": first,
-        "first_ms_all": [round(first, 1)],
-        "compiled_modules": pieces.compiled,
     }
 
 

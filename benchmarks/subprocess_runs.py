@@ -136,6 +136,54 @@ def write_json(path: str, script: str, args, device: torch.device, rows: Sequenc
     os.replace(tmp, path)
 
 
+def add_run_options(parser, configs: Sequence[str]) -> None:
+    """The options both update benchmarks take after their sizes: the modes, the device, the JSON file, one
+    configuration, threads, rounds and the seed."""
+    parser.add_argument("--bf16", action="store_true", help="also run under bf16 autocast (with --only: bf16 only)")
+    parser.add_argument(
+        "--compile", action="store_true", help="also run with the hot modules compiled (with --only: compiled only)"
+    )
+    parser.add_argument("--device", choices=("cpu", "cuda"), default="cpu", help="where everything runs (cpu)")
+    parser.add_argument("--json", metavar="PATH", help="also write the result rows and the run's header to PATH")
+    parser.add_argument("--only", choices=configs, help="run one configuration in this process")
+    parser.add_argument("--threads", type=int, default=2, help="torch intra-op threads (2)")
+    parser.add_argument("--rounds", type=int, default=1, help="repeat all configurations, interleaved (1)")
+    parser.add_argument("--seed", type=int, default=0)
+
+
+def parse_run_args(parser, argv=None):
+    """``parser.parse_args(argv)``; with ``--compile`` every mode, eager too, warms up as long as a compiled one (the
+    same updates are timed)."""
+    args = parser.parse_args(argv)
+    if args.compile:
+        args.warmup = max(args.warmup, 3)
+    return args
+
+
+def result_record(args, device: torch.device, times: Sequence[float], flops: int, warmup: int, first: float,
+                  compiled_modules: Sequence[str]) -> dict:  # fmt: skip
+    """The fields of one configuration's result that both update benchmarks report (each adds its own)."""
+    median = statistics.median(times)
+    peak, peak_kind = peak_mb(device)
+    return {
+        "config": args.only,
+        "precision": "bf16" if args.bf16 else "fp32",
+        "ms": median,
+        "ms_all": [round(x, 1) for x in times],
+        "gflop": flops / 1e9,
+        "gflops": flops / 1e9 / (median / 1e3),
+        "peak_mb": peak,
+        "compiled": args.compile,
+        "mode": mode_label(args.bf16, args.compile),
+        "device": device.type,
+        "peak_kind": peak_kind,
+        "warmup": warmup,
+        "first_ms": first,
+        "first_ms_all": [round(first, 1)],
+        "compiled_modules": list(compiled_modules),
+    }
+
+
 def warmup_count(args, compiled: bool) -> int:
     """Untimed updates before timing: ``--warmup``, at least 1 (the first update, timed on its own), with a compiled
     model at least 3 (its first calls compile, and a change of shape or grad mode may compile again)."""

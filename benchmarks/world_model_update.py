@@ -59,11 +59,11 @@ import contextlib
 import datetime
 import json
 import platform
-import statistics
 import sys
 
 import torch
 from subprocess_runs import (
+    add_run_options,
     check_device,
     clock,
     count_flops,
@@ -71,9 +71,10 @@ from subprocess_runs import (
     merge,
     mode_label,
     modes,
-    peak_mb,
+    parse_run_args,
     peak_text,
     reset_peak,
+    result_record,
     spawn,
     warm_up,
     warmup_count,
@@ -98,19 +99,8 @@ def parse_args(argv=None) -> argparse.Namespace:
     parser.add_argument("--length", type=int, default=50, help="target sequence length (50)")
     parser.add_argument("--source-length", type=int, default=None, help="source clip length (length // 2)")
     parser.add_argument("--window", type=int, default=200, help="stage-2 target window length (200)")
-    parser.add_argument("--bf16", action="store_true", help="also run under bf16 autocast (with --only: bf16 only)")
-    parser.add_argument(
-        "--compile", action="store_true", help="also run with the hot modules compiled (with --only: compiled only)"
-    )
-    parser.add_argument("--device", choices=("cpu", "cuda"), default="cpu", help="where everything runs (cpu)")
-    parser.add_argument("--json", metavar="PATH", help="also write the result rows and the run's header to PATH")
-    parser.add_argument("--only", choices=CONFIGS, help="run one configuration in this process")
-    parser.add_argument("--threads", type=int, default=2, help="torch intra-op threads (2)")
-    parser.add_argument("--rounds", type=int, default=1, help="repeat all configurations, interleaved (1)")
-    parser.add_argument("--seed", type=int, default=0)
-    args = parser.parse_args(argv)
-    if args.compile:  # every mode, eager too, warms up as long as a compiled one (the same updates are timed)
-        args.warmup = max(args.warmup, 3)
+    add_run_options(parser, CONFIGS)
+    args = parse_run_args(parser, argv)
     if args.source_length is None:
         args.source_length = max(args.length // 2, 2)
     return args
@@ -258,27 +248,8 @@ def run_one(args, device: torch.device) -> dict:
         start = clock(device)
         out = update()
         times.append((clock(device) - start) * 1e3)
-    median = statistics.median(times)
-    peak, peak_kind = peak_mb(device)
     extras = {k: round(float(out[k]), 2) for k in ("plan_target_length", "plan_source_length") if k in out.keys()}
-    return {
-        "config": args.only,
-        "precision": "bf16" if args.bf16 else "fp32",
-        "ms": median,
-        "ms_all": [round(x, 1) for x in times],
-        "gflop": flops / 1e9,
-        "gflops": flops / 1e9 / (median / 1e3),
-        "peak_mb": peak,
-        "extras": extras,
-        "compiled": args.compile,
-        "mode": mode_label(args.bf16, args.compile),
-        "device": device.type,
-        "peak_kind": peak_kind,
-        "warmup": warmup,
-        "first_ms": first,
-        "first_ms_all": [round(first, 1)],
-        "compiled_modules": names,
-    }
+    return {**result_record(args, device, times, flops, warmup, first, names), "extras": extras}
 
 
 _FORWARDED = ("iters", "warmup", "batch", "length", "source_length", "window", "threads", "seed", "device")
