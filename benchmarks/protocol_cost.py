@@ -177,7 +177,7 @@ def compose_run_config(args, algorithm: str, root: Path):
 
 def make_trainer(run, cfg, stage: str, updates: int, checkpoint_path: Path | None = None):
     """The run's trainer (as ``veorl train`` builds it, without logger and hand-overs) on one phase of ``stage``."""
-    from veorl_torchrl.config import CUDA_GRAPH_MODES
+    from veorl_torchrl.trainers.run import mark_graph_steps
     from veorl_torchrl.trainers.stages import Phase
     from veorl_torchrl.trainers.trainer import VeoRLTrainer
 
@@ -199,8 +199,7 @@ def make_trainer(run, cfg, stage: str, updates: int, checkpoint_path: Path | Non
     )
     for name, module in run.modules().items():
         trainer.register_module(name, module)
-    if cfg.model.compile and cfg.model.compile_mode in CUDA_GRAPH_MODES:  # as veorl train does
-        trainer.register_op("pre_optim_steps", torch.compiler.cudagraph_mark_step_begin)
+    mark_graph_steps(cfg, trainer)  # as veorl train does
     return trainer
 
 

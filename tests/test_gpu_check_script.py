@@ -16,9 +16,11 @@ SCRIPT = ROOT / "benchmarks" / "gpu_check.sh"
 STEPS = ("gpu tests", "world-model update", "behaviour update", "compiled world_model stage1", "paper-size training")
 
 
-def _run(*args: str, **env: str) -> subprocess.CompletedProcess:
+def _run(*args: str, cwd: Path | None = None, **env: str) -> subprocess.CompletedProcess:
     environ = {**os.environ, "OMP_NUM_THREADS": "1", **env}
-    return subprocess.run(["bash", str(SCRIPT), *args], capture_output=True, text=True, env=environ, timeout=600)
+    return subprocess.run(
+        ["bash", str(SCRIPT), *args], capture_output=True, text=True, env=environ, timeout=600, cwd=cwd
+    )
 
 
 @pytest.mark.skipif(torch.cuda.is_available(), reason="with CUDA the script runs its full GPU size (minutes)")
@@ -55,7 +57,5 @@ def test_an_unknown_option_or_a_missing_value_is_refused_by_name():
 
 
 def test_a_relative_out_is_taken_from_where_the_script_is_called(tmp_path):
-    environ = {**os.environ, "PYTHON": "false"}
-    proc = subprocess.run(["bash", str(SCRIPT), "--ci", "--out", "rel/check.txt"], cwd=tmp_path, env=environ,
-                          capture_output=True, text=True, timeout=120)  # fmt: skip
+    proc = _run("--ci", "--out", "rel/check.txt", cwd=tmp_path, PYTHON="false")
     assert proc.returncode == 1 and (tmp_path / "rel" / "check.txt").is_file()

@@ -22,6 +22,18 @@ def _cfg(compose, synthetic, run_dir, *extra: str):
                    "eval.imagined_video=false", "device=cuda", *extra)  # fmt: skip
 
 
+def _pinned_copies(monkeypatch) -> list[bool]:
+    """Records, for every ``TensorDict.to`` call, whether it went through pinned memory (``non_blocking_pin``)."""
+    copies, real_to = [], TensorDictBase.to
+
+    def spy_to(self, *args, **kwargs):
+        copies.append(kwargs.get("non_blocking_pin", False))
+        return real_to(self, *args, **kwargs)
+
+    monkeypatch.setattr(TensorDictBase, "to", spy_to)
+    return copies
+
+
 def _finite(state: dict) -> bool:
     return all(torch.isfinite(v).all() for m in state["modules"].values() for v in m.values() if v.is_floating_point())
 
@@ -32,8 +44,7 @@ def test_every_module_and_every_batch_is_on_the_device_and_the_checkpoint_keeps_
     from veorl_torchrl.trainers.run import train
 
     seen: dict[str, set] = {"modules": set(), "batch": set()}
-    sample, copies = VeoRLTrainer._sample, []
-    real_to = TensorDictBase.to
+    sample, copies = VeoRLTrainer._sample, _pinned_copies(monkeypatch)
 
     def placed_sample(self, stage):
         for module in (m for m in self.modules.values() if isinstance(m, torch.nn.Module)):
@@ -42,12 +53,7 @@ def test_every_module_and_every_batch_is_on_the_device_and_the_checkpoint_keeps_
         seen["batch"].update(t.device.type for t in batch.values(include_nested=True, leaves_only=True))
         return batch
 
-    def spy_to(self, *args, **kwargs):
-        copies.append(kwargs.get("non_blocking_pin", False))
-        return real_to(self, *args, **kwargs)
-
     monkeypatch.setattr(VeoRLTrainer, "_sample", placed_sample)
-    monkeypatch.setattr(TensorDictBase, "to", spy_to)
     assert train(_cfg(compose, synthetic, tmp_path))["status"] == "finished"
     assert seen == {"modules": {"cuda"}, "batch": {"cuda"}}
     assert any(copies)  # the batches went through pinned memory (data.pin_memory=true)
@@ -58,12 +64,7 @@ def test_every_module_and_every_batch_is_on_the_device_and_the_checkpoint_keeps_
 def test_pin_memory_false_copies_the_batch_plainly(monkeypatch, compose, synthetic, tmp_path):
     from veorl_torchrl.trainers.run import train
 
-    copies, real_to = [], TensorDictBase.to
-    monkeypatch.setattr(
-        TensorDictBase,
-        "to",
-        lambda self, *a, **k: copies.append(k.get("non_blocking_pin", False)) or real_to(self, *a, **k),
-    )
+    copies = _pinned_copies(monkeypatch)
     assert train(_cfg(compose, synthetic, tmp_path, "data.pin_memory=false"))["status"] == "finished"
     assert not any(copies)
 

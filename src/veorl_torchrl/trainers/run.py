@@ -295,6 +295,14 @@ def train(cfg: DictConfig | dict, *, progress: bool | None = None) -> dict[str, 
             torch.distributed.destroy_process_group()
 
 
+def mark_graph_steps(cfg: DictConfig, trainer: VeoRLTrainer) -> None:
+    """With a ``model.compile_mode`` that records CUDA graphs, each update starts a new graph step
+    (``torch.compiler.cudagraph_mark_step_begin`` on ``pre_optim_steps``), so that the last update's outputs may be
+    overwritten."""
+    if cfg.model.compile and cfg.model.compile_mode in CUDA_GRAPH_MODES:
+        trainer.register_op("pre_optim_steps", torch.compiler.cudagraph_mark_step_begin)
+
+
 def check_distributed(cfg: DictConfig, ctx: DistContext) -> None:
     """What data-parallel training (several ranks) does not support yet, refused naming the key."""
     if not ctx.enabled:
@@ -377,9 +385,7 @@ def _train(cfg: DictConfig, *, progress: bool | None, ctx: DistContext) -> dict[
         precision=cfg.optim.precision,
         pin_memory=cfg.data.pin_memory,
     )
-    if cfg.model.compile and cfg.model.compile_mode in CUDA_GRAPH_MODES:
-        # CUDA graphs: each update starts a new graph step, so that the last update's outputs may be overwritten
-        trainer.register_op("pre_optim_steps", torch.compiler.cudagraph_mark_step_begin)
+    mark_graph_steps(cfg, trainer)
     log_config(trainer.logger, config)  # the resolved config, as config.yaml
     for name, module in run.modules().items():
         trainer.register_module(name, module)
